@@ -1,0 +1,131 @@
+"""The ``controlmat`` command: thin subcommands over the package's functions.
+
+Exit codes: 0 success, 2 bad input (a message on stderr says which file and what to do),
+1 an internal error (a bug: the traceback is shown with ``--debug``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from pathlib import Path
+
+from controlmat.errors import InputError
+
+EXIT_OK, EXIT_INTERNAL, EXIT_INPUT = 0, 1, 2
+
+
+# --------------------------------------------------------------------------- info
+def cmd_info(args: argparse.Namespace) -> int:
+    from controlmat.material.info import describe
+
+    print(describe(Path(args.folder), preset=args.preset, normal=args.normal,
+                   resize=args.resize, as_json=args.json))
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------- convert
+def cmd_convert(args: argparse.Namespace) -> int:
+    from controlmat.material.export import parse_exports, write_exports
+    from controlmat.material.io import read_material, write_material
+
+    formats = parse_exports(args.export)
+    maps = read_material(args.src, preset=args.from_preset, normal=args.normal, resize=args.resize)
+    dst = Path(args.dst)
+    name = args.name or dst.name
+    out_normal = args.out_normal
+
+    def hook(tmp: Path, files: dict[str, str]) -> None:
+        write_exports(maps, tmp, files, formats, name=name, normal=out_normal)
+
+    write_material(maps, dst, preset=args.preset, bits=args.bits, normal=out_normal,
+                   height_exr=args.height_exr, overwrite=args.overwrite, name=name, hook=hook)
+    if not args.quiet:
+        written = sorted(p.name for p in dst.iterdir())
+        print(f"wrote {dst} ({args.preset} preset): {', '.join(written)}")
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------- parser
+def build_parser() -> argparse.ArgumentParser:
+    from controlmat import __version__
+    from controlmat.material.presets import PRESETS, WRITE_PRESETS
+
+    parser = argparse.ArgumentParser(
+        prog="controlmat",
+        description="ControlMat: tileable PBR materials from one photograph.",
+    )
+    parser.add_argument("--version", action="version", version=f"controlmat {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    def common_read(p: argparse.ArgumentParser, flag: str = "--preset") -> None:
+        p.add_argument(flag, dest="from_preset" if flag != "--preset" else "preset",
+                       choices=list(PRESETS), default=None,
+                       help="naming preset of the source folder (default: detected)")
+        p.add_argument("--normal", choices=["gl", "dx"], default=None,
+                       help="normal convention of the source maps, where detection is wrong")
+        p.add_argument("--resize", action="store_true",
+                       help="resample maps whose size differs from the basecolor's")
+
+    p = sub.add_parser("info", help="describe a material folder: maps, preset, sizes, "
+                       "conventions, warnings")
+    p.add_argument("folder", help="folder of maps")
+    common_read(p)
+    p.add_argument("--json", action="store_true", help="print JSON instead of text")
+    p.set_defaults(func=cmd_info)
+
+    p = sub.add_parser("convert", help="rewrite a material folder in another naming preset, "
+                       "bit depth or normal convention, with exports")
+    p.add_argument("src", help="source folder of maps")
+    p.add_argument("dst", help="destination folder (must not exist unless --overwrite)")
+    p.add_argument("--preset", choices=list(WRITE_PRESETS), default="controlmat",
+                   help="naming preset to write (default: controlmat)")
+    common_read(p, "--from-preset")
+    p.add_argument("--out-normal", choices=["gl", "dx"], default="gl",
+                   help="normal convention to write (default: gl)")
+    p.add_argument("--bits", type=int, choices=[8, 16], default=None,
+                   help="bits per channel of every map (default: 8, height 16)")
+    p.add_argument("--height-exr", action="store_true", help="write height as 32-bit float EXR")
+    p.add_argument("--export", default=None, metavar="FORMATS",
+                   help="also write exports: comma-separated glb,mtlx,usda,zip")
+    p.add_argument("--name", default=None, help="material name in file names (default: DST's name)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing destination")
+    p.add_argument("--quiet", action="store_true", help="print nothing on success")
+    p.set_defaults(func=cmd_convert)
+
+    from controlmat import demo
+
+    demo.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    debug = args.debug
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("default")
+            warnings.formatwarning = lambda m, *a, **k: f"warning: {m}\n"
+            return args.func(args)
+    except InputError as e:
+        if debug:
+            raise
+        print(f"controlmat: error: {e}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        print("controlmat: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:  # a bug: say so, and how to get the details
+        if debug:
+            raise
+        print(f"controlmat: internal error: {type(e).__name__}: {e}\n"
+              "  run again with --debug for the traceback, and please report it",
+              file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+if __name__ == "__main__":
+    sys.exit(main())

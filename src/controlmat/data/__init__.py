@@ -1,0 +1,1 @@
+"""Training data: procedural materials, photo synthesis, datasets."""

@@ -1,0 +1,1 @@
+"""Tileable procedural building blocks and material recipes."""

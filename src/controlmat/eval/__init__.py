@@ -1,0 +1,1 @@
+"""Evaluation: metrics, baselines and reports (paper Sec. 6)."""

@@ -1,0 +1,471 @@
+"""MaterialMaps: the one place that knows channel order, ranges and colour spaces.
+
+Conventions (../DESIGN.md, "Conventions"):
+
+- ``basecolor``: (..., 3, H, W), sRGB-encoded, [0, 1].
+- ``normal``: (..., 3, H, W), tangent-space vectors in [-1, 1], OpenGL convention
+  (+X right, +Y up, so the green channel points up; row 0 is the top of the image). Unit
+  length up to the quantisation of the file they came from (files round-trip bit for bit);
+  :meth:`MaterialMaps.unit_normal` gives exact unit vectors.
+- ``height``: (..., 1, H, W), [0, 1]; the range it had before normalisation is kept in
+  ``height_range`` (in the units of the source, e.g. metres or file values).
+- ``roughness``: (..., 1, H, W), perceptual roughness in [0, 1]; GGX alpha = roughness².
+- ``metallic``: (..., 1, H, W), [0, 1], linear.
+- ``opacity``: (..., 1, H, W), [0, 1], linear; 1 is opaque.
+
+Networks see the 9-channel packing of :meth:`MaterialMaps.to_tensor`: basecolor (3),
+normal x and y (2), height, roughness, metallic, opacity, every channel scaled to [-1, 1].
+
+Every tensor shares the same leading batch shape (empty for one material), device and
+dtype. All spatial operations (derivatives, rolls, resizes) wrap around the edges because
+materials are tileable.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import torch
+import torch.nn.functional as F
+
+from controlmat.errors import InputError
+
+#: Map names in the order of the 9-channel tensor, with their channel counts.
+CHANNELS: dict[str, int] = {
+    "basecolor": 3,
+    "normal": 2,
+    "height": 1,
+    "roughness": 1,
+    "metallic": 1,
+    "opacity": 1,
+}
+#: Map names of a material, in file order; normal has 3 channels in a file.
+MAP_NAMES: tuple[str, ...] = tuple(CHANNELS)
+#: Colour space of each map as stored in files.
+COLORSPACE: dict[str, str] = {
+    "basecolor": "srgb",
+    "normal": "linear",
+    "height": "linear",
+    "roughness": "linear",
+    "metallic": "linear",
+    "opacity": "linear",
+}
+#: Value of a map that a material does not have.
+DEFAULTS: dict[str, float] = {"metallic": 0.0, "opacity": 1.0, "roughness": 0.5, "height": 0.5}
+#: Number of channels of the network tensor.
+NUM_CHANNELS = sum(CHANNELS.values())  # 9
+
+#: Default relief for height <-> normal conversions: the height range [0, 1] spans this
+#: fraction of the texture's width (2% of the width: about 2 cm on a 1 m tile).
+DEFAULT_DEPTH = 0.02
+
+
+def srgb_to_linear(x: torch.Tensor) -> torch.Tensor:
+    """sRGB-encoded [0, 1] -> linear [0, 1] (IEC 61966-2-1), any shape."""
+    x = x.clamp(0.0, 1.0)
+    return torch.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
+
+
+def linear_to_srgb(x: torch.Tensor) -> torch.Tensor:
+    """Linear [0, 1] -> sRGB-encoded [0, 1] (IEC 61966-2-1), any shape; clamps first."""
+    x = x.clamp(0.0, 1.0)
+    return torch.where(x <= 0.0031308, x * 12.92, 1.055 * x.clamp_min(1e-12) ** (1 / 2.4) - 0.055)
+
+
+def normal_z(xy: torch.Tensor) -> torch.Tensor:
+    """z = sqrt(1 - x² - y²) for (..., 2, H, W) normal x, y; returns (..., 1, H, W)."""
+    return (1.0 - (xy**2).sum(dim=-3, keepdim=True)).clamp_min(0.0).sqrt()
+
+
+def renormalize(normal: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
+    """Unit-length normals with z >= 0 from (..., 3, H, W) vectors.
+
+    A vector of zero length (a black pixel in a normal map) becomes the flat normal (0, 0, 1).
+    """
+    normal = torch.cat([normal[..., :2, :, :], normal[..., 2:3, :, :].clamp_min(0.0)], dim=-3)
+    length = normal.norm(dim=-3, keepdim=True)
+    flat = torch.zeros_like(normal)
+    flat[..., 2, :, :] = 1.0
+    return torch.where(length > eps, normal / length.clamp_min(eps), flat)
+
+
+def flip_green(normal: torch.Tensor) -> torch.Tensor:
+    """OpenGL <-> DirectX: negate the y component of (..., 3, H, W) normals (an involution)."""
+    return torch.cat([normal[..., :1, :, :], -normal[..., 1:2, :, :], normal[..., 2:, :, :]], dim=-3)
+
+
+def _periodic_gradients(height: torch.Tensor, depth: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Slopes dh/dx and dh/dy (x right, y up) of (..., 1, H, W) height, central differences
+    with wrap, with the height range [0, 1] spanning ``depth`` times the width in pixels."""
+    scale = depth * height.shape[-1] / 2.0
+    dh_dcol = (torch.roll(height, -1, dims=-1) - torch.roll(height, 1, dims=-1)) * scale
+    dh_drow = (torch.roll(height, -1, dims=-2) - torch.roll(height, 1, dims=-2)) * scale
+    return dh_dcol, -dh_drow  # rows go down, y goes up
+
+
+def normal_from_height(height: torch.Tensor, depth: float = DEFAULT_DEPTH) -> torch.Tensor:
+    """Tangent-space OpenGL normals (..., 3, H, W) of a tileable (..., 1, H, W) height map.
+
+    ``depth`` is the relief of the height range [0, 1] as a fraction of the texture width.
+    The normal of the surface z = h(x, y) is (-dh/dx, -dh/dy, 1), normalised.
+    """
+    dx, dy = _periodic_gradients(height, depth)
+    return renormalize(torch.cat([-dx, -dy, torch.ones_like(dx)], dim=-3))
+
+
+def height_from_normal(normal: torch.Tensor, depth: float = DEFAULT_DEPTH) -> torch.Tensor:
+    """Integrate tileable OpenGL normals (..., 3, H, W) into a height map (..., 1, H, W).
+
+    Periodic Frankot-Chellappa: the least-squares height whose central-difference slopes
+    (the same operator as :func:`normal_from_height`) best match the slopes of the normals,
+    solved exactly in the Fourier domain. The result is in the units of ``depth`` (height 1
+    spans ``depth`` times the width) with zero mean; normalise it with
+    :meth:`MaterialMaps.normalized_height`. Frequencies that central differences cannot
+    see (Nyquist in both axes) are set to zero.
+    """
+    n = renormalize(normal.to(torch.float64))
+    nz = n[..., 2:3, :, :].clamp_min(1e-3)
+    p = -n[..., 0:1, :, :] / nz  # dh/dx
+    q = -n[..., 1:2, :, :] / nz  # dh/dy (y up)
+    h, w = normal.shape[-2:]
+    scale = depth * w
+    # Central difference along columns: (h[c+1] - h[c-1]) / 2 -> i sin(wx) in Fourier.
+    wx = 2 * math.pi * torch.fft.fftfreq(w, dtype=torch.float64, device=normal.device)
+    wy = 2 * math.pi * torch.fft.fftfreq(h, dtype=torch.float64, device=normal.device)
+    sx = torch.sin(wx)[None, :]
+    sy = torch.sin(wy)[:, None]
+    dcol = 1j * sx  # operator on height along +column
+    drow = 1j * sy  # operator on height along +row (down)
+    # p = scale * Dcol h, q = -scale * Drow h
+    p_hat = torch.fft.fft2(p / scale)
+    q_hat = torch.fft.fft2(-q / scale)
+    denom = sx**2 + sy**2
+    num = torch.conj(dcol) * p_hat + torch.conj(drow) * q_hat
+    safe = denom > 1e-12
+    z_hat = torch.where(safe, num / torch.where(safe, denom, torch.ones_like(denom)), 0.0)
+    z = torch.fft.ifft2(z_hat).real
+    return z.to(normal.dtype)
+
+
+def _check_map(name: str, value: torch.Tensor, channels: int) -> None:
+    if not isinstance(value, torch.Tensor):
+        raise TypeError(f"MaterialMaps.{name} must be a torch.Tensor, got {type(value).__name__}")
+    if value.dim() < 3 or value.shape[-3] != channels:
+        raise ValueError(
+            f"MaterialMaps.{name} must have shape (..., {channels}, H, W), got {tuple(value.shape)}"
+        )
+
+
+@dataclass
+class MaterialMaps:
+    """A PBR material (or a batch of them) in controlmat's conventions (module docstring).
+
+    Build one from loose maps with :meth:`from_maps`, which fills in what is missing; from
+    a network tensor with :meth:`from_tensor`. Methods return new objects; maps are never
+    changed in place.
+    """
+
+    basecolor: torch.Tensor
+    normal: torch.Tensor
+    height: torch.Tensor
+    roughness: torch.Tensor
+    metallic: torch.Tensor
+    opacity: torch.Tensor
+    #: The height range before normalisation to [0, 1], in source units: (low, high).
+    height_range: tuple[float, float] = (0.0, 1.0)
+    #: Free-form metadata that travels with the maps (seed, source, preset...).
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        shapes = {}
+        for name in MAP_NAMES:
+            value = getattr(self, name)
+            _check_map(name, value, 3 if name == "normal" else CHANNELS[name])
+            shapes[name] = (value.shape[:-3], value.shape[-2:])
+        first = shapes["basecolor"]
+        for name, shape in shapes.items():
+            if shape != first:
+                raise InputError(
+                    f"maps of different sizes: basecolor is {_fmt(first)} but {name} is "
+                    f"{_fmt(shape)}; resize them to the same size (e.g. `--resize`)"
+                )
+
+    # ----------------------------------------------------------------- construction
+    @classmethod
+    def from_maps(
+        cls,
+        basecolor: torch.Tensor,
+        normal: torch.Tensor | None = None,
+        height: torch.Tensor | None = None,
+        roughness: torch.Tensor | None = None,
+        metallic: torch.Tensor | None = None,
+        opacity: torch.Tensor | None = None,
+        *,
+        height_range: tuple[float, float] | None = None,
+        depth: float = DEFAULT_DEPTH,
+        meta: dict | None = None,
+    ) -> MaterialMaps:
+        """Complete a material from the maps that exist.
+
+        Missing opacity is 1, missing metallic 0, missing roughness 0.5. A missing height
+        is integrated from the normals (periodic Frankot-Chellappa, :func:`height_from_normal`)
+        and a missing normal is derived from the height (:func:`normal_from_height`); with
+        neither, the material is flat (height 0.5, normal (0, 0, 1)). ``normal`` may have 2
+        channels (x, y; z is reconstructed) or 3 (kept as given, so that file values
+        round-trip; see :func:`renormalize`). A ``height`` outside [0, 1] is normalised to
+        [0, 1] and its original range recorded, unless ``height_range`` is given.
+        """
+        meta = dict(meta or {})
+        derived = []
+        lead, size = basecolor.shape[:-3], basecolor.shape[-2:]
+        like = basecolor
+
+        def const(value: float) -> torch.Tensor:
+            return torch.full((*lead, 1, *size), value, dtype=like.dtype, device=like.device)
+
+        if normal is not None and normal.shape[-3] == 2:
+            normal = torch.cat([normal, normal_z(normal)], dim=-3)
+        if height is not None and height_range is None and (
+            float(height.min()) < 0.0 or float(height.max()) > 1.0
+        ):
+            height, height_range = _normalize_range(height)
+        if height is None and normal is not None:
+            # Range in relief units: 1 is ``depth`` times the width.
+            height, height_range = _normalize_range(height_from_normal(normal, depth))
+            derived.append("height")
+        if normal is None and height is not None:
+            normal = normal_from_height(height, depth)
+            derived.append("normal")
+        if normal is None:
+            flat = torch.zeros((*lead, 3, *size), dtype=like.dtype, device=like.device)
+            flat[..., 2, :, :] = 1.0
+            normal, height = flat, const(DEFAULTS["height"])
+        if derived:
+            meta["derived"] = derived
+        return cls(
+            basecolor=basecolor,
+            normal=normal,
+            height=height,
+            roughness=roughness if roughness is not None else const(DEFAULTS["roughness"]),
+            metallic=metallic if metallic is not None else const(DEFAULTS["metallic"]),
+            opacity=opacity if opacity is not None else const(DEFAULTS["opacity"]),
+            height_range=height_range or (0.0, 1.0),
+            meta=meta,
+        )
+
+    @classmethod
+    def from_tensor(cls, x: torch.Tensor, **kwargs) -> MaterialMaps:
+        """Unpack the (..., 9, H, W) network tensor in [-1, 1] (values outside are clamped).
+
+        The normal's z is reconstructed and the vector renormalised.
+        """
+        if x.dim() < 3 or x.shape[-3] != NUM_CHANNELS:
+            raise ValueError(f"expected (..., {NUM_CHANNELS}, H, W), got {tuple(x.shape)}")
+        x = x.clamp(-1.0, 1.0)
+        parts = dict(zip(MAP_NAMES, torch.split(x, list(CHANNELS.values()), dim=-3), strict=True))
+        xy = parts.pop("normal")
+        maps = {name: (value + 1.0) * 0.5 for name, value in parts.items()}
+        normal = renormalize(torch.cat([xy, normal_z(xy)], dim=-3))
+        return cls(normal=normal, **maps, **kwargs)
+
+    def to_tensor(self) -> torch.Tensor:
+        """Pack into the (..., 9, H, W) network tensor, every channel in [-1, 1]."""
+        parts = []
+        for name in MAP_NAMES:
+            value = getattr(self, name)
+            if name == "normal":
+                parts.append(renormalize(value)[..., :2, :, :])
+            else:
+                parts.append(value * 2.0 - 1.0)
+        return torch.cat(parts, dim=-3)
+
+    # ----------------------------------------------------------------- properties
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(H, W) in pixels."""
+        return tuple(self.basecolor.shape[-2:])
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        return tuple(self.basecolor.shape[:-3])
+
+    @property
+    def device(self) -> torch.device:
+        return self.basecolor.device
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.basecolor.dtype
+
+    def maps(self) -> dict[str, torch.Tensor]:
+        """The six maps by name, in file order."""
+        return {name: getattr(self, name) for name in MAP_NAMES}
+
+    def unit_normal(self) -> torch.Tensor:
+        """The normals renormalised to unit length (z >= 0), for shading."""
+        return renormalize(self.normal)
+
+    def basecolor_linear(self) -> torch.Tensor:
+        """Basecolor decoded from sRGB to linear RGB, for shading."""
+        return srgb_to_linear(self.basecolor)
+
+    # ----------------------------------------------------------------- transforms
+    def apply(self, fn, *, normal_fn=None, renormalize_normal: bool = False) -> MaterialMaps:
+        """A new material with ``fn`` applied to every map (``normal_fn``, if given, to the
+        normal, which is renormalised afterwards if asked). Metadata is copied."""
+        normal_fn = normal_fn or fn
+        new = {name: fn(value) for name, value in self.maps().items() if name != "normal"}
+        new["normal"] = normal_fn(self.normal)
+        if renormalize_normal:
+            new["normal"] = renormalize(new["normal"])
+        return dataclasses.replace(self, **new, meta=dict(self.meta))
+
+    def to(self, device=None, dtype=None) -> MaterialMaps:
+        """Move every map to ``device`` and/or ``dtype``."""
+        return self.apply(lambda t: t.to(device=device, dtype=dtype))
+
+    def to_dx(self) -> torch.Tensor:
+        """The normal in DirectX convention (green down), (..., 3, H, W)."""
+        return flip_green(self.normal)
+
+    @classmethod
+    def normal_from_dx(cls, normal_dx: torch.Tensor) -> torch.Tensor:
+        """DirectX normals -> OpenGL normals (the same flip; it is an involution)."""
+        return flip_green(normal_dx)
+
+    def roll(self, shift_y: int, shift_x: int) -> MaterialMaps:
+        """Circular shift by (rows, columns): pixel (r, c) moves to (r + shift_y, c + shift_x)."""
+        return self.apply(lambda t: torch.roll(t, shifts=(shift_y, shift_x), dims=(-2, -1)))
+
+    def crop(self, top: int, left: int, height: int, width: int, *, wrap: bool = True) -> MaterialMaps:
+        """Crop a window; with ``wrap`` it may run over the edges (tileable materials)."""
+        h, w = self.shape
+        if height <= 0 or width <= 0:
+            raise ValueError(f"crop size must be positive, got {height}x{width}")
+        if not wrap and (top < 0 or left < 0 or top + height > h or left + width > w):
+            raise ValueError(f"crop {height}x{width} at ({top}, {left}) leaves the {h}x{w} maps")
+        rows = torch.arange(top, top + height, device=self.device) % h
+        cols = torch.arange(left, left + width, device=self.device) % w
+        return self.apply(lambda t: t.index_select(-2, rows).index_select(-1, cols))
+
+    def resize(self, height: int, width: int | None = None) -> MaterialMaps:
+        """Resample to (height, width) with wrap-around borders (bilinear when enlarging,
+        antialiased when shrinking); normals are renormalised afterwards."""
+        width = width or height
+        return self.apply(lambda t: _resize_wrap(t, height, width), renormalize_normal=True)
+
+    def normalized_height(self) -> MaterialMaps:
+        """Stretch the height to span [0, 1], recording the range it spanned before."""
+        height, (lo, hi) = _normalize_range(self.height)
+        old_lo, old_hi = self.height_range
+        span = old_hi - old_lo
+        new_range = (old_lo + lo * span, old_lo + hi * span)
+        return dataclasses.replace(self, height=height, height_range=new_range, meta=dict(self.meta))
+
+    # ----------------------------------------------------------------- batching
+    @classmethod
+    def stack(cls, items: Sequence[MaterialMaps]) -> MaterialMaps:
+        """Batch single materials (or batches, concatenated along the first axis)."""
+        if not items:
+            raise ValueError("stack() needs at least one material")
+        op = torch.stack if not items[0].batch_shape else torch.cat
+        maps = {name: op([getattr(m, name) for m in items]) for name in MAP_NAMES}
+        return cls(**maps, height_range=items[0].height_range, meta=dict(items[0].meta))
+
+    def unbind(self) -> list[MaterialMaps]:
+        """Split a batch along its first axis."""
+        if not self.batch_shape:
+            return [self]
+        per_map = {name: getattr(self, name).unbind(0) for name in MAP_NAMES}
+        return [
+            MaterialMaps(**{n: per_map[n][i] for n in MAP_NAMES}, height_range=self.height_range,
+                         meta=dict(self.meta))
+            for i in range(self.batch_shape[0])
+        ]
+
+    def __len__(self) -> int:
+        return self.batch_shape[0] if self.batch_shape else 1
+
+    def check_finite(self, what: str = "material") -> MaterialMaps:
+        """Raise InputError if any map holds NaN or infinity."""
+        for name, value in self.maps().items():
+            if not torch.isfinite(value).all():
+                bad = int((~torch.isfinite(value)).sum())
+                raise InputError(f"{what}: the {name} map holds {bad} NaN or infinite values")
+        return self
+
+
+def _fmt(shape) -> str:
+    lead, (h, w) = shape
+    return f"{w}x{h}" + (f" (batch {tuple(lead)})" if len(lead) else "")
+
+
+def _normalize_range(x: torch.Tensor) -> tuple[torch.Tensor, tuple[float, float]]:
+    """Stretch to [0, 1] over the whole tensor; returns the (low, high) it spanned.
+
+    A constant map becomes 0.5 (no relief), keeping its value as both ends of the range.
+    """
+    lo, hi = float(x.min()), float(x.max())
+    if hi - lo < 1e-12:
+        return torch.full_like(x, 0.5), (lo, hi)
+    return (x - lo) / (hi - lo), (lo, hi)
+
+
+def _resize_wrap(t: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """Resize (..., C, H, W) with periodic boundaries: pad by wrap, resample, crop."""
+    h, w = t.shape[-2:]
+    if (h, w) == (height, width):
+        return t.clone()
+    lead = t.shape[:-3]
+    x = t.reshape(-1, *t.shape[-3:])
+    dtype = x.dtype
+    if not dtype.is_floating_point:
+        x = x.float()
+    # Pad with wrapped source pixels, enough for the filter's support, and a whole number
+    # of output pixels so that the padded resize samples exactly where the plain one would.
+    pad_y = _exact_pad(h, height, max(2, math.ceil(2 * h / height) + 1))
+    pad_x = _exact_pad(w, width, max(2, math.ceil(2 * w / width) + 1))
+    x = torch.cat([x[..., h - pad_y :, :], x, x[..., :pad_y, :]], dim=-2)
+    x = torch.cat([x[..., :, w - pad_x :], x, x[..., :, :pad_x]], dim=-1)
+    top, left = pad_y * height // h, pad_x * width // w
+    antialias = height < h or width < w
+    y = F.interpolate(x, size=(height + 2 * top, width + 2 * left), mode="bilinear",
+                      align_corners=False, antialias=antialias)
+    y = y[..., top : top + height, left : left + width]
+    return y.to(dtype).reshape(*lead, *y.shape[-3:])
+
+
+def _exact_pad(size: int, new_size: int, at_least: int) -> int:
+    """The smallest padding >= ``at_least`` (at most ``size``) that maps to a whole number
+    of pixels at the new size."""
+    unit = size // math.gcd(size, new_size)
+    return min(size, unit * math.ceil(at_least / unit))
+
+
+def measure_normal_convention(normal: torch.Tensor, max_size: int = 512) -> dict:
+    """Guess whether (3, H, W) normals *as read* are OpenGL or DirectX from integrability.
+
+    A normal map of a real surface is the gradient field of a height, so its curl is small;
+    read with the wrong green sign it is not. Returns the mean |curl| under each reading
+    (relative to the mean slope), their ratio and a verdict ('gl', 'dx' or 'unsure' when
+    they are within 25% of each other, as for isotropic, noise-like surfaces). Large maps
+    are measured on their top-left ``max_size`` square.
+    """
+    n = renormalize(normal[..., :max_size, :max_size].to(torch.float64))  # curl is local
+    nz = n[2].clamp_min(0.05)
+    p, q = -n[0] / nz, -n[1] / nz  # slopes along x (right) and y (up) under the GL reading
+
+    def d(t: torch.Tensor, dim: int) -> torch.Tensor:
+        return (torch.roll(t, -1, dims=dim) - torch.roll(t, 1, dims=dim)) / 2
+
+    # curl = dq/dx - dp/dy, with y = -row
+    dq_dx, dp_dy = d(q, 1), -d(p, 0)
+    slope = (p.abs().mean() + q.abs().mean()).clamp_min(1e-12)
+    curl_gl = float((dq_dx - dp_dy).abs().mean() / slope)
+    curl_dx = float((-dq_dx - dp_dy).abs().mean() / slope)
+    ratio = curl_gl / max(curl_dx, 1e-12)
+    verdict = "gl" if ratio < 0.8 else "dx" if ratio > 1.25 else "unsure"
+    return {"curl_gl": curl_gl, "curl_dx": curl_dx, "ratio_gl_over_dx": ratio, "verdict": verdict}

@@ -1,0 +1,205 @@
+import math
+
+import pytest
+import torch
+
+from controlmat.errors import InputError
+from controlmat.material.maps import (
+    NUM_CHANNELS,
+    MaterialMaps,
+    flip_green,
+    height_from_normal,
+    linear_to_srgb,
+    measure_normal_convention,
+    normal_from_height,
+    renormalize,
+    srgb_to_linear,
+)
+from tests.conftest import random_material
+
+
+def smooth_height(h=64, w=64, seed=0):
+    """A periodic height made of a few low-frequency sinusoids."""
+    g = torch.Generator().manual_seed(seed)
+    y = torch.arange(h, dtype=torch.float64)[:, None] / h
+    x = torch.arange(w, dtype=torch.float64)[None, :] / w
+    z = torch.zeros(h, w, dtype=torch.float64)
+    for _ in range(6):
+        kx, ky = (int(v) for v in torch.randint(-4, 5, (2,), generator=g))
+        phase = float(torch.rand(1, generator=g)) * 2 * math.pi
+        z += torch.cos(2 * math.pi * (kx * x + ky * y) + phase)
+    z = (z - z.min()) / (z.max() - z.min())
+    return z[None]
+
+
+def test_pack_unpack_roundtrip(material):
+    x = material.to_tensor()
+    assert x.shape == (NUM_CHANNELS, 32, 48)
+    assert x.min() >= -1 and x.max() <= 1
+    back = MaterialMaps.from_tensor(x)
+    for name, value in material.maps().items():
+        expected = renormalize(value) if name == "normal" else value
+        torch.testing.assert_close(getattr(back, name), expected, atol=1e-5, rtol=0)
+
+
+def test_channel_order_is_the_design_order(material):
+    x = material.to_tensor()
+    torch.testing.assert_close(x[0:3], material.basecolor * 2 - 1)
+    torch.testing.assert_close(x[3:5], material.normal[:2])
+    torch.testing.assert_close(x[5:6], material.height * 2 - 1)
+    torch.testing.assert_close(x[6:7], material.roughness * 2 - 1)
+    torch.testing.assert_close(x[7:8], material.metallic * 2 - 1)
+    torch.testing.assert_close(x[8:9], material.opacity * 2 - 1)
+
+
+def test_from_tensor_reconstructs_unit_normals_and_clamps():
+    x = torch.randn(2, NUM_CHANNELS, 8, 8) * 3
+    m = MaterialMaps.from_tensor(x)
+    assert m.batch_shape == (2,)
+    torch.testing.assert_close(m.normal.norm(dim=-3), torch.ones(2, 8, 8))
+    assert (m.normal[:, 2] >= 0).all()
+    assert m.basecolor.min() >= 0 and m.basecolor.max() <= 1
+
+
+def test_gl_dx_is_an_involution(material):
+    dx = material.to_dx()
+    assert torch.equal(dx[1], -material.normal[1])
+    assert torch.equal(MaterialMaps.normal_from_dx(dx), material.normal)
+    assert torch.equal(flip_green(flip_green(material.normal)), material.normal)
+
+
+def test_defaults_for_missing_maps():
+    base = torch.rand(3, 16, 16)
+    m = MaterialMaps.from_maps(base)
+    assert torch.equal(m.opacity, torch.ones(1, 16, 16))
+    assert torch.equal(m.metallic, torch.zeros(1, 16, 16))
+    assert torch.equal(m.normal[2], torch.ones(16, 16))
+
+
+def test_normal_from_height_slopes_follow_the_gl_convention():
+    # Height rising to the right (+x) tilts the normal left (-x); rising upwards (towards
+    # row 0) tilts it down (-y): the surface faces away from the slope.
+    h, w = 32, 32
+    cols = torch.arange(w, dtype=torch.float64)
+    rows = torch.arange(h, dtype=torch.float64)
+    ramp_x = torch.sin(2 * math.pi * cols / w)[None, None, :].expand(1, h, w)
+    n = normal_from_height(ramp_x, depth=0.1)
+    rising = 2  # sin is rising near column 0..7
+    assert n[0, :, rising].max() < 0
+    ramp_up = torch.sin(-2 * math.pi * rows / h)[None, :, None].expand(1, h, w)  # rising upwards
+    n = normal_from_height(ramp_up, depth=0.1)
+    # rows just above row 0 (i.e. row h-2) have the height rising towards the top
+    assert n[1, 1, :].max() < 0  # at row 1, moving up (to row 0) the height rises
+    assert n[2].min() > 0
+
+
+def test_frankot_chellappa_inverts_normal_from_height():
+    z = smooth_height()
+    n = normal_from_height(z, depth=0.05)
+    back = height_from_normal(n, depth=0.05)
+    zc = z - z.mean()
+    torch.testing.assert_close(back, zc, atol=1e-6, rtol=0)
+
+
+def test_missing_height_is_integrated_and_missing_normal_derived():
+    z = smooth_height(32, 32).float()
+    n = normal_from_height(z)
+    m = MaterialMaps.from_maps(torch.rand(3, 32, 32), normal=n)
+    assert m.meta["derived"] == ["height"]
+    zc = (z - z.min()) / (z.max() - z.min())
+    torch.testing.assert_close(m.height, zc, atol=1e-4, rtol=0)
+    m2 = MaterialMaps.from_maps(torch.rand(3, 32, 32), height=z)
+    assert m2.meta["derived"] == ["normal"]
+    torch.testing.assert_close(m2.normal, n)
+
+
+def test_two_channel_normal_gets_z():
+    xy = torch.tensor([0.6, 0.0]).view(2, 1, 1).expand(2, 4, 4)
+    m = MaterialMaps.from_maps(torch.rand(3, 4, 4), normal=xy)
+    torch.testing.assert_close(m.normal[2], torch.full((4, 4), 0.8))
+
+
+def test_height_normalisation_keeps_the_range():
+    h = torch.linspace(-0.02, 0.03, 16).view(1, 4, 4)
+    m = MaterialMaps.from_maps(torch.rand(3, 4, 4), height=h)
+    assert m.height.min() == 0 and m.height.max() == 1
+    lo, hi = m.height_range
+    assert lo == pytest.approx(-0.02) and hi == pytest.approx(0.03)
+    m2 = MaterialMaps.from_maps(torch.rand(3, 4, 4), height=torch.linspace(0.2, 0.6, 16).view(1, 4, 4))
+    assert m2.height_range == (0.0, 1.0)  # already in [0, 1]: kept as is
+    n = m2.normalized_height()
+    assert n.height.min() == 0 and n.height.max() == 1
+    assert n.height_range == pytest.approx((0.2, 0.6))
+
+
+def test_roll_then_unroll_is_identity(material):
+    rolled = material.roll(5, -7)
+    assert not torch.equal(rolled.basecolor, material.basecolor)
+    back = rolled.roll(-5, 7)
+    for name, value in material.maps().items():
+        assert torch.equal(getattr(back, name), value), name
+
+
+def test_crop_wraps(material):
+    h, w = material.shape
+    c = material.crop(h - 4, w - 4, 8, 8)
+    assert c.shape == (8, 8)
+    assert torch.equal(c.basecolor[:, 4:, 4:], material.basecolor[:, :4, :4])
+    assert torch.equal(c.basecolor[:, :4, :4], material.basecolor[:, -4:, -4:])
+    with pytest.raises(ValueError):
+        material.crop(h - 4, 0, 8, 8, wrap=False)
+
+
+def test_resize_wraps_and_keeps_constants(material):
+    r = material.resize(16, 24)
+    assert r.shape == (16, 24)
+    torch.testing.assert_close(r.normal.norm(dim=0), torch.ones(16, 24))
+    const = MaterialMaps.from_maps(torch.full((3, 30, 30), 0.25))
+    assert torch.allclose(const.resize(64).basecolor, torch.full((3, 64, 64), 0.25))
+    # Periodic: resizing a rolled material equals rolling the resized one (shift by whole
+    # output pixels).
+    a = material.roll(0, 4).resize(16, 24)
+    b = material.resize(16, 24).roll(0, 2)
+    torch.testing.assert_close(a.basecolor, b.basecolor, atol=1e-5, rtol=0)
+
+
+def test_batching(material):
+    other = random_material(seed=1)
+    batch = MaterialMaps.stack([material, other])
+    assert batch.batch_shape == (2,) and len(batch) == 2
+    a, b = batch.unbind()
+    assert torch.equal(a.basecolor, material.basecolor)
+    assert torch.equal(b.roughness, other.roughness)
+    assert batch.to_tensor().shape == (2, 9, 32, 48)
+
+
+def test_device_and_dtype_moves(material):
+    m = material.to(dtype=torch.float64)
+    assert m.dtype == torch.float64 and m.normal.dtype == torch.float64
+    assert m.device.type == "cpu"
+
+
+def test_mismatched_sizes_are_refused():
+    with pytest.raises(InputError, match="different sizes"):
+        MaterialMaps.from_maps(torch.rand(3, 8, 8), roughness=torch.rand(1, 8, 9))
+
+
+def test_nan_is_rejected(material):
+    bad = material.apply(lambda t: t)
+    bad.roughness[0, 0, 0] = float("nan")
+    with pytest.raises(InputError, match="NaN"):
+        bad.check_finite()
+
+
+def test_srgb_roundtrip():
+    x = torch.linspace(0, 1, 101)
+    torch.testing.assert_close(linear_to_srgb(srgb_to_linear(x)), x, atol=1e-6, rtol=0)
+    assert float(srgb_to_linear(torch.tensor(0.5))) == pytest.approx(0.21404, abs=1e-4)
+
+
+def test_convention_measurement_tells_gl_from_dx():
+    # An anisotropic height (a diagonal ridge pattern and bumps) so the two readings differ.
+    z = smooth_height(64, 64, seed=3).float()
+    n = normal_from_height(z, depth=0.05)
+    assert measure_normal_convention(n)["verdict"] == "gl"
+    assert measure_normal_convention(flip_green(n))["verdict"] == "dx"

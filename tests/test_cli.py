@@ -1,0 +1,77 @@
+import json
+import subprocess
+import sys
+
+import pytest
+
+from controlmat.cli import main
+from controlmat.material.io import write_material
+from tests.conftest import random_material
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "controlmat.cli", *args], capture_output=True,
+                          text=True, timeout=300)
+
+
+def test_info_text_and_json(tmp_path, capsys):
+    write_material(random_material(), tmp_path / "m")
+    assert main(["info", str(tmp_path / "m")]) == 0
+    out = capsys.readouterr().out
+    assert "preset      controlmat" in out and "basecolor" in out and "normals" in out
+    assert main(["info", "--json", str(tmp_path / "m")]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["resolution"] == [48, 32] and d["preset"] == "controlmat"
+    assert d["normal_convention"] == "gl"
+    assert set(d["seam_scores"]) >= {"basecolor", "roughness"}
+
+
+def test_info_warns_about_edges_that_do_not_tile(tmp_path, capsys):
+    import torch
+
+    m = random_material(size=(64, 64))
+    ramp = torch.linspace(0, 1, 64).view(1, 1, 64).expand(1, 64, 64).contiguous()
+    m.roughness = ramp  # 0 at the left edge, 1 at the right: a seam when tiled
+    write_material(m, tmp_path / "m")
+    main(["info", str(tmp_path / "m")])
+    assert "roughness: edges do not tile" in capsys.readouterr().out
+
+
+def test_convert_with_exports(tmp_path):
+    write_material(random_material(), tmp_path / "src")
+    r = run("convert", str(tmp_path / "src"), str(tmp_path / "dst"), "--preset", "ambientcg",
+            "--out-normal", "dx", "--bits", "16", "--export", "glb,mtlx,usda,zip")
+    assert r.returncode == 0, r.stderr
+    names = {p.name for p in (tmp_path / "dst").iterdir()}
+    assert {"dst_Color.png", "dst_NormalDX.png", "dst.glb", "dst.mtlx", "dst.usda", "dst.zip",
+            "material.json"} <= names
+
+
+def test_bad_input_exit_codes(tmp_path):
+    r = run("info", str(tmp_path / "nowhere"))
+    assert r.returncode == 2 and "no such folder" in r.stderr and "Traceback" not in r.stderr
+    write_material(random_material(), tmp_path / "src")
+    (tmp_path / "dst").mkdir()
+    r = run("convert", str(tmp_path / "src"), str(tmp_path / "dst"))
+    assert r.returncode == 2 and "--overwrite" in r.stderr
+    r = run("convert", str(tmp_path / "src"), str(tmp_path / "d2"), "--export", "fbx")
+    assert r.returncode == 2 and "unknown export format" in r.stderr
+    assert not (tmp_path / "d2").exists()
+
+
+def test_debug_shows_tracebacks(tmp_path):
+    r = run("--debug", "info", str(tmp_path / "nowhere"))
+    assert r.returncode != 0 and "Traceback" in r.stderr
+
+
+def test_demo_runs(tmp_path):
+    r = run("demo", "-o", str(tmp_path), "--size", "128")
+    assert r.returncode == 0, r.stderr
+    names = {p.name for p in (tmp_path / "demo_bricks").iterdir()}
+    assert {"basecolor.png", "normal.png", "height.png", "material.json", "demo_bricks.glb"} <= names
+
+
+@pytest.mark.parametrize("argv", [["--version"], ["info", "--help"], ["convert", "--help"]])
+def test_help_and_version(argv):
+    r = run(*argv)
+    assert r.returncode == 0 and r.stdout
