@@ -64,8 +64,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument(flag, dest="from_preset" if flag != "--preset" else "preset",
                        choices=list(PRESETS), default=None,
                        help="naming preset of the source folder (default: detected)")
-        p.add_argument("--normal", choices=["gl", "dx"], default=None,
-                       help="normal convention of the source maps, where detection is wrong")
+        p.add_argument("--normal", choices=["gl", "dx", "auto"], default=None,
+                       help="normal convention of the source maps where detection is wrong; "
+                       "auto: measured from the map's curl")
         p.add_argument("--resize", action="store_true",
                        help="resample maps whose size differs from the basecolor's")
 

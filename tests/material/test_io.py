@@ -360,3 +360,17 @@ def test_photo_errors_name_the_file(tmp_path):
         load_photo(tmp_path / "notes.txt")
     with pytest.raises(InputError, match="no such file"):
         load_photo(tmp_path / "missing.png")
+
+
+def test_normal_auto_detects_a_dx_map(tmp_path):
+    from controlmat.material.maps import normal_from_height
+    from tests.material.test_maps import smooth_height
+
+    z = smooth_height(64, 64, seed=3).float()
+    m = MaterialMaps.from_maps(torch.rand(3, 64, 64), normal=normal_from_height(z, 0.05), height=z)
+    write_material(m, tmp_path / "m", normal="dx")
+    (tmp_path / "m" / "material.json").unlink()  # now named like a GL map
+    auto = read_material(tmp_path / "m", normal="auto")
+    assert auto.meta["source"]["normal_convention"] == "dx"
+    assert auto.meta["source"]["normal_convention_from"] == "measured (--normal auto)"
+    torch.testing.assert_close(auto.normal, quantized(m).normal, atol=1e-6, rtol=0)

@@ -50,3 +50,11 @@ def test_info_and_convert_on_every_real_material(shared_data, tmp_path, capsys):
             assert torch.equal(getattr(src, name), getattr(back, name)), (folder.name, name)
         # DX sources are flipped to GL on write: equal up to float rounding of 1 - 2g.
         torch.testing.assert_close(src.normal, back.normal, atol=1e-6, rtol=0, msg=folder.name)
+
+
+@pytest.mark.shared
+def test_normal_auto_agrees_with_the_stated_convention(shared_data):
+    for folder in materials(shared_data):
+        meta = json.loads((folder / "meta.json").read_text())
+        m = read_material(folder, normal="auto")
+        assert m.meta["source"]["normal_convention"] == meta["normal_convention"]["final"].lower(), folder.name

@@ -9,6 +9,7 @@ from controlmat.eval.metrics import seam_score
 from controlmat.material.images import image_size
 from controlmat.material.io import read_material
 from controlmat.material.maps import MAP_NAMES, MaterialMaps, measure_normal_convention
+from controlmat.material.presets import IGNORED_ROLES, ROLES
 
 #: Above this 2x2-tiling seam score a map is reported as not tiling (DESIGN.md: library
 #: "seamless" maps score 1.2-2.3, non-tileable crops 3-8).
@@ -22,7 +23,8 @@ def inspect_material(folder: Path, *, preset: str | None = None, normal: str | N
     source = maps.meta["source"]
     files = {}
     sizes = set()
-    for role, name in source["files"].items():
+    order = {role: i for i, role in enumerate(ROLES)}
+    for role, name in sorted(source["files"].items(), key=lambda kv: order.get(kv[0], 99)):
         w, h, mode = image_size(folder / name)
         sizes.add((w, h))
         files[role] = {"file": name, "width": w, "height": h, "mode": mode,
@@ -93,7 +95,8 @@ def describe(folder: Path, *, preset: str | None = None, normal: str | None = No
     w, h = d["resolution"]
     lines = [f"{d['folder']}", f"  preset      {d['preset']}", f"  resolution  {w}x{h}", "  maps"]
     for role, f in d["files"].items():
-        bits = f"{f['bits']}-bit" if f["bits"] else "?"
+        bits = f"{f['bits']}-bit" if f["bits"] else ""
+        bits = "(not used)" if role in IGNORED_ROLES else bits
         lines.append(f"    {role:<10} {f['file']}  {f['width']}x{f['height']} {f['mode']} {bits}")
     for name in d["derived"]:
         lines.append(f"    {name:<10} (derived)")

@@ -113,8 +113,8 @@ def _normal_override(value: str | None) -> str | None:
     if value is None:
         return None
     value = value.lower()
-    if value not in ("gl", "dx"):
-        raise InputError(f"normal convention must be 'gl' or 'dx', got {value!r}")
+    if value not in ("gl", "dx", "auto"):
+        raise InputError(f"normal convention must be 'gl', 'dx' or 'auto', got {value!r}")
     return value
 
 
@@ -141,7 +141,7 @@ def read_material(
         raise InputError(f"{folder}: not a folder (give the folder that holds the maps)")
     info = _find_files(folder, preset)
     normal_override = _normal_override(normal)
-    if normal_override:
+    if normal_override in ("gl", "dx"):
         info.normal_convention, info.normal_convention_from = normal_override, "--normal option"
 
     raw: dict[str, torch.Tensor] = {}
@@ -169,7 +169,25 @@ def read_material(
             info.notes.append(f"{info.files[role].name}: resized to {size[1]}x{size[0]}")
     maps = _assemble(raw, info)
     maps.check_finite(str(folder))
+    if normal_override == "auto":
+        _auto_convention(maps, info)
     return maps
+
+
+def _auto_convention(maps: MaterialMaps, info: SourceInfo) -> None:
+    """``--normal auto``: flip the normals where their curl clearly says the other
+    convention (:func:`measure_normal_convention`); keep the named one when unsure."""
+    from controlmat.material.maps import measure_normal_convention
+
+    if not any(r.startswith("normal") for r in info.files):
+        return
+    verdict = measure_normal_convention(maps.normal)["verdict"]
+    if verdict == "dx":  # the normals as read are not GL: the file was the other convention
+        maps.normal = flip_green(maps.normal)
+        info.normal_convention = "dx" if info.normal_convention == "gl" else "gl"
+    info.normal_convention_from = "measured (--normal auto)" if verdict != "unsure" else (
+        f"{info.normal_convention_from}; measurement unsure")
+    maps.meta["source"] = info.to_dict()
 
 
 def _find_files(folder: Path, preset_name: str | None) -> SourceInfo:
@@ -194,6 +212,7 @@ def _find_files(folder: Path, preset_name: str | None) -> SourceInfo:
             f"{folder}: no basecolor map found (names tried: {tried}; the folder holds: "
             f"{listing}); rename the colour map or name the preset with --preset"
         )
+    unused = [p.name for p in files if p not in roles.values()]
     info = SourceInfo(folder=folder, preset=preset.name, files=roles, material_json=doc)
     info.normal_convention = preset.normal
     normals = [r for r in ("normal_gl", "normal", "normal_dx") if r in roles]
@@ -210,7 +229,6 @@ def _find_files(folder: Path, preset_name: str | None) -> SourceInfo:
     if "roughness" in roles and "gloss" in roles:
         info.notes.append(f"{roles['gloss'].name}: not used ({roles['roughness'].name} is)")
         del roles["gloss"]
-    unused = [p.name for p in files if p not in roles.values()]
     if unused:
         info.notes.append(f"not recognised, not used: {', '.join(unused)}")
     return info
