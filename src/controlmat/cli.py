@@ -47,6 +47,43 @@ def cmd_convert(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# --------------------------------------------------------------------------- render
+def cmd_render(args: argparse.Namespace) -> int:
+    import os
+
+    from controlmat.material.images import write_image
+    from controlmat.material.io import read_material
+    from controlmat.render.previews import preview
+    from controlmat.render.shading import Camera
+    from controlmat.render.tonemap import to_display
+
+    out = Path(args.output)
+    if out.suffix.lower() not in (".png", ".jpg", ".jpeg", ".exr"):
+        raise InputError(f"{out}: the output must be .png, .jpg or .exr (linear HDR)")
+    if args.size is not None and not 16 <= args.size <= 8192:
+        raise InputError(f"--size must be between 16 and 8192, got {args.size}")
+    if args.tile < 1 or args.tile > 16:
+        raise InputError(f"--tile must be between 1 and 16, got {args.tile}")
+    maps = read_material(args.folder, normal=args.normal, resize=args.resize)
+    camera = Camera(fov=args.fov) if args.fov else None
+    rgb = preview(maps, args.light, rotate=args.rotate, size=args.size, clay_render=args.clay,
+                  tile=args.tile, sphere=args.sphere, camera=camera)
+    if out.suffix.lower() == ".exr":
+        pixels = rgb.float().numpy().transpose(1, 2, 0)
+    else:
+        pixels = to_display(rgb, ev=args.ev, method=args.tonemap).float().numpy().transpose(1, 2, 0)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.stem}.tmp{out.suffix}")
+    try:
+        write_image(tmp, pixels, bits=8)
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
+    if not args.quiet:
+        print(f"wrote {out} ({rgb.shape[-1]}x{rgb.shape[-2]}, light {args.light})")
+    return EXIT_OK
+
+
 # --------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     from controlmat import __version__
@@ -95,6 +132,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace an existing destination")
     p.add_argument("--quiet", action="store_true", help="print nothing on success")
     p.set_defaults(func=cmd_convert)
+
+    from controlmat.render.tonemap import TONEMAPS
+
+    p = sub.add_parser("render", help="render a material folder: named light rigs or an HDR, "
+                       "clay, tiling, sphere")
+    p.add_argument("folder", help="folder of maps")
+    p.add_argument("-o", "--output", required=True, help="output image: .png/.jpg (sRGB) or "
+                   ".exr (linear HDR)")
+    p.add_argument("--light", default="studio",
+                   help="flash, sun, overcast, studio, or an environment map (.hdr/.exr)")
+    p.add_argument("--rotate", type=float, default=0.0, help="rotate the environment (degrees)")
+    p.add_argument("--size", type=int, default=None, help="longer side of the output (pixels)")
+    p.add_argument("--clay", action="store_true", help="grey clay: the geometry only")
+    p.add_argument("--tile", type=int, default=1, help="show an N x N tiling (seams show)")
+    p.add_argument("--sphere", action="store_true", help="render on a sphere")
+    p.add_argument("--fov", type=float, default=None,
+                   help="perspective camera field of view in degrees (default: orthographic)")
+    p.add_argument("--ev", type=float, default=None, help="fixed exposure (default: automatic)")
+    p.add_argument("--tonemap", choices=list(TONEMAPS), default="aces")
+    p.add_argument("--normal", choices=["gl", "dx", "auto"], default=None,
+                   help="normal convention of the maps where detection is wrong")
+    p.add_argument("--resize", action="store_true", help="resample maps of other sizes")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_render)
 
     from controlmat import demo
 

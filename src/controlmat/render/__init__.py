@@ -1,0 +1,1 @@
+"""Differentiable PBR rendering: BRDF, lights, shading, tonemapping, previews."""
