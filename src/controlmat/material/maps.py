@@ -86,7 +86,7 @@ def renormalize(normal: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
     A vector of zero length (a black pixel in a normal map) becomes the flat normal (0, 0, 1).
     """
     normal = torch.cat([normal[..., :2, :, :], normal[..., 2:3, :, :].clamp_min(0.0)], dim=-3)
-    length = normal.norm(dim=-3, keepdim=True)
+    length = (normal * normal).sum(dim=-3, keepdim=True).sqrt()  # norm(dim=-3) is slow on CPU
     flat = torch.zeros_like(normal)
     flat[..., 2, :, :] = 1.0
     return torch.where(length > eps, normal / length.clamp_min(eps), flat)
@@ -347,6 +347,8 @@ class MaterialMaps:
             raise ValueError(f"crop size must be positive, got {height}x{width}")
         if not wrap and (top < 0 or left < 0 or top + height > h or left + width > w):
             raise ValueError(f"crop {height}x{width} at ({top}, {left}) leaves the {h}x{w} maps")
+        if 0 <= top and top + height <= h and 0 <= left and left + width <= w:
+            return self.apply(lambda t: t[..., top : top + height, left : left + width])
         rows = torch.arange(top, top + height, device=self.device) % h
         cols = torch.arange(left, left + width, device=self.device) % w
         return self.apply(lambda t: t.index_select(-2, rows).index_select(-1, cols))
@@ -392,7 +394,9 @@ class MaterialMaps:
     def check_finite(self, what: str = "material") -> MaterialMaps:
         """Raise InputError if any map holds NaN or infinity."""
         for name, value in self.maps().items():
-            if not torch.isfinite(value).all():
+            # A sum is finite iff every value is (maps are bounded, so it cannot overflow);
+            # it reads the data once, where isfinite() costs three passes.
+            if not torch.isfinite(value.sum(dtype=torch.float64)):
                 bad = int((~torch.isfinite(value)).sum())
                 raise InputError(f"{what}: the {name} map holds {bad} NaN or infinite values")
         return self

@@ -32,12 +32,18 @@ def roughness_to_alpha(roughness: torch.Tensor) -> torch.Tensor:
 
 
 def dot(a: torch.Tensor, b: torch.Tensor, dim: int = -3) -> torch.Tensor:
-    """Dot product along ``dim``, keeping it (size 1)."""
-    return (a * b).sum(dim=dim, keepdim=True)
+    """Dot product along ``dim`` (of size 3), keeping it (size 1).
+
+    Written as three products: torch's reductions over a short non-innermost axis are
+    several times slower on the CPU (measured: norm over dim -3 was 65% of a flash render).
+    """
+    ax, ay, az = a.unbind(dim)
+    bx, by, bz = b.unbind(dim)
+    return (ax * bx + ay * by + az * bz).unsqueeze(dim)
 
 
 def normalize(v: torch.Tensor, dim: int = -3, eps: float = 1e-12) -> torch.Tensor:
-    return v / v.norm(dim=dim, keepdim=True).clamp_min(eps)
+    return v * torch.rsqrt(dot(v, v, dim).clamp_min(eps * eps))
 
 
 def ggx_d(n_dot_h: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:
