@@ -55,15 +55,18 @@ def test_paper_sum_without_energy_conservation_exceeds_the_furnace_a_little():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("env_kind", "bound"), [("sky", 0.03), ("overcast", 0.04)])
+@pytest.mark.parametrize(("env_kind", "bound"), [("sky", 0.03), ("overcast", 0.04), ("sun", 0.03)])
 def test_split_sum_matches_monte_carlo(env_kind, bound):
     """Relative RMSE of split-sum against the MC reference over roughness x metallic.
 
-    A sky without a sun stays within 3% everywhere; with a soft sun (overcast 0.9) the
+    A sky without a sun stays within 3% everywhere, and so does a clear sky whose sun is
+    taken out of the map and shaded as a directional light (without that: 14%); with a soft sun (overcast 0.9) the
     rough-metal corner reaches 3.6% (the split-sum separation error, which grows with
     the light's directionality: see docs/benchmarks.md for the HDR table)."""
-    env = (procedural_sky(64, sun_power=0.0) if env_kind == "sky"
-           else procedural_sky(64, sun_elevation=60, overcast=0.9, sun_size=30))
+    env = {"sky": lambda: procedural_sky(64, sun_power=0.0),
+           "overcast": lambda: procedural_sky(64, sun_elevation=60, overcast=0.9, sun_size=30),
+           # a clear sky with a 3-degree sun: shaded as an exact directional light
+           "sun": lambda: procedural_sky(128, sun_elevation=40, sun_azimuth=200)}[env_kind]()
     errors = {}
     for rough in (0.1, 0.3, 0.6, 1.0):
         for metal in (0.0, 1.0):
@@ -217,3 +220,22 @@ def test_shared_hdrs_load_and_render(shared_data):
         assert env.radiance.shape[-1] == 2 * env.radiance.shape[-2]
         img = render(m, [env])
         assert torch.isfinite(img).all() and float(img.mean()) > 0
+
+
+def test_sun_extraction_conserves_energy():
+    from controlmat.render.envmap import extract_sun
+    from controlmat.render.lights import equirect_solid_angles
+
+    env = procedural_sky(128, sun_elevation=35, sun_azimuth=70)
+    residual, suns = extract_sun(env.radiance)
+    assert len(suns) == 1
+    direction, irradiance, spread = suns[0]
+    sa = equirect_solid_angles(128, 256)
+    total = (env.radiance * sa).sum((1, 2))
+    torch.testing.assert_close((residual * sa).sum((1, 2)) + irradiance, total, rtol=1e-4, atol=0)
+    elevation = math.degrees(math.asin(float(direction[2])))
+    azimuth = math.degrees(math.atan2(float(direction[1]), float(direction[0])))
+    assert elevation == pytest.approx(35, abs=1) and azimuth == pytest.approx(70, abs=1)
+    assert spread < math.radians(1.5)
+    # a smooth sky has no sun to take out
+    assert extract_sun(procedural_sky(64, sun_power=0.0).radiance)[1] == []

@@ -15,7 +15,7 @@ Both use the BRDF of render/brdf.py, including the energy-conserving diffuse wei
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import torch
@@ -133,6 +133,9 @@ class Prefiltered:
     irradiance: torch.Tensor  # (3, Hi, 2 Hi + 2), wrapped, E(n) for unit radiance scale
     store_width: int
     irradiance_width: int
+    #: Suns taken out of the map and shaded exactly as directional lights: (direction in
+    #: the unrotated env frame (3,), irradiance RGB (3,), angular spread in radians).
+    suns: list = field(default_factory=list)
 
 
 def _mip_stack(env: torch.Tensor) -> tuple[torch.Tensor, int]:
@@ -250,11 +253,76 @@ def irradiance_map(env: torch.Tensor, height: int = IRRADIANCE_HEIGHT) -> torch.
     return _convolve(src, height, lambda c: c.clamp_min(0), normalize=False)
 
 
+#: A sun is the compact region (within SUN_RADIUS_DEG of the brightest texel) brighter than
+#: SUN_THRESHOLD x the peak (and 30x the mean), if it holds at least SUN_MIN_ENERGY of the
+#: map's energy above that level.
+SUN_RADIUS_DEG = 6.0
+SUN_THRESHOLD = 0.01
+SUN_MIN_ENERGY = 0.05
+#: Only compact sources (energy-weighted RMS radius at most this) are taken out.
+SUN_MAX_SPREAD_DEG = 1.5
+
+
+def extract_sun(env: torch.Tensor) -> tuple[torch.Tensor, list]:
+    """Split a (3, H, 2H) map into a residual map and at most one sun.
+
+    Split-sum shading is accurate for smooth lighting but not for a compact, very bright
+    source seen through a wide lobe (measured: up to 35% error for rough metals under a
+    clear-sky HDR). The part of the sun above a threshold is removed (the texels are
+    clipped to the threshold, keeping their colour) and returned as a directional light of
+    the same irradiance, which :func:`shade` evaluates with the exact BRDF.
+    """
+    h, w = env.shape[-2:]
+    lum = 0.2126 * env[0] + 0.7152 * env[1] + 0.0722 * env[2]
+    sa = equirect_solid_angles(h, w, env.dtype)[0]
+    peak = lum.max()
+    total = (lum * sa).sum()
+    mean = total / (4 * math.pi)
+    thresh = torch.maximum(peak * SUN_THRESHOLD, 30 * mean)
+    dirs = equirect_directions(h, w, env.dtype)
+    idx = int(torch.argmax(lum))
+    centre = dirs.reshape(3, -1)[:, idx]
+    near = (dirs * centre[:, None, None]).sum(0) > math.cos(math.radians(SUN_RADIUS_DEG))
+    mask = near & (lum > thresh)
+    excess = torch.where(mask, lum - thresh, torch.zeros_like(lum))
+    if float((excess * sa).sum()) < SUN_MIN_ENERGY * float(total):
+        return env, []
+    scale = torch.where(mask, thresh / lum.clamp_min(1e-30), torch.ones_like(lum))
+    residual = env * scale
+    taken = (env - residual) * sa  # (3, H, W) radiance x solid angle
+    irradiance = taken.sum((1, 2))
+    weight = (0.2126 * taken[0] + 0.7152 * taken[1] + 0.0722 * taken[2])
+    direction = (dirs * weight).sum((1, 2))
+    direction = direction / direction.norm().clamp_min(1e-12)
+    cos = (dirs * direction[:, None, None]).sum(0).clamp(-1, 1)
+    spread = float(torch.sqrt((weight * torch.acos(cos) ** 2).sum() / weight.sum().clamp_min(1e-30)))
+    if spread > math.radians(SUN_MAX_SPREAD_DEG):
+        # An extended source (a softbox, a bright sky patch): as a point it makes sharp
+        # highlights far too bright (measured), so it stays in the map.
+        return env, []
+    return residual, [(direction, irradiance, spread)]
+
+
 def get_prefiltered(env: EnvironmentLight) -> Prefiltered:
-    """The split-sum data of ``env``, computed on first use and cached on the object."""
+    """The split-sum data of ``env`` (its sun taken out, :func:`extract_sun`), computed on
+    first use and cached on the object."""
     if "prefiltered" not in env._cache:
-        env._cache["prefiltered"] = prefilter(env.radiance)
+        residual, suns = extract_sun(env.radiance.float())
+        pre = prefilter(residual)
+        pre.suns = suns
+        env._cache["prefiltered"] = pre
     return env._cache["prefiltered"]
+
+
+def sun_lights(env: EnvironmentLight) -> list:
+    """The suns of ``env`` as (direction in the rotated env frame, irradiance, angular
+    spread) triples, irradiance scaled by the map's intensity."""
+    out = []
+    c, s_ = math.cos(env.rotation_rad), math.sin(env.rotation_rad)
+    for d, e, spread in get_prefiltered(env).suns:
+        rotated = torch.stack([c * d[0] - s_ * d[1], s_ * d[0] + c * d[1], d[2]])
+        out.append((rotated, e * env.intensity, spread))
+    return out
 
 
 def shade_split_sum(

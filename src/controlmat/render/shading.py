@@ -27,6 +27,7 @@ from controlmat.render.envmap import (
     lookup_lut,
     shade_split_sum,
     specular_albedo,
+    sun_lights,
 )
 from controlmat.render.lights import DirectionalLight, EnvironmentLight, FlashLight, PointLight
 
@@ -120,6 +121,14 @@ def shade(s: ShadingInputs, lights: list, camera: Camera, *, energy_conserving: 
             r = 2 * n_dot_v * n - v
             n_env, r_env = _rotate(n, to_env), _rotate(r, to_env)
             out = out + shade_split_sum(light, n_env, r_env, s.roughness, spec_albedo, albedo)
+            for d_env, irradiance, spread in sun_lights(light):
+                d_world = d_env if to_env is None else to_env.to(d_env).T @ d_env
+                l = brdf.normalize(d_world.to(n).reshape(3, 1, 1).expand_as(n))  # noqa: E741
+                # An extended source seen through a sharp lobe: widen the lobe by the
+                # source's angular spread (alpha'² = alpha² + spread²).
+                rough = (s.roughness**4 + spread**2) ** 0.25 if spread > 0 else s.roughness
+                f = brdf.cook_torrance(n, v, l, f0, albedo, rough)
+                out = out + f * irradiance.to(n).reshape(3, 1, 1)
             continue
         if isinstance(light, DirectionalLight):
             l = brdf.normalize(_vec(light.direction, n).expand_as(n))  # noqa: E741
