@@ -1,7 +1,8 @@
 """`controlmat demo`: what the project can show before the shipped model lands.
 
 It makes a tileable procedural brick material (the project's own, no files needed),
-writes it with material.json and every export, and describes it with `controlmat info`.
+writes it with material.json, renders previews (studio render, clay, 2 x 2 tiling) and
+every export, and describes it with `controlmat info`.
 When the trained model ships, the demo captures a material from a photo instead.
 """
 
@@ -50,6 +51,19 @@ def procedural_bricks(size: int = 512, seed: int = 0, rows: int = 8) -> Material
     )
 
 
+def write_previews(maps: MaterialMaps, folder: Path) -> None:
+    """render.png (studio), clay.png (sun) and tiled.png (2 x 2, seams would show)."""
+    from controlmat.material.images import write_image
+    from controlmat.render.previews import preview
+    from controlmat.render.tonemap import to_display
+
+    size = max(maps.shape)
+    for name, kwargs in (("render", {"light": "studio"}), ("clay", {"light": "sun", "clay_render": True}),
+                         ("tiled", {"light": "sun", "tile": 2, "size": size})):
+        rgb = to_display(preview(maps, **kwargs))
+        write_image(folder / f"{name}.png", rgb.numpy().transpose(1, 2, 0))
+
+
 def run(out: Path, size: int, seed: int) -> int:
     from controlmat.material.export import write_exports
     from controlmat.material.info import describe
@@ -59,6 +73,7 @@ def run(out: Path, size: int, seed: int) -> int:
     dst = out / "demo_bricks"
 
     def hook(tmp: Path, files: dict[str, str]) -> None:
+        write_previews(maps, tmp)
         write_exports(maps, tmp, files, ["glb", "mtlx", "usda", "zip"], name="demo_bricks")
 
     write_material(maps, dst, overwrite=True, hook=hook,
@@ -68,7 +83,7 @@ def run(out: Path, size: int, seed: int) -> int:
     print(f"\nwrote {dst}: {', '.join(sorted(p.name for p in dst.iterdir()))}")
     print(f"(mean linear albedo {mean_lin:.3f}; open demo_bricks.glb in any glTF viewer)")
     print("The trained capture model is not shipped yet: this demo shows the material format, "
-          "the exports and `controlmat info` on a procedural material.")
+          "the renderer's previews, the exports and `controlmat info` on a procedural material.")
     return 0
 
 
