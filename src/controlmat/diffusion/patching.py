@@ -1,0 +1,226 @@
+"""Noise rolling and patched diffusion (Sec. 5.1, Alg. 1), and classifier-free guidance,
+as wrappers of the denoise callable.
+
+A *model function* ``fn(x, t, cond) -> eps`` takes a latent batch (B, C, h, w), a timestep
+and a :class:`Condition` whose spatial part (photo and mask, (B, 4, 8h, 8w)) lines up with
+the latent. The wrappers below return functions of the same signature:
+
+- :func:`guided`: classifier-free guidance (the condition's tokens against the empty ones);
+- :func:`patched`: split into p x p patches and denoise them in batches of at most
+  ``max_batch``; modes ``grid`` (non-overlapping; "naive" without rolling), ``overlap``
+  (MultiDiffusion-style averaging of windows at stride p / 2) and ``full`` (no patches);
+- :func:`rolled`: a random circular shift (rx, ry) of the latent *and* the spatial
+  condition before, and back after, every call (noise rolling).
+
+``bind`` turns the result into the sampler's ``denoise(x, t)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import torch
+
+from controlmat.models.presets import DOWNSAMPLE
+
+PATCH_MODES = ("grid", "overlap", "full")
+
+
+@dataclass
+class Condition:
+    """What the denoiser is conditioned on, batched like the latent.
+
+    ``tokens`` (B, K, D) global condition; ``null_tokens`` (B, K, D) the empty condition
+    (for guidance); ``spatial`` (B, 4, 8h, 8w) photo RGB in [-1, 1] times (1 - mask) and
+    the mask, or None (unconditional / globally conditioned generation)."""
+
+    tokens: torch.Tensor
+    null_tokens: torch.Tensor | None = None
+    spatial: torch.Tensor | None = None
+
+    def repeat(self, n: int) -> Condition:
+        """Each batch item repeated n times (batch-major), for n patches per item."""
+        def rep(t):
+            return None if t is None else t.repeat_interleave(n, dim=0)
+        return Condition(rep(self.tokens), rep(self.null_tokens), rep(self.spatial))
+
+    def with_spatial(self, spatial: torch.Tensor | None) -> Condition:
+        return replace(self, spatial=spatial)
+
+
+ModelFn = Callable[[torch.Tensor, int, Condition], torch.Tensor]
+
+
+@dataclass
+class PatchStats:
+    """Counts of what the patched wrapper did (for tests and benchmarks)."""
+
+    calls: int = 0  # model calls (patch batches)
+    patches: int = 0  # patches denoised
+    max_batch_seen: int = 0
+
+
+def guided(fn: ModelFn, scale: float) -> ModelFn:
+    """Classifier-free guidance: eps_u + scale (eps_c - eps_u), one batch of 2B."""
+    if scale == 1.0:
+        return fn
+
+    def wrapped(x: torch.Tensor, t: int, cond: Condition) -> torch.Tensor:
+        if cond.null_tokens is None:
+            raise ValueError("guidance needs the empty condition's tokens (null_tokens)")
+        spatial = None if cond.spatial is None else torch.cat([cond.spatial, cond.spatial])
+        both = Condition(torch.cat([cond.tokens, cond.null_tokens]), None, spatial)
+        eps_c, eps_u = fn(torch.cat([x, x]), t, both).chunk(2)
+        return eps_u + scale * (eps_c - eps_u)
+
+    return wrapped
+
+
+# --------------------------------------------------------------------------- patches
+def grid_patches(x: torch.Tensor, p: int) -> torch.Tensor:
+    """(B, C, n_y p, n_x p) -> (B n_y n_x, C, p, p), row-major patches per batch item."""
+    b, c, h, w = x.shape
+    ny, nx = h // p, w // p
+    return x.reshape(b, c, ny, p, nx, p).permute(0, 2, 4, 1, 3, 5).reshape(b * ny * nx, c, p, p)
+
+
+def grid_unpatches(patches: torch.Tensor, b: int, h: int, w: int) -> torch.Tensor:
+    """Inverse of :func:`grid_patches`."""
+    p = patches.shape[-1]
+    c = patches.shape[1]
+    ny, nx = h // p, w // p
+    return patches.reshape(b, ny, nx, c, p, p).permute(0, 3, 1, 4, 2, 5).reshape(b, c, h, w)
+
+
+def pad_wrap(x: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    """Circularly extend (..., H, W) to (..., h, w) with h >= H, w >= W (tileable)."""
+    H, W = x.shape[-2:]
+    if (h, w) == (H, W):
+        return x
+    rows = torch.arange(h, device=x.device) % H
+    cols = torch.arange(w, device=x.device) % W
+    return x.index_select(-2, rows).index_select(-1, cols)
+
+
+def _windows(size: int, p: int, stride: int) -> list[int]:
+    """Window starts on a circle of ``size`` at ``stride`` (windows may wrap)."""
+    n = max(1, -(-size // stride))
+    return [i * stride for i in range(n)]
+
+
+def _crop_wrap(x: torch.Tensor, top: int, left: int, p: int) -> torch.Tensor:
+    h, w = x.shape[-2:]
+    rows = torch.arange(top, top + p, device=x.device) % h
+    cols = torch.arange(left, left + p, device=x.device) % w
+    return x.index_select(-2, rows).index_select(-1, cols)
+
+
+def patched(fn: ModelFn, p: int, *, mode: str = "grid", max_batch: int = 8,
+            stats: PatchStats | None = None, on_batch: Callable[[], None] | None = None) -> ModelFn:
+    """Denoise by p x p latent patches, at most ``max_batch`` patches per model call.
+
+    ``grid``: non-overlapping patches; a size that is not a multiple of p is first extended
+    with wrap-around (the copies are cropped away afterwards). ``overlap``: windows at
+    stride p / 2 around the torus, their predictions averaged (MultiDiffusion). ``full``:
+    the whole latent at once. The spatial condition is cut at the same places, x 8.
+    """
+    if mode not in PATCH_MODES:
+        raise ValueError(f"patch mode must be one of {PATCH_MODES}, got {mode!r}")
+    if max_batch < 1:
+        raise ValueError("max_batch must be >= 1")
+
+    def run(patches: torch.Tensor, t: int, cond: Condition) -> torch.Tensor:
+        outs = []
+        for i in range(0, patches.shape[0], max_batch):
+            sl = slice(i, i + max_batch)
+            c = Condition(cond.tokens[sl], None if cond.null_tokens is None else cond.null_tokens[sl],
+                          None if cond.spatial is None else cond.spatial[sl])
+            outs.append(fn(patches[sl], t, c))
+            if stats is not None:
+                stats.calls += 1
+                stats.patches += patches[sl].shape[0]
+                stats.max_batch_seen = max(stats.max_batch_seen, patches[sl].shape[0])
+            if on_batch is not None:
+                on_batch()
+        return torch.cat(outs)
+
+    def wrapped(x: torch.Tensor, t: int, cond: Condition) -> torch.Tensor:
+        b, _, h, w = x.shape
+        if mode == "full":
+            return run(x, t, cond)
+        if mode == "grid":
+            hp, wp = -(-h // p) * p, -(-w // p) * p
+            xe = pad_wrap(x, hp, wp)
+            n = (hp // p) * (wp // p)
+            spatial = None
+            if cond.spatial is not None:
+                spatial = grid_patches(pad_wrap(cond.spatial, hp * DOWNSAMPLE, wp * DOWNSAMPLE), p * DOWNSAMPLE)
+            c = cond.repeat(n).with_spatial(spatial)
+            eps = grid_unpatches(run(grid_patches(xe, p), t, c), b, hp, wp)
+            return eps[..., :h, :w]
+        # overlap: MultiDiffusion averaging of windows at stride p/2 on the torus
+        stride = max(1, p // 2)
+        tops, lefts = _windows(h, p, stride), _windows(w, p, stride)
+        starts = [(tp, lf) for tp in tops for lf in lefts]
+        crops = torch.stack([_crop_wrap(x, tp, lf, p) for tp, lf in starts], dim=1)  # (B, N, C, p, p)
+        crops = crops.reshape(b * len(starts), *crops.shape[2:])
+        spatial = None
+        if cond.spatial is not None:
+            s8 = p * DOWNSAMPLE
+            sp = torch.stack([_crop_wrap(cond.spatial, tp * DOWNSAMPLE, lf * DOWNSAMPLE, s8)
+                              for tp, lf in starts], dim=1)
+            spatial = sp.reshape(b * len(starts), *sp.shape[2:])
+        eps_p = run(crops, t, cond.repeat(len(starts)).with_spatial(spatial))
+        eps_p = eps_p.reshape(b, len(starts), *eps_p.shape[1:])
+        acc = torch.zeros_like(x)
+        count = torch.zeros(h, w, dtype=x.dtype, device=x.device)
+        for k, (tp, lf) in enumerate(starts):
+            rows = torch.arange(tp, tp + p, device=x.device) % h
+            cols = torch.arange(lf, lf + p, device=x.device) % w
+            idx = (rows[:, None] * w + cols[None, :]).reshape(-1)
+            acc.view(b, -1, h * w).index_add_(2, idx, eps_p[:, k].reshape(b, -1, p * p))
+            count.view(-1).index_add_(0, idx, torch.ones(p * p, dtype=x.dtype, device=x.device))
+        return acc / count
+
+    return wrapped
+
+
+def rolled(fn: ModelFn, generator: torch.Generator, max_roll: int,
+           shifts: list[tuple[int, int]] | None = None) -> ModelFn:
+    """Noise rolling (Alg. 1): before each call, draw (ry, rx) uniformly in [0, max_roll)
+    from ``generator``, roll the latent by them and the spatial condition by 8 times them
+    (so each patch sees its own part of the photo), and roll the prediction back.
+    ``shifts``, if given, records the draws."""
+
+    def wrapped(x: torch.Tensor, t: int, cond: Condition) -> torch.Tensor:
+        if max_roll <= 0:
+            return fn(x, t, cond)
+        ry, rx = (int(v) for v in torch.randint(0, max_roll, (2,), generator=generator))
+        if shifts is not None:
+            shifts.append((ry, rx))
+        xr = torch.roll(x, shifts=(ry, rx), dims=(-2, -1))
+        spatial = None
+        if cond.spatial is not None:
+            spatial = torch.roll(cond.spatial, shifts=(ry * DOWNSAMPLE, rx * DOWNSAMPLE), dims=(-2, -1))
+        eps = fn(xr, t, cond.with_spatial(spatial))
+        return torch.roll(eps, shifts=(-ry, -rx), dims=(-2, -1))
+
+    return wrapped
+
+
+def bind(fn: ModelFn, cond: Condition) -> Callable[[torch.Tensor, int], torch.Tensor]:
+    """The sampler's ``denoise(x, t)`` for a fixed condition."""
+    return lambda x, t: fn(x, t, cond)
+
+
+def count_batches(h: int, w: int, p: int, mode: str, max_batch: int, batch: int = 1) -> int:
+    """Model calls per denoising step of :func:`patched` (for progress bars)."""
+    if mode == "full":
+        return 1
+    if mode == "grid":
+        n = (-(-h // p)) * (-(-w // p))
+    else:
+        stride = max(1, p // 2)
+        n = len(_windows(h, p, stride)) * len(_windows(w, p, stride))
+    return -(-(n * batch) // max_batch)

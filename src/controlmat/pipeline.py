@@ -1,0 +1,377 @@
+"""capture() and generate(): photo (or prompt) -> MaterialMaps, in numbered steps.
+
+ControlMat's sampling (paper Sec. 5): DDIM with classifier-free guidance; noise rolling and
+patched diffusion (Alg. 1); multiscale diffusion (a full denoise at the model's base size,
+then for each doubling: upsample, re-noise, denoise by rolled patches conditioned on the
+photo at that size); patched decoding with mean matching; border inpainting for tileable
+captures. Every stage has a switch in :class:`SamplingOptions` so that the paper's
+ablations run from the CLI and benchmarks.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+
+import torch
+import torch.nn.functional as F
+
+from controlmat.diffusion.decode import DECODE_MODES, border_mask, patched_decode, patched_encode, upsample_latent
+from controlmat.diffusion.patching import (
+    PATCH_MODES,
+    Condition,
+    PatchStats,
+    bind,
+    count_batches,
+    guided,
+    patched,
+    rolled,
+)
+from controlmat.diffusion.sampler import ddim_sample
+from controlmat.diffusion.schedule import NoiseSchedule
+from controlmat.errors import ControlmatError, InputError
+from controlmat.material.maps import MaterialMaps
+from controlmat.models.bundle import Bundle
+from controlmat.models.controlnet import predict_noise
+from controlmat.models.presets import DOWNSAMPLE, LATENT_CHANNELS
+from controlmat.models.vae import decode as vae_decode
+from controlmat.models.vae import encode as vae_encode
+
+MIN_SIZE, MAX_SIZE = 64, 8192
+UPSAMPLE_MODES = ("latent", "decode")
+
+
+@dataclass(frozen=True)
+class SamplingOptions:
+    """Every switch of the sampling; defaults follow the paper where it says."""
+
+    size: tuple[int, int] | None = None  # (width, height); None: 512 on the longer side
+    steps: int = 50  # DDIM steps at the base scale (Sec. 6.2: 50)
+    guidance: float = 3.0  # classifier-free guidance scale
+    eta: float = 0.0
+    seed: int | None = None
+    samples: int = 1
+    tileable: bool = False  # border inpainting (Sec. 5.2), with rolling
+    border: float = 1 / 16
+    patch: int | None = None  # latent patch size p; None: the model's training size
+    patch_mode: str = "grid"  # grid | overlap | full
+    rolling: bool = True  # noise rolling (Alg. 1)
+    max_batch: int = 8  # patches per model call
+    multiscale: bool = True  # Sec. 5.3; False: denoise at the target size directly
+    upsample: str = "latent"  # latent | decode (decode, upsample the maps, re-encode)
+    strength: float = 0.5  # re-noising strength of each doubling (fraction of T)
+    refine_steps: int | None = None  # DDIM steps of a doubling at strength 1 (default: steps)
+    decode_mode: str = "mean-match"  # full | naive | overlap | mean-match
+    control_scale: float = 1.0
+    square: bool = False  # centre-crop non-square photos instead of keeping the aspect
+
+    def check(self) -> SamplingOptions:
+        if self.patch_mode not in PATCH_MODES:
+            raise InputError(f"patch mode must be one of {', '.join(PATCH_MODES)}")
+        if self.decode_mode not in DECODE_MODES:
+            raise InputError(f"decode mode must be one of {', '.join(DECODE_MODES)}")
+        if self.upsample not in UPSAMPLE_MODES:
+            raise InputError(f"upsample must be one of {', '.join(UPSAMPLE_MODES)}")
+        if not 1 <= self.steps <= 1000:
+            raise InputError(f"--steps must be between 1 and 1000, got {self.steps}")
+        if self.samples < 1:
+            raise InputError(f"--samples must be at least 1, got {self.samples}")
+        if self.max_batch < 1:
+            raise InputError("max_batch must be at least 1")
+        if not 0 < self.strength <= 1:
+            raise InputError(f"strength must be in (0, 1], got {self.strength}")
+        if self.size is not None:
+            for s in self.size:
+                if not MIN_SIZE <= s <= MAX_SIZE:
+                    raise InputError(f"--size must be between {MIN_SIZE} and {MAX_SIZE} pixels per side, "
+                                     f"got {self.size[0]}x{self.size[1]}")
+        return self
+
+
+@dataclass
+class Result:
+    """One material and how it was made."""
+
+    maps: MaterialMaps
+    meta: dict = field(default_factory=dict)
+
+
+Progress = Callable[[int], None]  # called with the number of units done since the last call
+
+
+# --------------------------------------------------------------------------- sizes
+def plan_sizes(target: tuple[int, int], base_px: int, multiscale: bool) -> list[tuple[int, int]]:
+    """(width, height) of each scale, coarse to fine: halvings of ``target`` down to where
+    the longer side is at most ``base_px`` (each a multiple of 8)."""
+    w, h = target
+    if not multiscale:
+        return [(w, h)]
+    levels = max(0, math.ceil(math.log2(max(w, h) / base_px - 1e-9))) if max(w, h) > base_px else 0
+    sizes = []
+    for k in range(levels, -1, -1):
+        sw = max(DOWNSAMPLE, round(w / 2**k / DOWNSAMPLE) * DOWNSAMPLE)
+        sh = max(DOWNSAMPLE, round(h / 2**k / DOWNSAMPLE) * DOWNSAMPLE)
+        sizes.append((sw, sh))
+    return sizes
+
+
+#: Output sides are multiples of this (8 x 8: three halvings of multiscale stay on the
+#: latent grid; deeper ladders round each scale to 8).
+SIZE_UNIT = 64
+
+
+def target_size(photo_wh: tuple[int, int], options: SamplingOptions) -> tuple[int, int]:
+    """The output size: ``options.size``, or 512 on the longer side keeping the photo's
+    aspect; each side rounded to a multiple of SIZE_UNIT pixels."""
+    if options.size is not None:
+        w, h = options.size
+    else:
+        pw, ph = photo_wh
+        scale = 512 / max(pw, ph)
+        w, h = pw * scale, ph * scale
+    unit = SIZE_UNIT
+
+    def rnd(v: float) -> int:
+        return max(unit, int(round(v / unit)) * unit)
+
+    return rnd(w), rnd(h)
+
+
+def _resize(img: torch.Tensor, w: int, h: int) -> torch.Tensor:
+    if img.shape[-2:] == (h, w):
+        return img
+    return F.interpolate(img[None], size=(h, w), mode="bilinear", align_corners=False, antialias=True)[0]
+
+
+def centre_square(photo: torch.Tensor) -> torch.Tensor:
+    h, w = photo.shape[-2:]
+    s = min(h, w)
+    top, left = (h - s) // 2, (w - s) // 2
+    return photo[..., top : top + s, left : left + s]
+
+
+# --------------------------------------------------------------------------- model fn
+def _model_fn(bundle: Bundle, control_scale: float, use_control: bool):
+    dtype = next(bundle.unet.parameters()).dtype
+
+    def fn(x: torch.Tensor, t: int, cond: Condition) -> torch.Tensor:
+        tt = torch.full((x.shape[0],), t, dtype=torch.long, device=x.device)
+        spatial = cond.spatial.to(dtype) if (use_control and cond.spatial is not None) else None
+        with torch.no_grad():
+            eps = predict_noise(bundle.unet, bundle.controlnet if use_control else None, x.to(dtype), tt,
+                                cond.tokens.to(dtype), spatial, control_scale=control_scale)
+        return eps.to(x.dtype)
+
+    return fn
+
+
+def _spatial(photo: torch.Tensor, w: int, h: int, tileable: bool, border: float) -> torch.Tensor:
+    """(1, 4, h, w): photo in [-1, 1] times (1 - mask), and the mask (Sec. 5.2)."""
+    rgb = _resize(photo, w, h) * 2 - 1
+    mask = border_mask(h, w, border, rgb.dtype).to(rgb.device) if tileable else torch.zeros(1, h, w, device=rgb.device)
+    return torch.cat([rgb * (1 - mask), mask])[None]
+
+
+# --------------------------------------------------------------------------- core
+def _denoise_scales(
+    bundle: Bundle,
+    sizes: list[tuple[int, int]],
+    cond_at: Callable[[int, int], Condition],
+    options: SamplingOptions,
+    generator: torch.Generator,
+    use_control: bool,
+    progress: Progress | None,
+    stats: PatchStats,
+) -> torch.Tensor:
+    """Steps 4-5: the base denoise and the multiscale doublings; returns the final latent."""
+    device = next(bundle.unet.parameters()).device
+    schedule = NoiseSchedule.scaled_linear()
+    p = options.patch or bundle.preset.unet.sample_size
+    model = guided(_model_fn(bundle, options.control_scale, use_control), options.guidance)
+    z = None
+    for k, (w, h) in enumerate(sizes):
+        lh, lw = h // DOWNSAMPLE, w // DOWNSAMPLE
+        cond = cond_at(w, h)
+        fits = lh <= p and lw <= p
+        mode = "full" if fits else options.patch_mode
+        on_batch = (lambda: progress(1)) if progress else None
+        fn = patched(model, p, mode=mode, max_batch=options.max_batch, stats=stats, on_batch=on_batch)
+        if options.rolling:
+            fn = rolled(fn, generator, max_roll=min(p, lh, lw) if not fits else min(lh, lw))
+        noise = torch.randn((1, LATENT_CHANNELS, lh, lw), generator=generator).to(device)
+        if z is None:  # 4. the base scale, from pure noise
+            timesteps = schedule.timesteps(options.steps)
+            x = noise
+        else:  # 5. a doubling: upsample, re-noise to an intermediate step, denoise
+            up = _upsample(bundle, z, options, (lh, lw))
+            timesteps = schedule.timesteps(options.refine_steps or options.steps, options.strength)
+            x = schedule.add_noise(up, noise, timesteps[0])
+        z = ddim_sample(bind(fn, cond), x, schedule, timesteps, eta=options.eta, generator=generator)
+    return z
+
+
+def _upsample(bundle: Bundle, z: torch.Tensor, options: SamplingOptions, size: tuple[int, int]) -> torch.Tensor:
+    if options.upsample == "latent":
+        up = upsample_latent(z, 2)
+    else:
+        x = _decode(bundle, z, options)
+        x2 = MaterialMaps.from_tensor(x[0]).resize(size[0] * DOWNSAMPLE, size[1] * DOWNSAMPLE).to_tensor()[None]
+        dtype = next(bundle.vae.parameters()).dtype
+        with torch.no_grad():
+            up = patched_encode(lambda t: vae_encode(bundle.vae, t.to(dtype), sample=False).to(t.dtype), x2,
+                                patch_px=(options.patch or bundle.preset.unet.sample_size) * DOWNSAMPLE)
+    if up.shape[-2:] != size:
+        up = up[..., : size[0], : size[1]]
+    return up
+
+
+def _decode(bundle: Bundle, z: torch.Tensor, options: SamplingOptions, progress: Progress | None = None) -> torch.Tensor:
+    dtype = next(bundle.vae.parameters()).dtype
+    p = options.patch or bundle.preset.unet.sample_size
+
+    def dec(t: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            return vae_decode(bundle.vae, t.to(dtype)).float()
+
+    return patched_decode(dec, z.float(), mode=options.decode_mode, patch=p, max_batch=max(1, options.max_batch // 2),
+                          on_batch=(lambda: progress(1)) if progress else None)
+
+
+def total_units(bundle: Bundle, sizes: list[tuple[int, int]], options: SamplingOptions, cfg_batch: int = 1) -> int:
+    """Progress units of one sample: model calls over scales x steps, and decode batches."""
+    p = options.patch or bundle.preset.unet.sample_size
+    schedule = NoiseSchedule.scaled_linear()
+    units = 0
+    for k, (w, h) in enumerate(sizes):
+        lh, lw = h // DOWNSAMPLE, w // DOWNSAMPLE
+        mode = "full" if (lh <= p and lw <= p) else options.patch_mode
+        steps = len(schedule.timesteps(options.steps)) if k == 0 else len(
+            schedule.timesteps(options.refine_steps or options.steps, options.strength))
+        units += steps * count_batches(lh, lw, p, mode, options.max_batch)
+    w, h = sizes[-1]
+    lh, lw = h // DOWNSAMPLE, w // DOWNSAMPLE
+    if options.decode_mode != "full" and (lh > p or lw > p):
+        stride = p if options.decode_mode == "naive" else max(1, p - p // 4)
+        n = (-(-lh // stride)) * (-(-lw // stride))
+        units += -(-n // max(1, options.max_batch // 2))
+    return units
+
+
+def _generator(seed: int | None, k: int) -> tuple[torch.Generator, int]:
+    seed = int(torch.randint(0, 2**31 - 1, (1,)).item()) if seed is None else int(seed)
+    return torch.Generator().manual_seed(seed + k), seed
+
+
+def _with_oom_retry(run: Callable[[SamplingOptions], Result], options: SamplingOptions) -> Result:
+    """Run; on running out of memory, halve the patch batch and retry, then explain."""
+    while True:
+        try:
+            return run(options)
+        except (torch.OutOfMemoryError, RuntimeError) as e:
+            if "out of memory" not in str(e).lower() and not isinstance(e, torch.OutOfMemoryError):
+                raise
+            if options.max_batch <= 1:
+                raise ControlmatError(
+                    "ran out of memory even with one patch per batch; use a smaller --size, a smaller "
+                    "--patch, or another --device") from None
+            warnings.warn(f"out of memory with {options.max_batch} patches per batch; retrying with "
+                          f"{options.max_batch // 2}", stacklevel=2)
+            options = replace(options, max_batch=options.max_batch // 2)
+
+
+# --------------------------------------------------------------------------- public
+def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None = None, *,
+            progress: Progress | None = None) -> list[Result]:
+    """Estimate the material in a photo: (3, H, W) sRGB in [0, 1] -> ``samples`` Results."""
+    options = (options or SamplingOptions()).check()
+    if bundle.controlnet is None:
+        raise InputError("this model has no ControlNet: it can generate but not capture")
+    # 1. check the photo
+    if photo.dim() != 3 or photo.shape[0] != 3:
+        raise InputError(f"a photo must be (3, H, W), got {tuple(photo.shape)}")
+    if not torch.isfinite(photo).all():
+        raise InputError("the photo holds NaN or infinite values")
+    if options.square:
+        photo = centre_square(photo)
+    device = next(bundle.unet.parameters()).device
+    photo = photo.to(device=device, dtype=torch.float32).clamp(0, 1)
+    base_px = bundle.preset.unet.sample_size * DOWNSAMPLE
+    # 2. sizes: the target rounded to the patch grid, and the multiscale ladder
+    target = target_size((photo.shape[-1], photo.shape[-2]), options)
+    if photo.shape[-1] < target[0] or photo.shape[-2] < target[1]:
+        warnings.warn(f"the photo ({photo.shape[-1]}x{photo.shape[-2]}) is smaller than the output "
+                      f"({target[0]}x{target[1]}): it is upscaled, so fine detail is invented", stacklevel=2)
+    sizes = plan_sizes(target, base_px, options.multiscale)
+    # 3. condition: global tokens from the whole photo; spatial condition per scale
+    with torch.no_grad():
+        emb = bundle.encoder.embed(photo[None])
+        tokens, null = bundle.encoder.tokens(emb), bundle.encoder.null_tokens(1)
+
+    def cond_at(w: int, h: int) -> Condition:
+        return Condition(tokens, null, _spatial(photo, w, h, options.tileable, options.border))
+
+    return [_sample(bundle, sizes, cond_at, options, k, True, progress, {"task": "capture"})
+            for k in range(options.samples)]
+
+
+def generate(bundle: Bundle, options: SamplingOptions | None = None, *, prompt: str | None = None,
+             image: torch.Tensor | None = None, text_encoder=None, progress: Progress | None = None) -> list[Result]:
+    """A new tileable material from a text prompt, a reference image, or nothing."""
+    options = (options or SamplingOptions()).check()
+    if prompt is not None and image is not None:
+        raise InputError("give a prompt or an image, not both")
+    device = next(bundle.unet.parameters()).device
+    with torch.no_grad():
+        null = bundle.encoder.null_tokens(1)
+        if image is not None:
+            tokens = bundle.encoder.tokens(bundle.encoder.embed(image.to(device).clamp(0, 1)[None]))
+        elif prompt is not None:
+            if bundle.prior is None:
+                raise InputError("this model has no text prior: generate from an image instead")
+            from controlmat.models.encoders import MiniLMTextEncoder
+
+            enc = text_encoder or MiniLMTextEncoder()
+            tokens = bundle.encoder.tokens(bundle.prior(enc([prompt]).to(device)))
+        else:
+            tokens = null
+    if prompt is None and image is None:
+        options = replace(options, guidance=1.0)
+    w, h = options.size or (512, 512)
+    target = target_size((w, h), replace(options, size=(w, h)))
+    sizes = plan_sizes(target, bundle.preset.unet.sample_size * DOWNSAMPLE, options.multiscale)
+
+    def cond_at(w: int, h: int) -> Condition:
+        return Condition(tokens, null, None)
+
+    meta = {"task": "generate", "prompt": prompt, "image": image is not None}
+    return [_sample(bundle, sizes, cond_at, options, k, False, progress, meta) for k in range(options.samples)]
+
+
+def _sample(bundle, sizes, cond_at, options, k, use_control, progress, meta) -> Result:
+    def run(opts: SamplingOptions) -> Result:
+        generator, seed = _generator(opts.seed, k)
+        stats = PatchStats()
+        t0 = time.perf_counter()
+        z = _denoise_scales(bundle, sizes, cond_at, opts, generator, use_control, progress, stats)
+        # 6. decode by patches, mean-matched to a low-resolution decode
+        x = _decode(bundle, z, opts, progress)
+        # 7. maps and metadata
+        maps = MaterialMaps.from_tensor(x[0].cpu())
+        info = {
+            **meta,
+            "seed": seed,
+            "sample": k,
+            "size": list(sizes[-1]),
+            "scales": [list(s) for s in sizes],
+            "options": {**asdict(opts), "size": list(sizes[-1])},
+            "model": {"preset": bundle.preset.name, **{key: bundle.info.get(key) for key in ("controlmat_version",)}},
+            "patches_denoised": stats.patches,
+            "seconds": round(time.perf_counter() - t0, 3),
+        }
+        maps.meta.update(tileable=bool(opts.tileable or not use_control), seed=seed, model=info["model"])
+        return Result(maps, info)
+
+    return _with_oom_retry(run, options)
