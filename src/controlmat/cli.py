@@ -84,6 +84,178 @@ def cmd_render(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# --------------------------------------------------------------------------- capture / generate
+def _size(value: str | None) -> tuple[int, int] | None:
+    if value is None:
+        return None
+    try:
+        if "x" in value.lower():
+            w, h = value.lower().split("x")
+            return int(w), int(h)
+        return int(value), int(value)
+    except ValueError:
+        raise InputError(f"--size must be N or WxH (e.g. 1024 or 1024x768), got {value!r}") from None
+
+
+def _load_model(args: argparse.Namespace):
+    import torch
+
+    from controlmat.models.bundle import load_bundle
+    from controlmat.models.shipped import default_model_dir
+
+    folder = Path(args.model) if args.model else default_model_dir()
+    device = args.device
+    if device == "cuda" and not torch.cuda.is_available():
+        raise InputError("--device cuda: no CUDA GPU is available here")
+    if device == "mps" and not torch.backends.mps.is_available():
+        raise InputError("--device mps: Apple's Metal backend is not available here")
+    return load_bundle(folder, device=device)
+
+
+def _options(args: argparse.Namespace):
+    from controlmat.pipeline import SamplingOptions
+
+    return SamplingOptions(
+        size=_size(args.size), steps=args.steps, guidance=args.guidance, seed=args.seed,
+        samples=args.samples, tileable=getattr(args, "tileable", False), patch_mode=args.patch_mode,
+        rolling=not args.no_rolling, max_batch=args.max_batch, multiscale=not args.no_multiscale,
+        upsample=args.upsample, decode_mode=args.decode_mode, square=getattr(args, "square", False),
+    ).check()
+
+
+class _Bar:
+    """A progress bar over model calls (scales x steps x patch batches) with an ETA."""
+
+    def __init__(self, total: int, desc: str, quiet: bool):
+        from tqdm import tqdm
+
+        self.bar = None if quiet else tqdm(total=total, desc=desc, unit="batch", leave=False)
+
+    def __call__(self, n: int) -> None:
+        if self.bar is not None:
+            self.bar.update(n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def cmd_capture(args: argparse.Namespace) -> int:
+    from controlmat.material.export import parse_exports
+    from controlmat.material.io import load_photo
+    from controlmat.outputs import output_name, write_result
+    from controlmat.pipeline import capture, plan_sizes, target_size, total_units
+
+    exports = parse_exports(args.export)
+    options = _options(args)
+    bundle = _load_model(args)
+    out = Path(args.output)
+    failures: list[str] = []
+    for path in args.photos:
+        path = Path(path)
+        try:
+            photo = load_photo(path)
+            names = [output_name(path.stem, k, options.samples) for k in range(options.samples)]
+            for name in names:
+                if (out / name).exists() and not args.overwrite:
+                    raise InputError(f"{out / name}: already exists; pass --overwrite to replace it")
+            target = target_size((photo.shape[-1], photo.shape[-2]), options)
+            sizes = plan_sizes(target, bundle.preset.unet.sample_size * 8, options.multiscale)
+            bar = _Bar(total_units(bundle, sizes, options) * options.samples, path.name, args.quiet)
+            try:
+                results = capture(photo, bundle, options, progress=bar)
+            finally:
+                bar.close()
+            for name, result in zip(names, results, strict=True):
+                result.meta["photo"] = str(path)
+                write_result(result.maps, out / name, meta=result.meta, exports=exports,
+                             previews=args.preview, overwrite=args.overwrite)
+                if not args.quiet:
+                    w, h = result.meta["size"]
+                    print(f"{path.name}: wrote {out / name} ({w}x{h}, seed {result.meta['seed']}, "
+                          f"{result.meta['seconds']:.1f} s)")
+        except InputError as e:
+            failures.append(str(e) if str(path) in str(e) else f"{path}: {e}")
+            print(f"controlmat: error: {e}", file=sys.stderr)
+    if failures:
+        print(f"controlmat: {len(failures)} of {len(args.photos)} photos failed:", file=sys.stderr)
+        for f in failures:
+            print(f"  - {f}", file=sys.stderr)
+        return EXIT_INPUT
+    return EXIT_OK
+
+
+def cmd_generate(args: argparse.Namespace) -> int:
+    from controlmat.material.export import parse_exports
+    from controlmat.material.io import load_photo
+    from controlmat.outputs import output_name, write_result
+    from controlmat.pipeline import generate, plan_sizes, target_size, total_units
+
+    exports = parse_exports(args.export)
+    options = _options(args)
+    image = load_photo(args.image) if args.image else None
+    bundle = _load_model(args)
+    out = Path(args.output)
+    stem = args.name or (Path(args.image).stem if args.image else "material")
+    names = [output_name(stem, k, options.samples) for k in range(options.samples)]
+    for name in names:
+        if (out / name).exists() and not args.overwrite:
+            raise InputError(f"{out / name}: already exists; pass --overwrite to replace it")
+    w, h = options.size or (512, 512)
+    sizes = plan_sizes(target_size((w, h), options), bundle.preset.unet.sample_size * 8, options.multiscale)
+    bar = _Bar(total_units(bundle, sizes, options) * options.samples, "generate", args.quiet)
+    try:
+        results = generate(bundle, options, prompt=args.prompt, image=image, progress=bar)
+    finally:
+        bar.close()
+    for name, result in zip(names, results, strict=True):
+        write_result(result.maps, out / name, meta=result.meta, exports=exports, previews=args.preview,
+                     overwrite=args.overwrite)
+        if not args.quiet:
+            print(f"wrote {out / name} (seed {result.meta['seed']}, {result.meta['seconds']:.1f} s)")
+    return EXIT_OK
+
+
+def cmd_init_model(args: argparse.Namespace) -> int:
+    from controlmat.models.bundle import build_bundle, save_bundle
+
+    bundle = build_bundle(args.preset, seed=args.seed)
+    save_bundle(bundle, args.output, overwrite=args.overwrite,
+                training={"data": "none: random initialisation", "steps": 0})
+    if not args.quiet:
+        print(f"wrote {args.output}: an UNTRAINED {args.preset} model with random weights "
+              "(for tests and for starting training; its materials are noise)")
+    return EXIT_OK
+
+
+def _sampling_args(p: argparse.ArgumentParser) -> None:
+    from controlmat.diffusion.decode import DECODE_MODES
+    from controlmat.diffusion.patching import PATCH_MODES
+
+    p.add_argument("-o", "--output", required=True, help="output folder (one subfolder per material)")
+    p.add_argument("--size", default=None, help="output size: N or WxH (default: 512 on the longer side)")
+    p.add_argument("--steps", type=int, default=50, help="DDIM steps (default 50, as in the paper)")
+    p.add_argument("--guidance", type=float, default=3.0, help="classifier-free guidance scale")
+    p.add_argument("--seed", type=int, default=None, help="random seed (same seed, same result)")
+    p.add_argument("--samples", type=int, default=1, help="number of variations")
+    p.add_argument("--model", default=None, help="model folder (default: the shipped model)")
+    p.add_argument("--device", choices=["cpu", "cuda", "mps"], default="cpu")
+    p.add_argument("--export", default=None, metavar="FORMATS", help="glb,mtlx,usda,zip")
+    p.add_argument("--preview", action=argparse.BooleanOptionalAction, default=True,
+                   help="write render.png, clay.png and tiled.png (default: on)")
+    p.add_argument("--patch-mode", choices=list(PATCH_MODES), default="grid",
+                   help="patched diffusion: grid (default), overlap (MultiDiffusion), full")
+    p.add_argument("--no-rolling", action="store_true", help="turn noise rolling off (ablation)")
+    p.add_argument("--max-batch", type=int, default=8, help="patches per model call (memory)")
+    p.add_argument("--no-multiscale", action="store_true", help="denoise at the target size directly")
+    p.add_argument("--upsample", choices=["latent", "decode"], default="latent",
+                   help="multiscale upsampling of latents or of decoded maps")
+    p.add_argument("--decode-mode", choices=list(DECODE_MODES), default="mean-match",
+                   help="patched decoding (default: mean-match, the paper's)")
+    p.add_argument("--overwrite", action="store_true", help="replace existing output folders")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or messages")
+
+
 # --------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     from controlmat import __version__
@@ -156,6 +328,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resize", action="store_true", help="resample maps of other sizes")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("capture", help="estimate tileable PBR maps from photos (ControlMat)")
+    p.add_argument("photos", nargs="+", help="photos of flat materials")
+    _sampling_args(p)
+    p.add_argument("--tileable", action="store_true", help="border inpainting + rolling: a material that tiles")
+    p.add_argument("--square", action="store_true", help="centre-crop non-square photos")
+    p.set_defaults(func=cmd_capture)
+
+    p = sub.add_parser("generate", help="generate a tileable material from text, an image, or nothing")
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--prompt", default=None, help="text description")
+    group.add_argument("--image", default=None, help="reference image (global condition)")
+    p.add_argument("--name", default=None, help="output subfolder name")
+    _sampling_args(p)
+    p.set_defaults(func=cmd_generate)
+
+    p = sub.add_parser("init-model", help="write an untrained model bundle of a preset (random weights)")
+    p.add_argument("-o", "--output", required=True)
+    p.add_argument("--preset", default="tiny", choices=["tiny", "small"])
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_init_model)
 
     from controlmat import demo
 

@@ -19,7 +19,13 @@ from dataclasses import asdict, dataclass, field, replace
 import torch
 import torch.nn.functional as F
 
-from controlmat.diffusion.decode import DECODE_MODES, border_mask, patched_decode, patched_encode, upsample_latent
+from controlmat.diffusion.decode import (
+    DECODE_MODES,
+    border_mask,
+    patched_decode,
+    patched_encode,
+    upsample_latent,
+)
 from controlmat.diffusion.patching import (
     PATCH_MODES,
     Condition,

@@ -50,7 +50,10 @@ class Bundle:
 
     def to(self, device=None, dtype=None) -> Bundle:
         for m in self.modules():
-            m.to(device=device, dtype=dtype)
+            if dtype is not None:
+                m.to(dtype)
+            if device is not None and torch.device(device) != next(m.parameters()).device:
+                m.to(device)
         return self
 
     def modules(self) -> list[nn.Module]:
@@ -178,7 +181,7 @@ def load_bundle(folder: str | os.PathLike, *, device: str | torch.device = "cpu"
     folder = Path(folder)
     doc = verify_bundle(folder)
     preset = get_preset(doc["preset"])
-    kw = {"use_safetensors": True, "local_files_only": True}
+    kw = {"use_safetensors": True, "local_files_only": True, "torch_dtype": dtype}
     vae = AutoencoderKL.from_pretrained(str(folder / "vae"), **kw)
     unet = UNet2DConditionModel.from_pretrained(str(folder / "unet"), **kw)
     controlnet = None
@@ -192,8 +195,11 @@ def load_bundle(folder: str | os.PathLike, *, device: str | torch.device = "cpu"
         pcfg = json.loads((folder / "prior" / "config.json").read_text())
         prior = TextPrior(PriorConfig(**pcfg["prior"]), pcfg["embed_dim"])
         prior.load_state_dict(_float(load_safetensors(folder / "prior" / "model.safetensors")), strict=True)
+    encoder.to(dtype=dtype)
+    if prior is not None:
+        prior.to(dtype=dtype)
     bundle = Bundle(preset, vae, unet, encoder, controlnet, prior, info=doc)
-    return bundle.to(device=device, dtype=dtype).eval()
+    return bundle.to(device=device).eval()
 
 
 def _tuples(d: dict) -> dict:

@@ -37,7 +37,7 @@ NUM_LEVELS = 8
 #: Resolution (height) at which each level is stored and sampled; sharp levels need more.
 STORE_HEIGHT = 256
 LEVEL_HEIGHTS = (256, 128, 64, 64, 32, 32, 32, 32)
-PREFILTER_SAMPLES = 256
+PREFILTER_SAMPLES = (0, 64, 128, 128, 384, 384, 384, 384)  # per level: sharp levels have many directions
 #: Lobes at least this wide are prefiltered by brute force over a BRUTE_FORCE_HEIGHT map.
 BRUTE_FORCE_ALPHA = 2.0  # (off: brute force measured slower and no better; see docs)
 BRUTE_FORCE_HEIGHT = 64
@@ -200,7 +200,7 @@ def _ggx_lobe(alpha: float):
     return weight
 
 
-def prefilter(env: torch.Tensor, samples: int = PREFILTER_SAMPLES) -> Prefiltered:
+def prefilter(env: torch.Tensor, samples: tuple[int, ...] = PREFILTER_SAMPLES) -> Prefiltered:
     """Split-sum prefiltering of a (3, H, 2H) radiance map (env frame).
 
     Each level holds the radiance around a reflection direction r weighted by Karis's
@@ -212,7 +212,6 @@ def prefilter(env: torch.Tensor, samples: int = PREFILTER_SAMPLES) -> Prefiltere
     stack, base_h = _mip_stack(env)
     base_w = 2 * base_h
     texel = 4 * math.pi / (base_h * base_w)
-    u1, u2 = hammersley(samples, torch.float32)
     src64 = downsample_equirect(env, BRUTE_FORCE_HEIGHT)
     levels = []
     for k in range(NUM_LEVELS):
@@ -224,6 +223,7 @@ def prefilter(env: torch.Tensor, samples: int = PREFILTER_SAMPLES) -> Prefiltere
         elif alpha >= BRUTE_FORCE_ALPHA:
             out = _convolve(src64, lh, _ggx_lobe(alpha), normalize=True)
         else:
+            u1, u2 = hammersley(samples[k], torch.float32)
             n = equirect_directions(lh, 2 * lh).reshape(3, -1).T  # (P, 3)
             h_local = ggx_half_vectors(u1, u2, alpha)  # (S, 3) around +z
             t, b = _frame(n)
@@ -233,7 +233,7 @@ def prefilter(env: torch.Tensor, samples: int = PREFILTER_SAMPLES) -> Prefiltere
             l = 2 * n_dot_h[..., None] * h - n[:, None]  # noqa: E741 - v = n
             n_dot_l = (l * n[:, None]).sum(-1)
             pdf = brdf.ggx_d(n_dot_h, torch.tensor(alpha)) / 4  # D (n.h) / (4 v.h), v = n
-            lod = (0.5 * torch.log2((1.0 / (samples * pdf)) / texel)).clamp(0, stack.shape[1] - 1)
+            lod = (0.5 * torch.log2((1.0 / (samples[k] * pdf)) / texel)).clamp(0, stack.shape[1] - 1)
             lu, lv = direction_to_uv(l.permute(2, 0, 1))
             rad = _trilinear(stack, lu, lv, lod, base_w)  # (3, P, S)
             wgt = n_dot_l.clamp_min(0)[None]  # Karis's n.l weighting

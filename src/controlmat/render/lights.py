@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -280,17 +280,31 @@ Light = PointLight | FlashLight | DirectionalLight | EnvironmentLight
 RIGS = ("flash", "sun", "sky", "overcast", "studio")
 
 
+@lru_cache(maxsize=8)
+def _rig(name: str) -> EnvironmentLight:
+    """The environment of a named rig, made once per process (its prefiltered data, cached
+    on the object, is then shared by every render)."""
+    if name in ("sun", "sky"):
+        return procedural_sky(128, sun_elevation=40.0, sun_azimuth=200.0)
+    if name == "overcast":
+        return procedural_sky(128, sun_elevation=60.0, overcast=0.8)
+    return studio(128)
+
+
+@lru_cache(maxsize=16)
+def _environment_file(path: str, mtime: float) -> EnvironmentLight:
+    return load_environment(path)
+
+
 def named_light(name: str, *, rotate: float = 0.0) -> list:
     """A named rig, or an environment map file (.hdr, .exr, or an LDR image)."""
     if name == "flash":
         return [FlashLight(intensity=(2.0, 2.0, 2.0))]
-    if name in ("sun", "sky"):
-        return [procedural_sky(sun_elevation=40.0, sun_azimuth=200.0).rotated(rotate)]
-    if name == "overcast":
-        return [procedural_sky(sun_elevation=60.0, overcast=0.8).rotated(rotate)]
-    if name == "studio":
-        return [studio().rotated(rotate)]
+    if name in ("sun", "sky", "overcast", "studio"):
+        return [_rig(name).rotated(rotate)]
     path = Path(name)
+    if path.suffix.lower() in (".hdr", ".exr", ".png", ".jpg", ".jpeg", ".tif", ".tiff") and path.is_file():
+        return [_environment_file(str(path.resolve()), path.stat().st_mtime).rotated(rotate)]
     if path.suffix.lower() in (".hdr", ".exr", ".png", ".jpg", ".jpeg", ".tif", ".tiff"):
         return [load_environment(path, rotation=rotate)]
     raise InputError(f"unknown light {name!r}: use one of {', '.join(RIGS)} or an .hdr/.exr file")
