@@ -198,7 +198,7 @@ def _denoise_scales(
     p = options.patch or bundle.preset.unet.sample_size
     model = guided(_model_fn(bundle, options.control_scale, use_control), options.guidance)
     z = None
-    for k, (w, h) in enumerate(sizes):
+    for w, h in sizes:
         lh, lw = h // DOWNSAMPLE, w // DOWNSAMPLE
         cond = cond_at(w, h)
         fits = lh <= p and lw <= p
