@@ -109,7 +109,7 @@ def _load_model(args: argparse.Namespace):
         raise InputError("--device cuda: no CUDA GPU is available here")
     if device == "mps" and not torch.backends.mps.is_available():
         raise InputError("--device mps: Apple's Metal backend is not available here")
-    return load_bundle(folder, device=device)
+    return load_bundle(folder, device=device).channels_last()
 
 
 def _options(args: argparse.Namespace):
