@@ -39,11 +39,13 @@ class Condition:
     null_tokens: torch.Tensor | None = None
     spatial: torch.Tensor | None = None
 
-    def repeat(self, n: int) -> Condition:
-        """Each batch item repeated n times (batch-major), for n patches per item."""
+    def repeat_tokens(self, n: int, spatial: torch.Tensor | None) -> Condition:
+        """The tokens of each batch item repeated n times (batch-major), for n patches per
+        item, with ``spatial`` (already cut into patches) as the spatial condition. (The
+        spatial condition is never repeated whole: at 2K that alone took 4 GB.)"""
         def rep(t):
             return None if t is None else t.repeat_interleave(n, dim=0)
-        return Condition(rep(self.tokens), rep(self.null_tokens), rep(self.spatial))
+        return Condition(rep(self.tokens), rep(self.null_tokens), spatial)
 
     def with_spatial(self, spatial: torch.Tensor | None) -> Condition:
         return replace(self, spatial=spatial)
@@ -156,7 +158,7 @@ def patched(fn: ModelFn, p: int, *, mode: str = "grid", max_batch: int = 8,
             spatial = None
             if cond.spatial is not None:
                 spatial = grid_patches(pad_wrap(cond.spatial, hp * DOWNSAMPLE, wp * DOWNSAMPLE), p * DOWNSAMPLE)
-            c = cond.repeat(n).with_spatial(spatial)
+            c = cond.repeat_tokens(n, spatial)
             eps = grid_unpatches(run(grid_patches(xe, p), t, c), b, hp, wp)
             return eps[..., :h, :w]
         # overlap: MultiDiffusion averaging of windows at stride p/2 on the torus
@@ -171,7 +173,7 @@ def patched(fn: ModelFn, p: int, *, mode: str = "grid", max_batch: int = 8,
             sp = torch.stack([_crop_wrap(cond.spatial, tp * DOWNSAMPLE, lf * DOWNSAMPLE, s8)
                               for tp, lf in starts], dim=1)
             spatial = sp.reshape(b * len(starts), *sp.shape[2:])
-        eps_p = run(crops, t, cond.repeat(len(starts)).with_spatial(spatial))
+        eps_p = run(crops, t, cond.repeat_tokens(len(starts), spatial))
         eps_p = eps_p.reshape(b, len(starts), *eps_p.shape[1:])
         acc = torch.zeros_like(x)
         count = torch.zeros(h, w, dtype=x.dtype, device=x.device)

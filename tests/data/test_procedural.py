@@ -1,0 +1,83 @@
+"""Procedural materials: periodic by construction, consistent maps, captions, parameters."""
+
+import pytest
+import torch
+
+from controlmat.data.procedural import noise as N
+from controlmat.data.procedural import patterns as P
+from controlmat.data.procedural.recipes import CATEGORIES, make
+
+
+def shifted_grid(dy: float, dx: float):
+    real = N.grid
+
+    def grid(h, w):
+        y, x = real(h, w)
+        return y + dy, x + dx
+
+    return grid
+
+
+@pytest.mark.parametrize("category", CATEGORIES)
+def test_every_category_is_periodic(category, monkeypatch):
+    """Exact periodicity: evaluating the generator one whole period away (coordinates
+    shifted by integers) gives the same material. A seam at the tile border would differ."""
+    size = 64
+    ref, _, _ = make(category, size, torch.Generator().manual_seed(3))
+    monkeypatch.setattr(N, "grid", shifted_grid(1.0, -2.0))
+    monkeypatch.setattr(P, "grid", shifted_grid(1.0, -2.0))
+    moved, _, _ = make(category, size, torch.Generator().manual_seed(3))
+    for name, value in ref.maps().items():
+        close = (value - getattr(moved, name)).abs() < 1e-3
+        # floor() at a coordinate within rounding of an integer may flip in a few pixels
+        assert float(close.float().mean()) > 0.999, (category, name, float(close.float().mean()))
+
+
+@pytest.mark.parametrize("category", CATEGORIES)
+def test_category_samples_are_complete_and_varied(category):
+    a, cap_a, params_a = make(category, 64, torch.Generator().manual_seed(0))
+    b, cap_b, params_b = make(category, 64, torch.Generator().manual_seed(1))
+    assert len(params_a) >= 8, params_a
+    assert isinstance(cap_a, str) and len(cap_a) > 5
+    assert a.meta["category"] == category and a.meta["caption"] == cap_a
+    x = a.to_tensor()
+    assert x.shape == (9, 64, 64) and torch.isfinite(x).all() and x.min() >= -1 and x.max() <= 1
+    assert not torch.equal(a.basecolor, b.basecolor)
+    assert float(a.height.std()) > 0 and float(a.normal[:2].abs().mean()) > 0
+    c, _, params_c = make(category, 64, torch.Generator().manual_seed(0))
+    assert torch.equal(a.basecolor, c.basecolor) and params_a == params_c  # seeded
+
+
+def test_structure_ties_the_maps_together():
+    # mortar is rougher and lower than brick; rust is not metallic, bare metal is
+    torch.manual_seed(0)
+    for seed in range(4):
+        m, _, p = make("brick", 128, torch.Generator().manual_seed(seed))
+        low = m.height < m.height.median()
+        assert float(m.roughness[low].mean()) > float(m.roughness[~low].mean())
+    for seed in range(12):
+        m, _, p = make("metal", 64, torch.Generator().manual_seed(seed))
+        if p["finish"] == "rusty":
+            rusty = m.roughness > 0.8
+            if rusty.any() and (~rusty).any():
+                assert float(m.metallic[rusty].mean()) < float(m.metallic[~rusty].mean())
+            break
+    else:
+        pytest.fail("no rusty metal in 12 seeds")
+
+
+def test_worley_and_noise_ranges():
+    g = torch.Generator().manual_seed(0)
+    f1, f2, cid = N.worley(32, 4, g)
+    assert (f2 >= f1).all() and cid.min() >= 0 and cid.max() < 16
+    n = N.fbm(32, 2, 4, generator=g)
+    assert n.min() >= 0 and n.max() <= 1
+
+
+@pytest.mark.parametrize(("rows", "offset"), [(6, 0.5), (6, 1 / 3), (4, 0.0)])
+def test_brick_ids_are_periodic(rows, offset):
+    """The same brick keeps its id one period away (else per-brick colours make a seam)."""
+    y, x = N.grid(64, 64)
+    a = P.bricks(64, 64, rows, 5, offset, coords=(y, x))
+    b = P.bricks(64, 64, rows, 5, offset, coords=(y + 1, x - 2))
+    assert torch.equal(a["cell"], b["cell"])
