@@ -256,6 +256,52 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar or messages")
 
 
+# --------------------------------------------------------------------------- dataset
+def cmd_dataset_synth(args: argparse.Namespace) -> int:
+    from controlmat.data.shards import synth
+
+    try:
+        i, n = (int(v) for v in args.shard.split("/"))
+    except ValueError:
+        raise InputError(f"--shard must be I/N (e.g. 0/4), got {args.shard!r}") from None
+
+    def progress(j: int, seconds: float) -> None:
+        if not args.quiet:
+            print(f"shard {j}: {args.per_shard / seconds:.2f} samples/s", flush=True)
+
+    written = synth(args.out, args.count, args.size, args.seed, shard=(i, n), per_shard=args.per_shard,
+                    envmap_dir=args.envmaps, photo_format=args.photo_format, progress=progress)
+    if not args.quiet:
+        print(f"{args.out}: {len(written)} shards written (finished ones are kept and skipped)")
+    return EXIT_OK
+
+
+def cmd_dataset_preview(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from controlmat.data.shards import decode_sample, iter_shard
+    from controlmat.material.images import write_image
+
+    shards = sorted(Path(args.folder).glob("shard-*.tar"))
+    if not shards:
+        raise InputError(f"{args.folder}: no shard-*.tar files")
+    rows = []
+    for path in shards:
+        for files in iter_shard(path):
+            m, photo, _ = decode_sample(files)
+            tiles = [photo, m.basecolor, m.normal * 0.5 + 0.5, m.height.expand(3, -1, -1),
+                     m.roughness.expand(3, -1, -1), m.metallic.expand(3, -1, -1)]
+            rows.append(np.concatenate([t.numpy().transpose(1, 2, 0) for t in tiles], axis=1))
+            if len(rows) >= args.rows:
+                break
+        if len(rows) >= args.rows:
+            break
+    write_image(args.output, np.concatenate(rows, axis=0))
+    if not args.quiet:
+        print(f"wrote {args.output}: {len(rows)} samples (photo | basecolor | normal | height | roughness | metallic)")
+    return EXIT_OK
+
+
 # --------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     from controlmat import __version__
@@ -351,6 +397,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_init_model)
+
+    p = sub.add_parser("dataset", help="training data: procedural materials and photos in tar shards")
+    dsub = p.add_subparsers(dest="dataset_command", metavar="ACTION", required=True)
+    q = dsub.add_parser("synth", help="generate WebDataset shards of procedural (material, photo) pairs")
+    q.add_argument("--out", required=True, help="dataset folder (resumable)")
+    q.add_argument("--count", type=int, required=True, help="number of samples")
+    q.add_argument("--size", type=int, default=256)
+    q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--shard", default="0/1", help="I/N: make only the shards j with j %% N == I")
+    q.add_argument("--per-shard", type=int, default=100, help="samples per shard")
+    q.add_argument("--envmaps", default=None, help="folder of training HDRs (held-out ones are skipped)")
+    q.add_argument("--photo-format", choices=["png", "jpg"], default="png")
+    q.add_argument("--quiet", action="store_true")
+    q.set_defaults(func=cmd_dataset_synth)
+    q = dsub.add_parser("preview", help="contact sheet of a dataset (photo and maps per row)")
+    q.add_argument("folder")
+    q.add_argument("-o", "--output", required=True)
+    q.add_argument("--rows", type=int, default=16)
+    q.add_argument("--quiet", action="store_true")
+    q.set_defaults(func=cmd_dataset_preview)
 
     from controlmat import demo
 

@@ -46,6 +46,12 @@ class Camera:
 
     fov: float | None = None
     distance: float | None = None
+    #: Tilt of the camera away from the sample's normal (degrees) and its direction
+    #: (azimuth, degrees): the camera moves on a sphere around the centre, still looking at
+    #: it. Images stay aligned with the maps (a rectified photo): tilt changes the shading
+    #: (view directions, flash position), not the pixel layout.
+    tilt: float = 0.0
+    tilt_azimuth: float = 0.0
 
     @property
     def height(self) -> float:
@@ -57,7 +63,9 @@ class Camera:
 
     @property
     def position(self) -> torch.Tensor:
-        return torch.tensor([0.0, 0.0, self.height])
+        d = self.height
+        t, a = math.radians(self.tilt), math.radians(self.tilt_azimuth)
+        return torch.tensor([d * math.sin(t) * math.cos(a), d * math.sin(t) * math.sin(a), d * math.cos(t)])
 
 
 def plane_points(height: int, width: int, row0: int = 0, rows: int | None = None,
@@ -74,8 +82,11 @@ def plane_points(height: int, width: int, row0: int = 0, rows: int | None = None
 def view_directions(points: torch.Tensor, camera: Camera) -> torch.Tensor:
     """Unit directions (..., 3, H, W) from the surface to the camera."""
     if camera.fov is None:
+        t, a = math.radians(camera.tilt), math.radians(camera.tilt_azimuth)
         v = torch.zeros_like(points)
-        v[..., 2, :, :] = 1.0
+        v[..., 0, :, :] = math.sin(t) * math.cos(a)
+        v[..., 1, :, :] = math.sin(t) * math.sin(a)
+        v[..., 2, :, :] = math.cos(t)
         return v
     cam = camera.position.to(points)[:, None, None]
     return brdf.normalize(cam - points)

@@ -1,0 +1,181 @@
+"""Sharded datasets of (material, photo) pairs as WebDataset tar files.
+
+Sample k is generated from a generator seeded by (seed, k) alone, so it is the same
+whatever the sharding and however many processes run. Shard j holds samples
+j * per_shard .. (j + 1) * per_shard - 1 and is named ``shard-{j:06d}.tar``; it is written
+under a temporary name and renamed when complete, so an interrupted run leaves no corrupt
+shard and a resumed one skips the finished shards.
+
+Each sample (WebDataset convention: files ``{key}.{ext}`` in order) holds
+``basecolor.png`` (8-bit sRGB), ``normal.png``, ``height.png`` (16-bit), ``roughness.png``,
+``metallic.png``, ``opacity.png`` (8-bit), ``photo.png`` (or ``photo.jpg``) and ``json``
+(category, caption, parameters, lighting).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import tarfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import torch
+from PIL import Image
+
+from controlmat.data.photos import PhotoConfig, synthesize
+from controlmat.data.procedural.recipes import CATEGORIES, make
+from controlmat.errors import InputError
+from controlmat.material.images import read_image, write_image
+from controlmat.material.maps import MaterialMaps
+
+MAP_BITS = {"basecolor": 8, "normal": 16, "height": 16, "roughness": 8, "metallic": 8, "opacity": 8}
+
+
+def sample_generator(seed: int, k: int) -> torch.Generator:
+    """The generator of sample k: seeded from (seed, k) only."""
+    digest = hashlib.sha256(f"controlmat-sample:{seed}:{k}".encode()).digest()
+    return torch.Generator().manual_seed(int.from_bytes(digest[:8], "little") & ((1 << 63) - 1))
+
+
+def make_sample(seed: int, k: int, size: int, config: PhotoConfig | None = None,
+                categories: tuple[str, ...] = CATEGORIES) -> tuple[MaterialMaps, torch.Tensor, dict]:
+    """Sample k: a procedural material, its photo and metadata."""
+    g = sample_generator(seed, k)
+    category = categories[int(torch.randint(0, len(categories), (), generator=g))]
+    maps, caption, params = make(category, size, g)
+    photo, light = synthesize(maps, g, config)
+    meta = {"key": f"{k:09d}", "seed": seed, "index": k, "category": category, "caption": caption,
+            "params": params, "photo": light, "size": size}
+    return maps, photo, meta
+
+
+def _png(pixels: np.ndarray, bits: int) -> bytes:
+    import tempfile
+
+    with tempfile.NamedTemporaryFile(suffix=".png") as f:
+        write_image(f.name, pixels, bits=bits)
+        return Path(f.name).read_bytes()
+
+
+def encode_sample(maps: MaterialMaps, photo: torch.Tensor, meta: dict, photo_format: str = "png") -> dict[str, bytes]:
+    """The files of one sample, lossless maps (16-bit normal and height)."""
+    files = {}
+    for name, bits in MAP_BITS.items():
+        t = getattr(maps, name)
+        t = t * 0.5 + 0.5 if name == "normal" else t
+        files[f"{name}.png"] = _png(t.numpy().transpose(1, 2, 0), bits)
+    arr = np.rint(photo.clamp(0, 1).numpy().transpose(1, 2, 0) * 255).astype(np.uint8)
+    buf = io.BytesIO()
+    if photo_format == "jpg":
+        Image.fromarray(arr).save(buf, format="JPEG", quality=95)
+    else:
+        Image.fromarray(arr).save(buf, format="PNG")
+    files[f"photo.{photo_format}"] = buf.getvalue()
+    files["json"] = json.dumps(meta).encode()
+    return files
+
+
+def decode_sample(files: dict[str, bytes]) -> tuple[MaterialMaps, torch.Tensor, dict]:
+    """Inverse of :func:`encode_sample`."""
+    import tempfile
+
+    def img(data: bytes, ext: str) -> torch.Tensor:
+        with tempfile.NamedTemporaryFile(suffix="." + ext) as f:
+            f.write(data)
+            f.flush()
+            return torch.from_numpy(read_image(f.name).pixels.transpose(2, 0, 1).copy())
+
+    maps = {name: img(files[f"{name}.png"], "png") for name in MAP_BITS}
+    normal = maps.pop("normal") * 2 - 1
+    photo_key = "photo.png" if "photo.png" in files else "photo.jpg"
+    photo = img(files[photo_key], photo_key.split(".")[-1])
+    meta = json.loads(files["json"])
+    m = MaterialMaps(normal=normal, meta={"category": meta.get("category"), "caption": meta.get("caption")}, **maps)
+    return m, photo, meta
+
+
+def shard_name(j: int) -> str:
+    return f"shard-{j:06d}.tar"
+
+
+def write_shard(out: Path, j: int, seed: int, per_shard: int, count: int, size: int,
+                config: PhotoConfig | None = None, photo_format: str = "png") -> Path:
+    """Write shard j atomically; returns its path."""
+    path = out / shard_name(j)
+    tmp = out / f".{shard_name(j)}.tmp-{os.getpid()}"
+    try:
+        with tarfile.open(tmp, "w") as tar:
+            for k in range(j * per_shard, min(count, (j + 1) * per_shard)):
+                maps, photo, meta = make_sample(seed, k, size, config)
+                for ext, data in encode_sample(maps, photo, meta, photo_format).items():
+                    info = tarfile.TarInfo(f"{meta['key']}.{ext}")
+                    info.size, info.mtime = len(data), 0
+                    tar.addfile(info, io.BytesIO(data))
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def synth(out: str | os.PathLike, count: int, size: int = 256, seed: int = 0, *, shard: tuple[int, int] = (0, 1),
+          per_shard: int = 100, envmap_dir: str | None = None, photo_format: str = "png",
+          progress=None) -> list[Path]:
+    """Generate the shards of a dataset of ``count`` samples that belong to ``shard``
+    (I, N): every shard j with j % N == I; finished shards are skipped (resume)."""
+    if count < 1:
+        raise InputError("--count must be at least 1")
+    if not 16 <= size <= 2048 or size % 8:
+        raise InputError(f"--size must be a multiple of 8 between 16 and 2048, got {size}")
+    i, n = shard
+    if not 0 <= i < n:
+        raise InputError(f"--shard I/N needs 0 <= I < N, got {i}/{n}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    info_path = out / "dataset.json"
+    info = {"format": "controlmat-shards", "version": 1, "count": count, "size": size, "seed": seed,
+            "per_shard": per_shard, "categories": list(CATEGORIES), "envmap_dir": envmap_dir}
+    if info_path.exists():
+        old = json.loads(info_path.read_text())
+        for key in ("count", "size", "seed", "per_shard"):
+            if old.get(key) != info[key]:
+                raise InputError(f"{out} holds a dataset made with {key}={old.get(key)}, not {info[key]}; "
+                                 "use another --out or the same settings to resume")
+    else:
+        tmp = out / f".dataset.json.tmp-{os.getpid()}"
+        tmp.write_text(json.dumps(info, indent=2) + "\n")
+        os.replace(tmp, info_path)
+    config = PhotoConfig(envmap_dir=envmap_dir)
+    shards = range(i, -(-count // per_shard), n)
+    written = []
+    for j in shards:
+        path = out / shard_name(j)
+        if path.exists():
+            continue
+        t = time.perf_counter()
+        written.append(write_shard(out, j, seed, per_shard, count, size, config, photo_format))
+        if progress:
+            progress(j, time.perf_counter() - t)
+    return written
+
+
+def iter_shard(path: Path) -> Iterator[dict[str, bytes]]:
+    """The samples of one tar shard as {ext: bytes} dicts (grouped by key)."""
+    current, files = None, {}
+    with tarfile.open(path, "r") as tar:
+        for member in tar:
+            if not member.isfile():
+                continue
+            key, _, ext = member.name.partition(".")
+            if current is not None and key != current:
+                yield files
+                files = {}
+            current = key
+            f = tar.extractfile(member)
+            files[ext] = f.read() if f is not None else b""
+    if files:
+        yield files
