@@ -1,0 +1,70 @@
+"""Training data: generation speed, and statistics of the procedural materials beside the
+real ones of ../shared/data/materials (the gap between them is the point). A table.
+Run: .venv/bin/python bench/data.py
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import torch
+
+from controlmat.data.procedural.recipes import CATEGORIES, make
+from controlmat.data.shards import make_sample
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+def stats(m) -> dict:
+    lum = (0.2126 * m.basecolor[0] + 0.7152 * m.basecolor[1] + 0.0722 * m.basecolor[2])
+    return {"albedo": float(lum.mean()), "albedo_sd": float(lum.std()), "rough": float(m.roughness.mean()),
+            "rough_sd": float(m.roughness.std()), "metal": float((m.metallic > 0.5).float().mean()),
+            "slope": float(m.normal[:2].abs().mean())}
+
+
+def row(name: str, items: list[dict]) -> str:
+    keys = ["albedo", "albedo_sd", "rough", "rough_sd", "metal", "slope"]
+    vals = [sum(i[k] for i in items) / len(items) for k in keys]
+    return f"| {name} | " + " | ".join(f"{v:.2f}" for v in vals) + " |"
+
+
+def main() -> None:
+    torch.set_grad_enabled(False)
+    envmaps = str(SHARED / "envmaps") if (SHARED / "envmaps").is_dir() else None
+    from controlmat.data.photos import PhotoConfig
+
+    config = PhotoConfig(envmap_dir=envmaps)
+    for k in range(20):  # warm the environment caches (prefiltered once per process)
+        make_sample(0, k, 64, config)
+    print("| size | samples/s (material + photo) |")
+    print("|---|---|")
+    for size, n in ((256, 24), (512, 8)):
+        t = time.perf_counter()
+        for k in range(n):
+            make_sample(1, k, size, config)
+        print(f"| {size} | {n / (time.perf_counter() - t):.2f} |", flush=True)
+    print("\nper category (8 samples at 256) against the real materials (1024 px resized to 256)")
+    print("| set | albedo (lum) | albedo spread | roughness | roughness spread | metal fraction | mean normal slope |")
+    print("|---|---|---|---|---|---|---|")
+    everything = []
+    for c in CATEGORIES:
+        items = [stats(make(c, 256, torch.Generator().manual_seed(k))[0]) for k in range(8)]
+        everything += items
+        print(row(c, items))
+    print(row("**all procedural**", everything))
+    if (SHARED / "materials").is_dir():
+        import json
+
+        from controlmat.material.io import read_material
+
+        real = []
+        for folder in sorted((SHARED / "materials").iterdir()):
+            meta = json.loads((folder / "meta.json").read_text())
+            m = read_material(folder, normal=meta["normal_convention"]["final"].lower(), resize=True).resize(256)
+            real.append(stats(m))
+        print(row("**real (shared/data)**", real))
+
+
+if __name__ == "__main__":
+    main()
