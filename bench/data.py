@@ -35,11 +35,14 @@ def main() -> None:
     from controlmat.data.photos import PhotoConfig
 
     config = PhotoConfig(envmap_dir=envmaps)
-    for k in range(20):  # warm the environment caches (prefiltered once per process)
-        make_sample(0, k, 64, config)
+    from controlmat.data.photos import warm_up
+
+    t = time.perf_counter()
+    n = warm_up(config)  # every environment is prefiltered once per process
+    print(f"(one-off: {n} environments prefiltered in {time.perf_counter() - t:.1f} s)\n")
     print("| size | samples/s (material + photo) |")
     print("|---|---|")
-    for size, n in ((256, 24), (512, 8)):
+    for size, n in ((256, 40), (512, 12)):
         t = time.perf_counter()
         for k in range(n):
             make_sample(1, k, size, config)

@@ -78,10 +78,11 @@ def _environment(g: torch.Generator, config: PhotoConfig, meta: dict) -> Environ
         env = files[int(torch.randint(0, len(files), (), generator=g))]
         meta["environment"] = env.name
     elif _u(g) < 0.8:
-        elevation, azimuth, overcast = _u(g, 10, 80), _u(g, 0, 360), _u(g, 0, 1) ** 2
-        env = _procedural_sky(round(elevation / 5) * 5, round(overcast * 4) / 4)
-        meta["environment"] = f"sky(elevation={round(elevation / 5) * 5}, overcast={round(overcast * 4) / 4})"
-        return env.rotated(azimuth).scaled(_u(g, 0.5, 2.0))
+        elevation = SKY_ELEVATIONS[int(torch.randint(0, len(SKY_ELEVATIONS), (), generator=g))]
+        overcast = SKY_OVERCAST[int(torch.randint(0, len(SKY_OVERCAST), (), generator=g))]
+        azimuth = _u(g, 0, 360)
+        meta["environment"] = f"sky(elevation={elevation}, overcast={overcast})"
+        return _procedural_sky(elevation, overcast).rotated(azimuth).scaled(_u(g, 0.5, 2.0))
     else:
         env = _studio()
         meta["environment"] = "studio"
@@ -90,10 +91,28 @@ def _environment(g: torch.Generator, config: PhotoConfig, meta: dict) -> Environ
     return env.rotated(rotation).scaled(intensity)
 
 
-@lru_cache(maxsize=64)
+#: The bank of procedural skies (any azimuth): few enough that each is prefiltered once
+#: per process (measured: drawing them freely made synthesis 4x slower).
+SKY_ELEVATIONS = (12, 25, 40, 55, 70, 85)
+SKY_OVERCAST = (0.0, 0.4, 0.85)
+
+
+@lru_cache(maxsize=len(SKY_ELEVATIONS) * len(SKY_OVERCAST))
 def _procedural_sky(elevation: float, overcast: float) -> EnvironmentLight:
-    # quantised parameters: a few dozen skies whose prefiltering is shared by all samples
     return procedural_sky(64, sun_elevation=elevation, overcast=overcast)
+
+
+def warm_up(config: PhotoConfig | None = None) -> int:
+    """Prefilter every environment synthesis can draw (a one-off cost per process, a few
+    seconds per HDR); returns how many."""
+    from controlmat.render.envmap import get_prefiltered
+
+    config = config or PhotoConfig()
+    envs = [*training_envmaps(config.envmap_dir), _studio()]
+    envs += [_procedural_sky(e, o) for e in SKY_ELEVATIONS for o in SKY_OVERCAST]
+    for env in envs:
+        get_prefiltered(env)
+    return len(envs)
 
 
 @lru_cache(maxsize=1)
@@ -167,4 +186,4 @@ def jpeg(photo: torch.Tensor, quality: int) -> torch.Tensor:
     return torch.from_numpy(back.transpose(2, 0, 1).copy())
 
 
-__all__ = ["HELD_OUT_ENVMAPS", "PhotoConfig", "jpeg", "synthesize", "training_envmaps"]
+__all__ = ["HELD_OUT_ENVMAPS", "PhotoConfig", "jpeg", "synthesize", "training_envmaps", "warm_up"]

@@ -150,12 +150,13 @@ def synth(out: str | os.PathLike, count: int, size: int = 256, seed: int = 0, *,
         tmp.write_text(json.dumps(info, indent=2) + "\n")
         os.replace(tmp, info_path)
     config = PhotoConfig(envmap_dir=envmap_dir)
-    shards = range(i, -(-count // per_shard), n)
+    shards = [j for j in range(i, -(-count // per_shard), n) if not (out / shard_name(j)).exists()]
+    if shards and count >= 2 * per_shard:
+        from controlmat.data.photos import warm_up
+
+        warm_up(config)  # the one-off prefiltering, before the first shard
     written = []
     for j in shards:
-        path = out / shard_name(j)
-        if path.exists():
-            continue
         t = time.perf_counter()
         written.append(write_shard(out, j, seed, per_shard, count, size, config, photo_format))
         if progress:
