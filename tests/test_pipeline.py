@@ -80,9 +80,10 @@ def test_tileable_masks_exactly_the_border(tiny):
     p = photo(64, 64)
     s = _spatial(p, 64, 64, True, 1 / 16)
     mask = border_mask(64, 64)
-    assert torch.equal(s[0, 3:4], mask)
-    assert torch.equal(s[0, :3] * mask, torch.zeros(3, 64, 64))
-    torch.testing.assert_close(s[0, :3] * (1 - mask), (p * 2 - 1) * (1 - mask))
+    assert torch.equal(s[0, 3:4].float(), mask)
+    assert torch.equal(s[0, :3].float() * mask, torch.zeros(3, 64, 64))
+    assert s.dtype == torch.float16  # held in half precision: 8-bit photos lose nothing
+    torch.testing.assert_close(s[0, :3].float() * (1 - mask), (p * 2 - 1) * (1 - mask), atol=5e-4, rtol=0)
     plain = _spatial(p, 64, 64, False, 1 / 16)
     assert plain[0, 3].abs().sum() == 0
     r = capture(p, tiny, SamplingOptions(size=(64, 64), tileable=True, seed=0, **FAST))[0]

@@ -174,11 +174,16 @@ def _model_fn(bundle: Bundle, control_scale: float, use_control: bool):
     return fn
 
 
+#: The spatial condition is held in float16 (8-bit photos lose nothing), halving the
+#: largest full-resolution buffers of a capture; the model casts each patch batch back.
+SPATIAL_DTYPE = torch.float16
+
+
 def _spatial(photo: torch.Tensor, w: int, h: int, tileable: bool, border: float) -> torch.Tensor:
     """(1, 4, h, w): photo in [-1, 1] times (1 - mask), and the mask (Sec. 5.2)."""
     rgb = _resize(photo, w, h) * 2 - 1
     mask = border_mask(h, w, border, rgb.dtype).to(rgb.device) if tileable else torch.zeros(1, h, w, device=rgb.device)
-    return torch.cat([rgb * (1 - mask), mask])[None]
+    return torch.cat([rgb * (1 - mask), mask])[None].to(SPATIAL_DTYPE)
 
 
 # --------------------------------------------------------------------------- core
@@ -365,7 +370,8 @@ def _sample(bundle, sizes, cond_at, options, k, use_control, progress, meta) -> 
         # 6. decode by patches, mean-matched to a low-resolution decode
         x = _decode(bundle, z, opts, progress)
         # 7. maps and metadata
-        maps = MaterialMaps.from_tensor(x[0].cpu())
+        maps = MaterialMaps.from_tensor(x[0].cpu(), inplace=True)
+        del x
         info = {
             **meta,
             "seed": seed,

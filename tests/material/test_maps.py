@@ -203,3 +203,11 @@ def test_convention_measurement_tells_gl_from_dx():
     n = normal_from_height(z, depth=0.05)
     assert measure_normal_convention(n)["verdict"] == "gl"
     assert measure_normal_convention(flip_green(n))["verdict"] == "dx"
+
+
+def test_from_tensor_inplace_equals_copy():
+    x = torch.randn(9, 8, 8) * 2
+    a = MaterialMaps.from_tensor(x.clone())
+    b = MaterialMaps.from_tensor(x.clone(), inplace=True)
+    for name in ("basecolor", "normal", "height", "roughness", "metallic", "opacity"):
+        assert torch.equal(getattr(a, name), getattr(b, name)), name

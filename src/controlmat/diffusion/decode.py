@@ -131,7 +131,7 @@ def patched_decode(
                 _accumulate(out, wacc, d, weight, t * DOWNSAMPLE, l * DOWNSAMPLE)
     if mode == "naive":
         return out
-    return out / wacc.clamp_min(1e-12)
+    return out.div_(wacc.clamp_min_(1e-12))
 
 
 def patched_encode(encode: Coder, x: torch.Tensor, *, patch_px: int = 256, overlap_px: int | None = None,

@@ -257,13 +257,21 @@ class MaterialMaps:
         )
 
     @classmethod
-    def from_tensor(cls, x: torch.Tensor, **kwargs) -> MaterialMaps:
+    def from_tensor(cls, x: torch.Tensor, *, inplace: bool = False, **kwargs) -> MaterialMaps:
         """Unpack the (..., 9, H, W) network tensor in [-1, 1] (values outside are clamped).
 
-        The normal's z is reconstructed and the vector renormalised.
+        The normal's z is reconstructed and the vector renormalised. ``inplace`` clamps and
+        rescales ``x`` itself (it is then consumed: a 4K material saves 1.2 GB of copies).
         """
         if x.dim() < 3 or x.shape[-3] != NUM_CHANNELS:
             raise ValueError(f"expected (..., {NUM_CHANNELS}, H, W), got {tuple(x.shape)}")
+        if inplace:
+            x.clamp_(-1.0, 1.0)
+            parts = dict(zip(MAP_NAMES, torch.split(x, list(CHANNELS.values()), dim=-3), strict=True))
+            xy = parts.pop("normal")
+            normal = renormalize(torch.cat([xy, normal_z(xy)], dim=-3))
+            maps = {name: value.add_(1.0).mul_(0.5) for name, value in parts.items()}
+            return cls(normal=normal, **maps, **kwargs)
         x = x.clamp(-1.0, 1.0)
         parts = dict(zip(MAP_NAMES, torch.split(x, list(CHANNELS.values()), dim=-3), strict=True))
         xy = parts.pop("normal")
