@@ -1,11 +1,21 @@
-"""Metrics of the paper's evaluation (Sec. 6) and of DESIGN.md.
+"""Metrics of the paper's evaluation (Sec. 6, Tables 1-2) and of DESIGN.md.
 
-For now: the seam score (DESIGN.md, "Evaluation").
+- :func:`map_rmse`: RMSE per map (basecolor in sRGB, height normalised to [0, 1]);
+- :func:`normal_cosine`: mean cosine distance 1 - n.n' of the normals;
+- :func:`rerender_rmse`: RMSE of renders under several lights, mean and 95% confidence
+  interval over the lights (Table 1's "Renderings" row);
+- :func:`ssim`: structural similarity (Wang et al. 2004; 11-tap Gaussian window, sigma 1.5);
+- :func:`seam_score`, :func:`patch_seam_score`: seams at tile borders and at patch borders.
 """
 
 from __future__ import annotations
 
+import math
+
 import torch
+import torch.nn.functional as F
+
+from controlmat.material.maps import MaterialMaps, renormalize
 
 
 def seam_score(image: torch.Tensor) -> float:
@@ -26,3 +36,82 @@ def seam_score(image: torch.Tensor) -> float:
     if float(interior) < 1e-12:
         return 1.0 if float(border) < 1e-12 else float("inf")
     return float(border / interior)
+
+
+def patch_seam_score(image: torch.Tensor, patch: int) -> float:
+    """The same ratio at the internal borders of a ``patch``-pixel grid (patched diffusion
+    or decoding seams): differences across the grid lines over those elsewhere."""
+    x = image.to(torch.float64)
+    dx = (x[..., :, 1:] - x[..., :, :-1]).abs()
+    dy = (x[..., 1:, :] - x[..., :-1, :]).abs()
+    cols = torch.arange(1, x.shape[-1]) % patch == 0  # difference between col c-1 and c
+    rows = torch.arange(1, x.shape[-2]) % patch == 0
+    on = torch.cat([dx[..., :, cols].reshape(-1), dy[..., rows, :].reshape(-1)])
+    off = torch.cat([dx[..., :, ~cols].reshape(-1), dy[..., ~rows, :].reshape(-1)])
+    if on.numel() == 0:
+        return 1.0
+    return float(on.mean() / off.mean().clamp_min(1e-12))
+
+
+def map_rmse(pred: MaterialMaps, target: MaterialMaps) -> dict[str, float]:
+    """RMSE per map; height compared after normalising each to [0, 1] (Sec. 6.3)."""
+    out = {}
+    for name in ("basecolor", "roughness", "metallic", "opacity"):
+        out[name] = float(((getattr(pred, name) - getattr(target, name)) ** 2).mean().sqrt())
+    hp, ht = pred.normalized_height().height, target.normalized_height().height
+    out["height"] = float(((hp - ht) ** 2).mean().sqrt())
+    out["normal"] = normal_cosine(pred, target)
+    return out
+
+
+def normal_cosine(pred: MaterialMaps, target: MaterialMaps) -> float:
+    """Mean cosine distance 1 - n_pred . n_target of unit normals."""
+    a, b = renormalize(pred.normal), renormalize(target.normal)
+    return float((1 - (a * b).sum(dim=-3)).mean())
+
+
+def mean_ci95(values: list[float]) -> tuple[float, float]:
+    """Mean and the half-width of its 95% confidence interval (Student t)."""
+    n = len(values)
+    mean = sum(values) / n
+    if n < 2:
+        return mean, 0.0
+    sd = math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1))
+    t = {2: 12.706, 3: 4.303, 4: 3.182, 5: 2.776, 6: 2.571, 7: 2.447, 8: 2.365, 9: 2.306, 10: 2.262}.get(n, 1.96)
+    return mean, t * sd / math.sqrt(n)
+
+
+def rerender_rmse(pred: MaterialMaps, target: MaterialMaps, lights: list[list], camera=None) -> dict:
+    """RMSE between renders of ``pred`` and ``target`` under each light setup, on
+    tonemapped sRGB images exposed identically (the target's automatic exposure)."""
+    from controlmat.render.shading import render
+    from controlmat.render.tonemap import exposure_scale, to_display
+
+    errors = []
+    for setup in lights:
+        with torch.no_grad():
+            a, b = render(pred, setup, camera), render(target, setup, camera)
+        ev = math.log2(float(exposure_scale(b)))
+        errors.append(float(((to_display(a, ev=ev) - to_display(b, ev=ev)) ** 2).mean().sqrt()))
+    mean, ci = mean_ci95(errors)
+    return {"mean": mean, "ci95": ci, "per_light": errors}
+
+
+def _gaussian_window(size: int = 11, sigma: float = 1.5, dtype=torch.float64) -> torch.Tensor:
+    x = torch.arange(size, dtype=dtype) - (size - 1) / 2
+    g = torch.exp(-(x**2) / (2 * sigma**2))
+    g = g / g.sum()
+    return g[:, None] * g[None, :]
+
+
+def ssim(a: torch.Tensor, b: torch.Tensor, data_range: float = 1.0) -> float:
+    """Mean SSIM of (C, H, W) images (per channel, then averaged), valid-region windows."""
+    x, y = a.to(torch.float64)[:, None], b.to(torch.float64)[:, None]
+    w = _gaussian_window()[None, None]
+    c1, c2 = (0.01 * data_range) ** 2, (0.03 * data_range) ** 2
+    mx, my = F.conv2d(x, w), F.conv2d(y, w)
+    sxx = F.conv2d(x * x, w) - mx * mx
+    syy = F.conv2d(y * y, w) - my * my
+    sxy = F.conv2d(x * y, w) - mx * my
+    s = ((2 * mx * my + c1) * (2 * sxy + c2)) / ((mx * mx + my * my + c1) * (sxx + syy + c2))
+    return float(s.mean())
