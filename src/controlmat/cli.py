@@ -302,6 +302,25 @@ def cmd_dataset_preview(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# --------------------------------------------------------------------------- eval
+def cmd_eval(args: argparse.Namespace) -> int:
+    from controlmat.eval.report import evaluate
+
+    def progress(name: str, scores: dict) -> None:
+        if not args.quiet:
+            print(f"{name}: renderings {scores['renderings']:.3f}, basecolor {scores['basecolor']:.3f}, "
+                  f"normal {scores['normal']:.3f}, roughness {scores['roughness']:.3f}", flush=True)
+
+    r = evaluate(args.materials, args.method, args.output, size=args.size, photos=args.photos, steps=args.steps,
+                 seed=args.seed, overwrite=args.overwrite, progress=progress)
+    if not args.quiet:
+        m = r["mean"]
+        print(f"mean: renderings {m['renderings']:.3f}, basecolor {m['basecolor']:.3f}, normal {m['normal']:.3f}, "
+              f"height {m['height']:.3f}, roughness {m['roughness']:.3f}, metallic {m['metallic']:.3f}; "
+              f"wrote {args.output}/report.md")
+    return EXIT_OK
+
+
 # --------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     from controlmat import __version__
@@ -417,6 +436,18 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--rows", type=int, default=16)
     q.add_argument("--quiet", action="store_true")
     q.set_defaults(func=cmd_dataset_preview)
+
+    p = sub.add_parser("eval", help="evaluate a method on real materials (the paper's metrics)")
+    p.add_argument("--materials", required=True, help="folder of material folders (ground truth)")
+    p.add_argument("--method", default="default", help="default | trivial | heuristic | MODEL_DIR")
+    p.add_argument("--photos", default=None, help="real photos named <material>.* (default: rendered)")
+    p.add_argument("--size", type=int, default=512)
+    p.add_argument("--steps", type=int, default=50)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("-o", "--output", required=True, help="report folder")
+    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_eval)
 
     from controlmat import demo
 

@@ -86,3 +86,23 @@ def test_baselines():
     h = heuristic(hotspot)
     assert float(h.basecolor.std()) < 0.5 * float(hotspot.std())
     assert h.shape == (64, 64) and float(h.metallic.max()) == 0
+
+
+def test_eval_cli_writes_report_and_figures(tmp_path):
+    import json
+
+    from controlmat.cli import main
+    from controlmat.material.io import write_material
+
+    for k in range(2):
+        write_material(random_material(size=(40, 40), seed=k), tmp_path / "mats" / f"m{k}")
+    assert main(["eval", "--materials", str(tmp_path / "mats"), "--method", "trivial", "--size", "32",
+                 "-o", str(tmp_path / "rep"), "--quiet"]) == 0
+    doc = json.loads((tmp_path / "rep" / "metrics.json").read_text())
+    assert set(doc["materials"]) == {"m0", "m1"} and len(doc["lights"]) == 4
+    assert {"renderings", "basecolor", "normal", "height", "roughness", "metallic"} <= set(doc["mean"])
+    text = (tmp_path / "rep" / "report.md").read_text()
+    assert "Table 1" in text and "**mean**" in text and "paper" in text
+    assert (tmp_path / "rep" / "figures" / "m0.png").exists()
+    assert main(["eval", "--materials", str(tmp_path / "nothing"), "--method", "trivial",
+                 "-o", str(tmp_path / "r2"), "--quiet"]) == 2

@@ -1,0 +1,179 @@
+"""`controlmat eval`: run a method on real materials and report the paper's metrics.
+
+For each material folder: read it (convention from its meta.json when it has one, else
+measured), resize to ``size``, make the input photo (rendered under an environment held out
+from training, unless ``photos`` gives real ones named after the folders), run the method,
+and compare: RMSE per map, normal cosine distance, re-render RMSE under four lights that
+training never saw (mean and 95% CI), SSIM of basecolor and renders. Writes metrics.json,
+report.md (Table 1 and 2 layout, one row per material and the means) and one figure sheet
+per material (input | basecolor | normal | height | roughness | metallic | clay | 3 renders).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from controlmat.errors import InputError
+from controlmat.eval.metrics import map_rmse, mean_ci95, rerender_rmse, ssim
+from controlmat.material.maps import MaterialMaps
+from controlmat.render.lights import FlashLight, load_environment, procedural_sky
+from controlmat.render.shading import render
+from controlmat.render.tonemap import to_display
+
+SHARED_ENVMAPS = Path(__file__).resolve().parents[3].parent / "shared" / "data" / "envmaps"
+EVAL_ENVMAPS = ("kiara_1_dawn_1k.hdr", "studio_small_03_1k.hdr")
+MAPS = ("basecolor", "normal", "height", "roughness", "metallic")
+PAPER_TABLE1 = {"renderings": 0.097, "basecolor": 0.067, "normal": 0.280, "height": 0.216,
+                "roughness": 0.304, "metallic": 0.076}
+
+
+def eval_lights(envmap_dir: Path | None = None) -> tuple[list, list[list], list[str]]:
+    """(input light setup, four re-render setups, their names), none seen in training."""
+    folder = envmap_dir or SHARED_ENVMAPS
+    envs = [load_environment(folder / n) for n in EVAL_ENVMAPS if (folder / n).is_file()]
+    names = [e.name for e in envs]
+    while len(envs) < 2:
+        envs.append(procedural_sky(128, sun_elevation=25 + 30 * len(envs), sun_azimuth=80))
+        names.append(f"sky-{len(envs)}")
+    sky = procedural_sky(128, sun_elevation=55, sun_azimuth=300, overcast=0.3)
+    setups = [[envs[0]], [envs[1].rotated(120)], [sky], [FlashLight()]]
+    return [envs[0].rotated(45)], setups, [f"{names[0]}", f"{names[1]} (rot 120)", "sky", "flash"]
+
+
+def load_target(folder: Path, size: int) -> MaterialMaps:
+    from controlmat.material.io import read_material
+
+    meta_path = folder / "meta.json"
+    normal = "auto"
+    if meta_path.is_file():
+        try:
+            normal = json.loads(meta_path.read_text())["normal_convention"]["final"].lower()
+        except (KeyError, TypeError, json.JSONDecodeError):
+            normal = "auto"
+    m = read_material(folder, normal=normal, resize=True)
+    h, w = m.shape
+    s = min(h, w)
+    m = m.crop((h - s) // 2, (w - s) // 2, s, s, wrap=False)
+    return m.resize(size) if s != size else m
+
+
+def method_fn(method: str, steps: int, seed: int) -> Callable[[torch.Tensor], MaterialMaps]:
+    from controlmat.eval.baselines import heuristic, trivial
+
+    if method == "trivial":
+        return trivial
+    if method == "heuristic":
+        return heuristic
+    from controlmat.models.bundle import load_bundle
+    from controlmat.models.shipped import default_model_dir
+    from controlmat.pipeline import SamplingOptions, capture
+
+    bundle = load_bundle(default_model_dir() if method == "default" else Path(method)).channels_last()
+
+    def run(photo: torch.Tensor) -> MaterialMaps:
+        s = photo.shape[-1]
+        return capture(photo, bundle, SamplingOptions(size=(s, s), steps=steps, seed=seed))[0].maps
+
+    return run
+
+
+def _tile(t: torch.Tensor) -> np.ndarray:
+    t = t.detach().float().clamp(0, 1)
+    if t.shape[0] == 1:
+        t = t.expand(3, -1, -1)
+    return t.numpy().transpose(1, 2, 0)
+
+
+def figure_row(photo: torch.Tensor, m: MaterialMaps, renders: list[torch.Tensor]) -> np.ndarray:
+    from controlmat.render.previews import clay
+
+    clay_img = to_display(render(clay(m), [procedural_sky(64, sun_elevation=35, sun_azimuth=200)]))
+    tiles = [photo, m.basecolor, m.unit_normal() * 0.5 + 0.5, m.normalized_height().height, m.roughness,
+             m.metallic, clay_img, *renders[:3]]
+    return np.concatenate([_tile(t) for t in tiles], axis=1)
+
+
+def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int = 512, photos: str | Path | None = None,
+             steps: int = 50, seed: int = 0, overwrite: bool = False, progress=None) -> dict:
+    """Evaluate ``method`` on every material folder under ``materials``; see the module."""
+    from controlmat.material.images import write_image
+    from controlmat.material.io import atomic_folder, load_photo
+
+    materials = Path(materials)
+    folders = sorted(p for p in materials.iterdir() if p.is_dir()) if materials.is_dir() else []
+    if not folders:
+        raise InputError(f"{materials}: no material folders")
+    input_light, setups, light_names = eval_lights()
+    run = method_fn(method, steps, seed)
+    results: dict = {"method": method, "size": size, "lights": light_names, "materials": {}}
+    with atomic_folder(out, overwrite=overwrite) as tmp:
+        (tmp / "figures").mkdir()
+        for folder in folders:
+            target = load_target(folder, size)
+            if photos is not None:
+                candidates = [p for p in Path(photos).glob(f"{folder.name}.*")]
+                if not candidates:
+                    raise InputError(f"{photos}: no photo named {folder.name}.*")
+                photo = torch.nn.functional.interpolate(load_photo(candidates[0])[None], size=(size, size),
+                                                        mode="bilinear", antialias=True)[0]
+            else:
+                with torch.no_grad():
+                    photo = to_display(render(target, input_light))
+            with torch.no_grad():
+                pred = run(photo)
+            scores = map_rmse(pred, target)
+            rr = rerender_rmse(pred, target, setups)
+            with torch.no_grad():
+                renders_p = [to_display(render(pred, s)) for s in setups]
+                renders_t = [to_display(render(target, s)) for s in setups]
+            scores["renderings"], scores["renderings_ci95"] = rr["mean"], rr["ci95"]
+            scores["ssim_basecolor"] = ssim(pred.basecolor, target.basecolor)
+            scores["ssim_renderings"] = sum(ssim(a, b) for a, b in zip(renders_p, renders_t, strict=True)) / len(setups)
+            results["materials"][folder.name] = scores
+            sheet = np.concatenate([figure_row(photo, target, renders_t), figure_row(photo, pred, renders_p)], axis=0)
+            write_image(tmp / "figures" / f"{folder.name}.png", sheet)
+            if progress:
+                progress(folder.name, scores)
+        keys = ["renderings", "basecolor", "normal", "height", "roughness", "metallic", "ssim_basecolor",
+                "ssim_renderings"]
+        per = results["materials"]
+        results["mean"] = {k: sum(v[k] for v in per.values()) / len(per) for k in keys}
+        m_r, ci = mean_ci95([v["renderings"] for v in per.values()])
+        results["mean"]["renderings_ci95_over_materials"] = ci
+        (tmp / "metrics.json").write_text(json.dumps(results, indent=2) + "\n")
+        (tmp / "report.md").write_text(report_markdown(results))
+    return results
+
+
+def report_markdown(results: dict) -> str:
+    per = results["materials"]
+    lines = [f"# Evaluation: method `{results['method']}` at {results['size']} px", "",
+             f"Re-render lights (never used in training): {', '.join(results['lights'])}. "
+             "LPIPS: not computed (its weights are not on this machine).", "",
+             "## Table 1: RMSE (normal: cosine distance), lower is better", "",
+             "| material | renderings | basecolor | normal | height | roughness | metallic |",
+             "|---|---|---|---|---|---|---|"]
+    for name, v in per.items():
+        lines.append(f"| {name} | {v['renderings']:.3f} ± {v['renderings_ci95']:.3f} | {v['basecolor']:.3f} | "
+                     f"{v['normal']:.3f} | {v['height']:.3f} | {v['roughness']:.3f} | {v['metallic']:.3f} |")
+    m = results["mean"]
+    lines.append(f"| **mean** | **{m['renderings']:.3f}** | **{m['basecolor']:.3f}** | **{m['normal']:.3f}** | "
+                 f"**{m['height']:.3f}** | **{m['roughness']:.3f}** | **{m['metallic']:.3f}** |")
+    p = PAPER_TABLE1
+    lines.append(f"| paper (ControlMat, synthetic test set, for scale) | {p['renderings']:.3f} | {p['basecolor']:.3f} | "
+                 f"{p['normal']:.3f} | {p['height']:.3f} | {p['roughness']:.3f} | {p['metallic']:.3f} |")
+    lines += ["", "## Table 2: SSIM, higher is better", "", "| material | basecolor | renderings |", "|---|---|---|"]
+    for name, v in per.items():
+        lines.append(f"| {name} | {v['ssim_basecolor']:.3f} | {v['ssim_renderings']:.3f} |")
+    lines.append(f"| **mean** | **{m['ssim_basecolor']:.3f}** | **{m['ssim_renderings']:.3f}** |")
+    lines += ["", "Figures: `figures/<material>.png`, rows ground truth then estimate; columns input | basecolor | "
+              "normal | height | roughness | metallic | clay | 3 renders."]
+    return "\n".join(lines) + "\n"
+
+
+__all__ = ["evaluate", "report_markdown"]
