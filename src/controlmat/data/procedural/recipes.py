@@ -110,7 +110,7 @@ def brick(s: int, d: Draw):
     base = mix(mortar_rgb, bc, body) * (1 - 0.35 * wear * N.remap(dirt, 0.5, 1.0))[None]
     height = 0.25 + 0.6 * body + 0.12 * grain * body + 0.05 * grain
     rough = 0.7 + 0.2 * (1 - body) + 0.1 * (grain - 0.5)
-    cap = f"{'weathered ' if wear > 0.6 else ''}{hue} {bond}-bond bricks with {'pale' if mortar_v > 0.6 else 'dark'} mortar"
+    cap = f"{'weathered ' if wear > 0.6 else ''}{hue} {bond}-bond bricks with {'pale' if mortar_v > 0.5 else 'dark'} mortar"
     return height, base, rough, None, 0.015, cap
 
 
