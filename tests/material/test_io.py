@@ -374,3 +374,21 @@ def test_normal_auto_detects_a_dx_map(tmp_path):
     assert auto.meta["source"]["normal_convention"] == "dx"
     assert auto.meta["source"]["normal_convention_from"] == "measured (--normal auto)"
     torch.testing.assert_close(auto.normal, quantized(m).normal, atol=1e-6, rtol=0)
+
+
+def test_tiff_8_and_16_bit(tmp_path):
+    import cv2
+
+    rng = np.random.default_rng(3)
+    rgb8 = (rng.random((6, 7, 3)) * 255).astype(np.uint8)
+    Image.fromarray(rgb8).save(tmp_path / "a.tif")
+    img = read_image(tmp_path / "a.tif")
+    assert img.bits == 8 and np.array_equal(np.rint(img.pixels * 255).astype(np.uint8), rgb8)
+    gray16 = (rng.random((6, 7)) * 65535).astype(np.uint16)
+    Image.fromarray(gray16).save(tmp_path / "b.tif")
+    img = read_image(tmp_path / "b.tif")
+    assert img.bits == 16 and np.array_equal(np.rint(img.pixels[..., 0] * 65535).astype(np.uint16), gray16)
+    rgb16 = (rng.random((6, 7, 3)) * 65535).astype(np.uint16)
+    cv2.imwrite(str(tmp_path / "c.tif"), rgb16[..., ::-1])
+    img = read_image(tmp_path / "c.tif")
+    assert img.bits == 16 and np.array_equal(np.rint(img.pixels * 65535).astype(np.uint16), rgb16)
