@@ -3,8 +3,8 @@
 - :func:`trivial`: basecolor = the photo, flat normal, roughness 0.5, metallic 0, height 0.5.
 - :func:`heuristic`: the classical image-to-material recipe of Materialize-style tools:
   delight by dividing out a large blur, height from luminance by multi-scale high-pass,
-  normals from the height, roughness from local contrast, no metal. Its parameters are
-  defaults here; tuning them on procedural data only is still to do (evaluation issue).
+  normals from the height, roughness from local contrast, no metal. Its parameters were
+  chosen by a grid search on procedural data only (bench/tune_heuristic.py).
 """
 
 from __future__ import annotations
@@ -45,10 +45,11 @@ def _blur(x: torch.Tensor, sigma: float) -> torch.Tensor:
 
 @dataclass(frozen=True)
 class HeuristicParams:
-    delight_sigma: float = 0.08  # fraction of the image size
+    # defaults from bench/tune_heuristic.py (procedural data only)
+    delight_sigma: float = 0.16  # fraction of the image size
     height_sigmas: tuple[float, ...] = (0.004, 0.012, 0.04)  # high-pass scales (fractions)
     height_weights: tuple[float, ...] = (0.5, 0.3, 0.2)
-    depth: float = 0.01
+    depth: float = 0.002
     roughness_base: float = 0.65
     roughness_contrast: float = 1.5
     contrast_sigma: float = 0.01
