@@ -38,9 +38,6 @@ NUM_LEVELS = 8
 STORE_HEIGHT = 256
 LEVEL_HEIGHTS = (256, 128, 64, 64, 32, 32, 32, 32)
 PREFILTER_SAMPLES = (0, 64, 128, 128, 384, 384, 384, 384)  # per level: sharp levels have many directions
-#: Lobes at least this wide are prefiltered by brute force over a BRUTE_FORCE_HEIGHT map.
-BRUTE_FORCE_ALPHA = 2.0  # (off: brute force measured slower and no better; see docs)
-BRUTE_FORCE_HEIGHT = 64
 IRRADIANCE_HEIGHT = 32
 LUT_SIZE = 64
 
@@ -189,30 +186,17 @@ def _convolve(src: torch.Tensor, out_height: int, weight, normalize: bool) -> to
     return torch.cat(chunks).T.reshape(3, out_height, 2 * out_height).float()
 
 
-def _ggx_lobe(alpha: float):
-    """Karis's prefilter kernel for v = n = r: D(h) (n.l), h halfway between n and l."""
-    a = torch.tensor(alpha)
-
-    def weight(c: torch.Tensor) -> torch.Tensor:
-        n_dot_h = ((1 + c) / 2).clamp_min(0).sqrt()
-        return torch.where(c > 0, brdf.ggx_d(n_dot_h, a) * c, torch.zeros_like(c))
-
-    return weight
-
-
 def prefilter(env: torch.Tensor, samples: tuple[int, ...] = PREFILTER_SAMPLES) -> Prefiltered:
     """Split-sum prefiltering of a (3, H, 2H) radiance map (env frame).
 
     Each level holds the radiance around a reflection direction r weighted by Karis's
-    kernel D(h) (n.l) with v = n = r. Broad lobes (alpha >= BRUTE_FORCE_ALPHA) are
-    convolved by brute force over a solid-angle-weighted 64-row copy of the map, exact up to
-    that discretisation; sharp lobes by filtered importance sampling of the mip pyramid.
+    kernel D(h) (n.l) with v = n = r, by filtered importance sampling of the mip pyramid
+    (a brute-force convolution of the broad levels was measured slower and no better).
     """
     env = env.float()
     stack, base_h = _mip_stack(env)
     base_w = 2 * base_h
     texel = 4 * math.pi / (base_h * base_w)
-    src64 = downsample_equirect(env, BRUTE_FORCE_HEIGHT)
     levels = []
     for k in range(NUM_LEVELS):
         rough = k / (NUM_LEVELS - 1)
@@ -220,8 +204,6 @@ def prefilter(env: torch.Tensor, samples: tuple[int, ...] = PREFILTER_SAMPLES) -
         lh = LEVEL_HEIGHTS[k]
         if k == 0:
             out = downsample_equirect(env, lh)
-        elif alpha >= BRUTE_FORCE_ALPHA:
-            out = _convolve(src64, lh, _ggx_lobe(alpha), normalize=True)
         else:
             u1, u2 = hammersley(samples[k], torch.float32)
             n = equirect_directions(lh, 2 * lh).reshape(3, -1).T  # (P, 3)

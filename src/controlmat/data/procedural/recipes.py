@@ -165,8 +165,8 @@ def paving(s: int, d: Draw):
         dome = body * dome_h * 0.5
     tone = per_cell(cid, None, g)
     height = 0.15 + body * (0.45 + 0.3 * dome + 0.15 * grain)
-    stone = torch.stack([colour(hsv(hue, sat, val * (0.75 + 0.5 * t)), 0.8 + 0.4 * grain) for t in tone.unique()[:1]])[0]
-    stone = stone * (0.75 + 0.5 * tone)[None]
+    darkest = float(tone.min())
+    stone = colour(hsv(hue, sat, val * (0.75 + 0.5 * darkest)), 0.8 + 0.4 * grain) * (0.75 + 0.5 * tone)[None]
     joint = colour(hsv(0.09, 0.3, 0.3 + 0.2 * dirt), 0.8 + 0.4 * N.fbm(s, 32, 3, generator=g))
     base = mix(joint, stone, body)
     rough = 0.65 + 0.25 * (1 - body) + 0.1 * grain
