@@ -256,6 +256,46 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar or messages")
 
 
+
+# --------------------------------------------------------------------------- training
+TRAIN_FLAGS = ("preset", "init", "val_data", "max_steps", "batch_size", "grad_accum", "lr", "warmup", "size",
+               "mixed_precision", "seed", "save_every", "val_every", "log_every", "ema_decay", "gan_start",
+               "lpips", "perceptual", "num_workers")
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from controlmat.train.config import make_config
+    from controlmat.train.loop import train
+
+    overrides = {k: getattr(args, k) for k in TRAIN_FLAGS}
+    if args.gradient_checkpointing:
+        overrides["gradient_checkpointing"] = True
+    if args.deterministic:
+        overrides["deterministic"] = True
+    cfg = make_config(args.stage, args.data, args.out, args.config, **overrides)
+    if not Path(cfg.data).is_dir():
+        raise InputError(f"{cfg.data}: no such data folder (make shards with `controlmat dataset synth`)")
+    run = train(cfg, resume=args.resume, quiet=args.quiet)
+    if not args.quiet:
+        print(f"run folder: {run}")
+    return EXIT_OK
+
+
+def cmd_export_model(args: argparse.Namespace) -> int:
+    import torch
+
+    from controlmat.train.config import run_dir
+    from controlmat.train.runs import export_model
+
+    card = Path(args.card).read_text(encoding="utf-8") if args.card else None
+    dtype = {"fp16": torch.float16, "fp32": None}[args.dtype]
+    dst = export_model([str(run_dir(r)) for r in args.runs], args.output, dtype=dtype, card=card,
+                       overwrite=args.overwrite)
+    if not args.quiet:
+        print(f"wrote {dst}")
+    return EXIT_OK
+
+
 # --------------------------------------------------------------------------- dataset
 def cmd_dataset_synth(args: argparse.Namespace) -> int:
     from controlmat.data.shards import synth
@@ -416,6 +456,46 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_init_model)
+
+    p = sub.add_parser("train", help="train a stage: vae | matgen | controlnet | prior (Accelerate; "
+                       "run under `accelerate launch` for several processes)")
+    p.add_argument("stage", choices=["vae", "matgen", "controlnet", "prior"])
+    p.add_argument("--data", required=True, help="folder of training shards")
+    p.add_argument("--out", required=True, help="run folder (a bare name goes under ~/.cache/controlmat/runs)")
+    p.add_argument("--config", default=None, help="JSON or TOML file of settings (flags override it)")
+    p.add_argument("--resume", action="store_true", help="continue the run from its latest state")
+    p.add_argument("--preset", default=None, choices=["tiny", "small", "paper"])
+    p.add_argument("--init", default=None, help="parent run (vae for matgen; matgen for controlnet, prior)")
+    p.add_argument("--val-data", default=None, help="held-out shards for validation")
+    p.add_argument("--max-steps", type=int, default=None)
+    p.add_argument("--batch-size", type=int, default=None)
+    p.add_argument("--grad-accum", type=int, default=None)
+    p.add_argument("--lr", type=float, default=None)
+    p.add_argument("--warmup", type=int, default=None)
+    p.add_argument("--size", type=int, default=None, help="training crop in pixels (default: the preset's)")
+    p.add_argument("--mixed-precision", choices=["no", "fp16", "bf16"], default=None)
+    p.add_argument("--gradient-checkpointing", action="store_true")
+    p.add_argument("--deterministic", action="store_true", help="deterministic algorithms only")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--save-every", type=int, default=None)
+    p.add_argument("--val-every", type=int, default=None)
+    p.add_argument("--log-every", type=int, default=None)
+    p.add_argument("--ema-decay", type=float, default=None)
+    p.add_argument("--gan-start", type=int, default=None, help="VAE: step that switches the patch GAN on")
+    p.add_argument("--perceptual", choices=["auto", "lpips", "render", "none"], default=None)
+    p.add_argument("--lpips", default=None, help="LPIPS weights (safetensors) for the VAE's perceptual loss")
+    p.add_argument("--num-workers", type=int, default=None, help="DataLoader workers")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("export-model", help="write a model bundle from training runs (and their parents)")
+    p.add_argument("runs", nargs="+", help="run folders or names, e.g. the controlnet and prior runs")
+    p.add_argument("-o", "--output", required=True)
+    p.add_argument("--dtype", choices=["fp16", "fp32"], default="fp16")
+    p.add_argument("--card", default=None, help="model card (markdown) to ship as README.md")
+    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_export_model)
 
     p = sub.add_parser("dataset", help="training data: procedural materials and photos in tar shards")
     dsub = p.add_subparsers(dest="dataset_command", metavar="ACTION", required=True)

@@ -49,58 +49,84 @@ def augment_pair(m: MaterialMaps, photo: torch.Tensor, g: torch.Generator, size:
 
 class ShardDataset(IterableDataset):
     """Iterate over shard files: split across distributed ranks and DataLoader workers
-    (shard j goes to the worker j mod (ranks x workers)), decoded, augmented, shuffled
-    through a buffer; ``epoch`` reseeds the shard order and the augmentation."""
+    (shard j goes to the worker j mod (ranks x workers)), shuffled through a buffer of
+    undecoded samples, then decoded and augmented; ``epoch`` reseeds the shard order.
+
+    The stream is a pure function of (seed, epoch, rank, worker): the augmentation of the
+    i-th item is seeded from i, so ``start`` (items to skip, a resumed training run's data
+    position) skips without decoding and the run continues exactly where it stopped.
+    """
 
     def __init__(self, root: str | Path, *, size: int | None = None, shuffle_buffer: int = 256,
-                 seed: int = 0, augment: bool = True, loop: bool = False):
+                 seed: int = 0, augment: bool = True, loop: bool = False, start: int = 0,
+                 start_batches: tuple[int, int] | None = None):
         self.root = Path(root)
         self.shards = sorted(self.root.glob("shard-*.tar")) if self.root.is_dir() else []
         if not self.shards:
             raise InputError(f"{root}: no shard-*.tar files (make them with `controlmat dataset synth`)")
         self.size, self.buffer, self.seed, self.augment, self.loop = size, shuffle_buffer, seed, augment, loop
-        self.epoch = 0
+        self.epoch, self.start = 0, start
+        #: (batches already consumed, batch size): with DataLoader workers the batches come
+        #: from the workers in turn, so worker w skips its own share.
+        self.start_batches = start_batches
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch
 
-    def my_shards(self) -> list[Path]:
+    def _slot(self) -> tuple[int, int, int]:
         rank, world = _rank()
         info = get_worker_info()
         wid, nworkers = (info.id, info.num_workers) if info else (0, 1)
-        slot, slots = rank * nworkers + wid, world * nworkers
+        return rank * nworkers + wid, world * nworkers, wid
+
+    def my_shards(self, epoch: int | None = None) -> list[Path]:
+        slot, slots, _ = self._slot()
         order = list(self.shards)
-        random.Random(self.seed + self.epoch).shuffle(order)
-        return order[slot::slots]
+        random.Random(self.seed + (self.epoch if epoch is None else epoch)).shuffle(order)
+        mine = order[slot::slots]
+        return mine or [order[slot % len(order)]]  # more readers than shards: share some
 
-    def _samples(self) -> Iterator[dict]:
-        rank, _ = _rank()
-        info = get_worker_info()
-        g = torch.Generator().manual_seed(hash((self.seed, self.epoch, rank, info.id if info else 0)) & 0xFFFFFFFF)
-        for path in self.my_shards():
-            for files in iter_shard(path):
-                m, photo, meta = decode_sample(files)
-                if self.augment:
-                    m, photo = augment_pair(m, photo, g, self.size)
-                yield {"material": m.to_tensor(), "photo": photo, "caption": meta.get("caption", ""),
-                       "category": meta.get("category", ""), "key": meta.get("key", "")}
-
-    def __iter__(self) -> Iterator[dict]:
-        rng = random.Random(self.seed * 7919 + self.epoch)
+    def _raw(self) -> Iterator[dict[str, bytes]]:
+        """Undecoded samples, shuffled through the buffer, epoch after epoch if looping."""
+        epoch = self.epoch
         while True:
-            buf: list[dict] = []
-            for item in self._samples():
-                if len(buf) < self.buffer:
-                    buf.append(item)
-                    continue
-                i = rng.randrange(len(buf))
-                yield buf[i]
-                buf[i] = item
+            rng = random.Random(self.seed * 7919 + epoch)
+            buf: list[dict[str, bytes]] = []
+            for path in self.my_shards(epoch):
+                for files in iter_shard(path):
+                    if len(buf) < self.buffer:
+                        buf.append(files)
+                        continue
+                    i = rng.randrange(len(buf))
+                    yield buf[i]
+                    buf[i] = files
             rng.shuffle(buf)
             yield from buf
             if not self.loop:
                 return
-            self.epoch += 1
+            epoch += 1
+
+    def _skip(self) -> int:
+        if self.start_batches is None:
+            return self.start
+        n, bs = self.start_batches
+        info = get_worker_info()
+        if info is None:
+            return n * bs
+        return -(-(n - info.id) // info.num_workers) * bs if n > info.id else 0
+
+    def __iter__(self) -> Iterator[dict]:
+        slot, _, _ = self._slot()
+        skip = self._skip()
+        for i, files in enumerate(self._raw()):
+            if i < skip:
+                continue
+            m, photo, meta = decode_sample(files)
+            if self.augment:
+                g = torch.Generator().manual_seed((self.seed * 1_000_003 + slot * 7_919 + i) & 0x7FFFFFFFFFFFFFFF)
+                m, photo = augment_pair(m, photo, g, self.size)
+            yield {"material": m.to_tensor(), "photo": photo, "caption": meta.get("caption", ""),
+                   "category": meta.get("category", ""), "key": meta.get("key", "")}
 
 
 class FolderMaterials(IterableDataset):

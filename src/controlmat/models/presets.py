@@ -131,15 +131,18 @@ PRESETS: dict[str, Preset] = {
     ),
     "small": Preset(
         name="small",
-        vae=VAEConfig(block_out_channels=(32, 64, 128, 128), layers_per_block=1, norm_num_groups=16),
+        # Measured (docs/benchmarks.md, "Training cost"): a VAE step at 128 px costs 2.4 s with
+        # 32 full-resolution channels and 0.95 s with 16; the U-Net and ControlNet cost less
+        # per pixel at 128 px than at 256, so the CPU model trains on 128-px crops (p = 16).
+        vae=VAEConfig(block_out_channels=(16, 32, 64, 128), layers_per_block=1, norm_num_groups=8),
         unet=UNetConfig(block_out_channels=(48, 96, 192), layers_per_block=1, cross_attention_dim=192,
                         attention_head_dim=32, norm_num_groups=16, attention=(False, True, True),
-                        sample_size=32),
+                        sample_size=16),
         controlnet=ControlNetConfig(conditioning_channels=(16, 32, 64, 96)),
         encoder=EncoderConfig(kind="small", embed_dim=192, num_tokens=4, widths=(32, 64, 128, 192),
                               image_size=128),
         prior=PriorConfig(text_dim=384, hidden=256, layers=3),
-        notes="the shipped CPU model (provisional until the training issue measures it)",
+        notes="the shipped CPU model, trained on 2 CPU cores on 128-px crops",
     ),
     "paper": Preset(
         name="paper",

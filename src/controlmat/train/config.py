@@ -1,0 +1,132 @@
+"""Training configuration: one dataclass for every stage, read from a JSON or TOML file and
+overridden by command-line flags; stage defaults where the stages differ."""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+
+from controlmat.errors import InputError
+
+STAGES = ("vae", "matgen", "controlnet", "prior")
+#: Where run folders go when --out is a bare name.
+RUNS_DIR = Path(os.environ.get("CONTROLMAT_RUNS", Path.home() / ".cache" / "controlmat" / "runs"))
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    stage: str
+    data: str
+    out: str
+    preset: str = "small"
+    init: str | None = None  # the parent run: vae for matgen; matgen for controlnet and prior
+    val_data: str | None = None  # held-out shards (default: the first samples of ``data``)
+    max_steps: int = 1000
+    batch_size: int = 8
+    grad_accum: int = 1
+    lr: float | None = None  # None: the stage's default
+    warmup: int = 100
+    weight_decay: float = 0.0
+    grad_clip: float = 1.0
+    ema_decay: float = 0.999
+    size: int | None = None  # training crop in pixels; None: the preset's patch size
+    mixed_precision: str = "no"  # no | fp16 | bf16 (GPU)
+    gradient_checkpointing: bool = False
+    seed: int = 0
+    deterministic: bool = False
+    save_every: int = 250
+    val_every: int = 250
+    log_every: int = 10
+    num_val: int = 4
+    shuffle_buffer: int = 256
+    num_workers: int = 0
+    # VAE (Sec. 4.2): L2 + perceptual + per-map patch GAN after a warm-up + KL
+    kl_weight: float = 1e-6
+    perceptual: str = "auto"  # auto (LPIPS if --lpips is given, else render) | lpips | render | none
+    perceptual_weight: float = 0.5
+    lpips: str | None = None  # LPIPS weights (safetensors)
+    gan_weight: float = 0.05
+    gan_start: int = 2000
+    # MatGen / ControlNet (Sec. 4.3)
+    cond_drop: float = 0.1  # classifier-free guidance: drop the global condition
+    mask_max: float = 0.4  # random inpainting masks cover 0 .. mask_max of the photo
+    p_mask: float = 0.5
+    p_degrade: float = 0.5  # random downsampling and JPEG of the ControlNet's photo
+    val_steps: int = 20  # DDIM steps of the validation samples
+    # Prior
+    text_encoder: str | None = None  # a local sentence-transformers folder (default: MiniLM)
+
+    def check(self) -> TrainConfig:
+        if self.stage not in STAGES:
+            raise InputError(f"unknown stage {self.stage!r}; choose one of {', '.join(STAGES)}")
+        if self.stage != "vae" and not self.init:
+            need = "a vae run" if self.stage == "matgen" else "a matgen run"
+            raise InputError(f"the {self.stage} stage starts from {need}: pass --init RUN")
+        for name in ("max_steps", "batch_size", "grad_accum", "save_every", "val_every", "log_every"):
+            if getattr(self, name) < 1:
+                raise InputError(f"{name.replace('_', '-')} must be at least 1")
+        if self.mixed_precision not in ("no", "fp16", "bf16"):
+            raise InputError("--mixed-precision must be no, fp16 or bf16")
+        if self.perceptual not in ("auto", "lpips", "render", "none"):
+            raise InputError("perceptual must be auto, lpips, render or none")
+        if self.perceptual == "lpips" and not self.lpips:
+            raise InputError("perceptual = lpips needs --lpips WEIGHTS.safetensors")
+        if not 0 <= self.mask_max <= 1 or not 0 <= self.cond_drop <= 1:
+            raise InputError("mask_max and cond_drop must be in [0, 1]")
+        return self
+
+    @property
+    def learning_rate(self) -> float:
+        return self.lr if self.lr is not None else DEFAULT_LR[self.stage]
+
+    @property
+    def perceptual_kind(self) -> str:
+        if self.perceptual == "auto":
+            return "lpips" if self.lpips else "render"
+        return self.perceptual
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+DEFAULT_LR = {"vae": 3e-4, "matgen": 2e-4, "controlnet": 2e-4, "prior": 1e-3}
+
+
+def run_dir(out: str) -> Path:
+    """``out`` as given when it is a path, else a folder of that name under RUNS_DIR."""
+    p = Path(out).expanduser()
+    return p if (p.is_absolute() or os.sep in out or out.startswith(".")) else RUNS_DIR / out
+
+
+def read_config_file(path: str | os.PathLike) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such config file")
+    text = path.read_text(encoding="utf-8")
+    try:
+        if path.suffix.lower() == ".toml":
+            import tomllib
+
+            doc = tomllib.loads(text)
+        else:
+            doc = json.loads(text)
+    except Exception as e:  # noqa: BLE001 - any parse error is the user's file
+        raise InputError(f"{path}: cannot parse it ({e})") from None
+    if not isinstance(doc, dict):
+        raise InputError(f"{path}: expected a table of settings")
+    known = {f.name for f in fields(TrainConfig)}
+    unknown = sorted(set(doc) - known)
+    if unknown:
+        raise InputError(f"{path}: unknown settings {', '.join(unknown)}")
+    return doc
+
+
+def make_config(stage: str, data: str, out: str, file: str | None = None, **overrides) -> TrainConfig:
+    """Stage defaults, then the config file, then the flags that were given (not None)."""
+    base = TrainConfig(stage=stage, data=data, out=out)
+    if file:
+        base = replace(base, **read_config_file(file))
+    given = {k: v for k, v in overrides.items() if v is not None}
+    return replace(base, **given).check()

@@ -1,0 +1,356 @@
+"""The training loop shared by every stage, on Hugging Face Accelerate: one CPU process,
+one GPU, or ``accelerate launch`` over many (DDP; FSDP/DeepSpeed through Accelerate's
+config). EMA, gradient accumulation, mixed precision, gradient checkpointing, warm-up,
+validation sheets, CSV and TensorBoard logs, atomic resumable states."""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import hashlib
+import json
+import os
+import signal
+import time
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from controlmat.errors import InputError
+from controlmat.models.presets import get_preset
+from controlmat.train import state as st
+from controlmat.train.config import TrainConfig, run_dir
+from controlmat.train.runs import RUN_JSON, load_components, read_run
+
+#: Fault injection for the resume test: the process SIGKILLs itself after this step.
+FAULT_ENV = "CONTROLMAT_FAULT_AT_STEP"
+MAX_KEYS = 512  # sample keys kept per rank for the rank summary
+
+
+class EMA:
+    """Exponential moving average of a set of modules' weights (float32), with the usual
+    warm-up of the decay, min(decay, (1 + step) / (10 + step))."""
+
+    def __init__(self, modules: dict[str, nn.Module], decay: float):
+        self.decay = decay
+        self.shadow = {f"{n}.{k}": v.detach().float().clone() for n, m in modules.items()
+                       for k, v in m.state_dict().items()}
+
+    @torch.no_grad()
+    def update(self, modules: dict[str, nn.Module], step: int) -> None:
+        d = min(self.decay, (1 + step) / (10 + step))
+        for n, m in modules.items():
+            for k, v in m.state_dict().items():
+                s = self.shadow[f"{n}.{k}"]
+                if v.is_floating_point():
+                    s.lerp_(v.detach().float(), 1 - d)
+                else:
+                    s.copy_(v)
+
+    @contextlib.contextmanager
+    def applied(self, modules: dict[str, nn.Module]):
+        """Run with the EMA weights in the modules, then put the trained ones back."""
+        saved = {n: {k: v.detach().clone() for k, v in m.state_dict().items()} for n, m in modules.items()}
+        for n, m in modules.items():
+            m.load_state_dict({k: self.shadow[f"{n}.{k}"] for k in saved[n]})
+        try:
+            yield
+        finally:
+            for n, m in modules.items():
+                m.load_state_dict(saved[n])
+
+
+def _prefixed(modules: dict[str, nn.Module]) -> dict[str, torch.Tensor]:
+    return {f"{n}.{k}": v for n, m in modules.items() for k, v in m.state_dict().items()}
+
+
+def weights_digest(modules: dict[str, nn.Module]) -> str:
+    h = hashlib.sha256()
+    for k, v in sorted(_prefixed(modules).items()):
+        h.update(k.encode())
+        h.update(v.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def _warmup(warmup: int):
+    return lambda s: min(1.0, (s + 1) / max(1, warmup))
+
+
+def val_batch(root: str, size: int, n: int) -> dict:
+    """The first ``n`` samples of the first shard, centre-cropped: the same every time."""
+    from controlmat.data.shards import decode_sample, iter_shard
+
+    shards = sorted(Path(root).glob("shard-*.tar"))
+    if not shards:
+        raise InputError(f"{root}: no shard-*.tar files for validation")
+    mats, photos, caps = [], [], []
+    for path in shards:
+        for files in iter_shard(path):
+            m, photo, meta = decode_sample(files)
+            h, w = m.shape
+            s = min(size, h, w)
+            top, left = (h - s) // 2, (w - s) // 2
+            mats.append(m.crop(top, left, s, s, wrap=False).to_tensor())
+            photos.append(photo[:, top : top + s, left : left + s])
+            caps.append(meta.get("caption", ""))
+            if len(mats) >= n:
+                return {"material": torch.stack(mats), "photo": torch.stack(photos), "caption": caps}
+    return {"material": torch.stack(mats), "photo": torch.stack(photos), "caption": caps}
+
+
+class CSVLog:
+    """logs/train.csv; on resume the rows after the resumed step are dropped, so the file is
+    the loss curve of one run however many times it was interrupted."""
+
+    def __init__(self, path: Path, resume_step: int):
+        self.path = path
+        self.rows: list[dict] = []
+        if path.is_file() and resume_step > 0:
+            with open(path, newline="") as f:
+                self.rows = [r for r in csv.DictReader(f) if int(r["step"]) <= resume_step]
+        self._write()
+
+    def _write(self) -> None:
+        keys: list[str] = []
+        for r in self.rows:
+            keys += [k for k in r if k not in keys]
+        tmp = self.path.with_suffix(".tmp")
+        with open(tmp, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=keys or ["step"])
+            w.writeheader()
+            w.writerows(self.rows)
+        os.replace(tmp, self.path)
+
+    def append(self, row: dict) -> None:
+        self.rows.append({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
+        self._write()
+
+
+def _tensorboard(folder: Path):
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:  # tensorboard is optional (extra 'train'); the CSV log is always written
+        return None
+    return SummaryWriter(str(folder))
+
+
+def _to(batch: dict, device) -> dict:
+    return {k: (v.to(device, non_blocking=True) if torch.is_tensor(v) else v) for k, v in batch.items()}
+
+
+def _prepare_run(run: Path, cfg: TrainConfig, resume: bool) -> Path | None:
+    """Create or check the run folder; return the state to resume from (or None)."""
+    state = st.find_state(run) if run.is_dir() else None
+    if state is not None and not resume:
+        raise InputError(f"{run}: this run already has a training state; pass --resume to continue it "
+                         "or choose another --out")
+    if run.is_dir() and (run / RUN_JSON).is_file():
+        doc = read_run(run)
+        if (doc["stage"], doc["preset"]) != (cfg.stage, cfg.preset):
+            raise InputError(f"{run}: it is a {doc['stage']} run of the {doc['preset']} preset, not "
+                             f"{cfg.stage}/{cfg.preset}")
+    return state
+
+
+def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=print) -> Path:
+    """Train one stage; returns the run folder. See the module docstring."""
+    from accelerate import Accelerator
+    from accelerate.utils import DistributedDataParallelKwargs
+    from torch.utils.data import DataLoader
+    from tqdm import tqdm
+
+    from controlmat.data.datasets import ShardDataset
+    from controlmat.train.stages import STAGE_CLASSES
+    from controlmat.train.validate import validate
+
+    cfg = cfg.check()
+    preset = get_preset(cfg.preset)
+    size = cfg.size or preset.patch_pixels
+    if size % 8:
+        raise InputError(f"--size must be a multiple of 8, got {size}")
+    run = run_dir(cfg.out)
+    if cfg.deterministic:
+        torch.use_deterministic_algorithms(True)
+    ddp = DistributedDataParallelKwargs(find_unused_parameters=False)
+    acc = Accelerator(mixed_precision=cfg.mixed_precision, kwargs_handlers=[ddp])
+    rank, world, main = acc.process_index, acc.num_processes, acc.is_main_process
+    resume_from = _prepare_run(run, cfg, resume)
+    acc.wait_for_everyone()
+
+    # 1. parent components (frozen) and the stage's networks
+    parent: dict = {}
+    parent_docs: list = []
+    if cfg.init:
+        init = run_dir(cfg.init)
+        if read_run(init)["preset"] != cfg.preset:
+            raise InputError(f"{init}: a {read_run(init)['preset']} run; this one is {cfg.preset}")
+        parent, parent_docs = load_components(init)
+    torch.manual_seed(cfg.seed)
+    stage = STAGE_CLASSES[cfg.stage](cfg, preset, parent)
+    if cfg.gradient_checkpointing:
+        for m in stage.components().values():
+            if hasattr(m, "enable_gradient_checkpointing"):
+                m.enable_gradient_checkpointing()
+    data_root = cfg.data
+    val = val_batch(cfg.val_data or data_root, size, cfg.num_val)
+    run_doc = read_run(run) if (run / RUN_JSON).is_file() else None
+    if run_doc is None:
+        run_doc = {"stage": cfg.stage, "preset": cfg.preset, "parent": str(run_dir(cfg.init).resolve()) if cfg.init else None,
+                   "config": cfg.to_dict(), "created": time.strftime("%Y-%m-%d %H:%M:%S"),
+                   "data_info": _data_info(data_root), "val_data": cfg.val_data or f"{data_root} (first samples)"}
+        if cfg.stage == "matgen":
+            run_doc["vae_scaling_factor"] = _scaling_factor(stage.vae, val["material"])
+    if cfg.stage == "matgen":
+        stage.vae.register_to_config(scaling_factor=run_doc["vae_scaling_factor"])
+    if main:
+        run.mkdir(parents=True, exist_ok=True)
+        for sub in ("logs", "val"):
+            (run / sub).mkdir(exist_ok=True)
+        st.clean_partial(run)
+        (run / RUN_JSON).write_text(json.dumps(run_doc, indent=2) + "\n")
+    acc.wait_for_everyone()
+
+    # 2. optimizers, schedules, EMA, RNG; the saved state when resuming
+    groups = stage.param_groups()
+    opts = {n: torch.optim.AdamW(p, lr=cfg.learning_rate, weight_decay=cfg.weight_decay, betas=(0.9, 0.999))
+            for n, p in groups.items()}
+    scheds = {n: torch.optim.lr_scheduler.LambdaLR(o, _warmup(cfg.warmup)) for n, o in opts.items()}
+    trainables = {**stage.components(), **({"disc": stage.disc} if getattr(stage, "disc", None) is not None else {})}
+    g = torch.Generator().manual_seed(cfg.seed * 1_000 + rank)
+    step, position, wall, last_logs = 0, 0, 0.0, {}
+    ema = EMA(stage.components(), cfg.ema_decay)
+    if resume_from is not None:
+        from safetensors.torch import load_file
+
+        doc = json.loads((resume_from / st.TRAINER_JSON).read_text())
+        weights = load_file(str(resume_from / "model.safetensors"))
+        for n, m in trainables.items():
+            m.load_state_dict({k[len(n) + 1:]: v for k, v in weights.items() if k.startswith(n + ".")})
+        ema.shadow = {k: v.float() for k, v in load_file(str(resume_from / "ema.safetensors")).items()}
+        for n, o in opts.items():
+            st.optimizer_from_files(o, resume_from, n)
+            scheds[n].load_state_dict(doc["schedulers"][n])
+        st.rng_from_files(resume_from, rank, g)
+        step, position, wall, last_logs = doc["step"], doc["position"], doc["wall_time"], doc.get("last_logs", {})
+        if main and not quiet:
+            log(f"resuming {run} at step {step}")
+    model = acc.prepare(stage)
+    prepared = {n: acc.prepare(o) for n, o in opts.items()}
+    inner = acc.unwrap_model(model)
+    device = acc.device
+
+    # 3. data: this rank's shards, skipping what the resumed run had consumed
+    ds = ShardDataset(data_root, size=size, shuffle_buffer=cfg.shuffle_buffer, seed=cfg.seed, loop=True,
+                      start_batches=(position // cfg.batch_size, cfg.batch_size))
+    loader = DataLoader(ds, batch_size=cfg.batch_size, num_workers=cfg.num_workers, drop_last=True)
+    batches = iter(loader)
+    csv_log = CSVLog(run / "logs" / "train.csv", step) if main else None
+    tb = _tensorboard(run / "logs") if main else None
+    keys_seen: list[str] = []
+    fault = int(os.environ.get(FAULT_ENV, "0") or 0)
+
+    def save() -> None:
+        tmp = st.begin_save(run, str(step)) if main else run / f".{st.STATE}.tmp-{step}"
+        acc.wait_for_everyone()
+        st.rng_to_files(tmp, rank, g)
+        if main:
+            st._tensors_to_file(_prefixed(trainables), tmp / "model.safetensors")
+            st._tensors_to_file(ema.shadow, tmp / "ema.safetensors")
+            for n, o in opts.items():
+                st.optimizer_to_files(o, tmp, n)
+        acc.wait_for_everyone()
+        if main:
+            doc = {"step": step, "position": position, "wall_time": wall, "world_size": world,
+                   "schedulers": {n: s.state_dict() for n, s in scheds.items()}, "last_logs": last_logs,
+                   "saved": time.strftime("%Y-%m-%d %H:%M:%S")}
+            (tmp / st.TRAINER_JSON).write_text(json.dumps(doc, indent=2))
+            st.commit_save(run, tmp)
+        acc.wait_for_everyone()
+
+    bar = tqdm(total=cfg.max_steps, initial=step, disable=quiet or not main, desc=f"train {cfg.stage}",
+               dynamic_ncols=True)
+    while step < cfg.max_steps:
+        t0 = time.perf_counter()
+        model.train()
+        logs: dict = {}
+        total = 0.0
+        for micro in range(cfg.grad_accum):
+            batch = _to(next(batches), device)
+            if len(keys_seen) < MAX_KEYS:
+                keys_seen += list(batch.get("key", []))
+            sync = contextlib.nullcontext() if micro == cfg.grad_accum - 1 else acc.no_sync(model)
+            with sync, acc.autocast():
+                loss, parts = model(batch, g, step, "main")
+                acc.backward(loss / cfg.grad_accum)
+            total += float(loss.detach()) / cfg.grad_accum
+            for k, v in parts.items():
+                logs[k] = logs.get(k, 0.0) + v / cfg.grad_accum
+            position += cfg.batch_size
+        if cfg.grad_clip > 0:
+            acc.clip_grad_norm_(groups["main"], cfg.grad_clip)
+        prepared["main"].step()
+        scheds["main"].step()
+        prepared["main"].zero_grad(set_to_none=True)
+        if "disc" in prepared:
+            prepared["disc"].zero_grad(set_to_none=True)
+            if inner.gan_on(step):
+                with acc.autocast():
+                    d_loss, d_parts = model(batch, g, step, "disc")
+                    acc.backward(d_loss)
+                prepared["disc"].step()
+                prepared["disc"].zero_grad(set_to_none=True)
+                scheds["disc"].step()
+                logs.update(d_parts)
+        step += 1
+        ema.update(inner.components(), step)
+        wall += time.perf_counter() - t0
+        last_logs = {"loss": round(total, 6), **{k: round(v, 6) for k, v in logs.items()}}
+        bar.update(1)
+        bar.set_postfix(loss=f"{total:.4f}")
+        if main and (step % cfg.log_every == 0 or step == cfg.max_steps):
+            row = {"step": step, "wall_time": round(wall, 2), "lr": scheds["main"].get_last_lr()[0], **last_logs}
+            csv_log.append(row)
+            if tb is not None:
+                for k, v in row.items():
+                    if k != "step":
+                        tb.add_scalar(f"train/{k}", float(v), step)
+        if step % cfg.val_every == 0 or step == cfg.max_steps:
+            if main:
+                model.eval()
+                with ema.applied(inner.components()), torch.no_grad():
+                    metrics = validate(inner, _to(val, device), run / "val" / f"step-{step:07d}.png", cfg)
+                csv_log.append({"step": step, **{f"val_{k}": v for k, v in metrics.items()}})
+                if tb is not None:
+                    for k, v in metrics.items():
+                        tb.add_scalar(f"val/{k}", v, step)
+            acc.wait_for_everyone()
+        if step % cfg.save_every == 0 or step == cfg.max_steps:
+            save()
+        if fault and step == fault:
+            os.kill(os.getpid(), signal.SIGKILL)
+    bar.close()
+    summary = {"rank": rank, "world_size": world, "step": step, "weights_sha256": weights_digest(trainables),
+               "keys": keys_seen}
+    (run / "logs" / f"rank-{rank}.json").write_text(json.dumps(summary, indent=1))
+    if tb is not None:
+        tb.close()
+    acc.wait_for_everyone()
+    acc.end_training()
+    return run
+
+
+def _data_info(root: str) -> dict:
+    p = Path(root) / "dataset.json"
+    info = {"path": str(Path(root).resolve()), "shards": len(list(Path(root).glob("shard-*.tar")))}
+    if p.is_file():
+        doc = json.loads(p.read_text())
+        info.update({k: doc.get(k) for k in ("count", "size", "seed", "per_shard", "categories")})
+    return info
+
+
+@torch.no_grad()
+def _scaling_factor(vae, materials: torch.Tensor) -> float:
+    """1 / std of the VAE's latents (latent diffusion's scale factor), on the validation set."""
+    z = vae.encode(materials).latent_dist.mean
+    return float(1.0 / z.float().std().clamp_min(1e-6))

@@ -1,0 +1,137 @@
+"""Run folders, and turning runs into model bundles.
+
+A run folder (``~/.cache/controlmat/runs/NAME`` by default) holds ``run.json`` (stage,
+preset, config, the parent run), ``state/`` (the latest training state), ``logs/``
+(train.csv, TensorBoard events, rank summaries) and ``val/`` (validation sheets). The
+stages chain: vae <- matgen <- controlnet, matgen <- prior; a run's components are its
+own EMA weights plus those of its ancestors.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from controlmat.errors import InputError
+from controlmat.models.presets import Preset, get_preset
+from controlmat.train.state import find_state
+
+RUN_JSON = "run.json"
+
+
+def read_run(run: str | os.PathLike) -> dict:
+    run = Path(run)
+    path = run / RUN_JSON
+    if not path.is_file():
+        raise InputError(f"{run}: not a training run ({RUN_JSON} is missing)")
+    return json.loads(path.read_text())
+
+
+def run_chain(run: str | os.PathLike) -> list[tuple[Path, dict]]:
+    """The run and its ancestors, oldest first."""
+    chain, seen = [], set()
+    cur: Path | None = Path(run).resolve()
+    while cur is not None:
+        if cur in seen:
+            raise InputError(f"{cur}: the runs' parents form a loop")
+        seen.add(cur)
+        doc = read_run(cur)
+        chain.append((cur, doc))
+        cur = Path(doc["parent"]) if doc.get("parent") else None
+    return chain[::-1]
+
+
+def build_component(name: str, preset: Preset, have: dict[str, nn.Module]) -> nn.Module:
+    from controlmat.models.controlnet import build_controlnet
+    from controlmat.models.encoders import GlobalCondition, TextPrior
+    from controlmat.models.unet import build_unet
+    from controlmat.models.vae import build_vae
+
+    if name == "vae":
+        return build_vae(preset)
+    if name == "unet":
+        return build_unet(preset)
+    if name == "encoder":
+        return GlobalCondition(preset.encoder, preset.unet.cross_attention_dim)
+    if name == "controlnet":
+        return build_controlnet(have["unet"], preset)
+    if name == "prior":
+        return TextPrior(preset.prior, preset.encoder.embed_dim)
+    raise ValueError(name)
+
+
+def load_components(run: str | os.PathLike, *, ema: bool = True) -> tuple[dict[str, nn.Module], list[dict]]:
+    """Every component a run (with its ancestors) has trained, with EMA weights (or the raw
+    weights with ``ema=False``), and the run documents (for the model card)."""
+    from safetensors.torch import load_file
+
+    from controlmat.train.stages import TRAINS
+
+    comps: dict[str, nn.Module] = {}
+    docs = []
+    preset_name = None
+    for path, doc in run_chain(run):
+        preset_name = preset_name or doc["preset"]
+        if doc["preset"] != preset_name:
+            raise InputError(f"{path}: preset {doc['preset']} differs from its parent's ({preset_name})")
+        state = find_state(path)
+        if state is None:
+            raise InputError(f"{path}: the run has no saved state yet (train it for at least save_every steps)")
+        weights = load_file(str(state / ("ema.safetensors" if ema else "model.safetensors")))
+        preset = get_preset(doc["preset"])
+        for name in TRAINS[doc["stage"]]:
+            module = build_component(name, preset, comps)
+            prefix = name + "."
+            sd = {k[len(prefix):]: v for k, v in weights.items() if k.startswith(prefix)}
+            module.load_state_dict(sd, strict=True)
+            comps[name] = module.eval()
+        if doc.get("vae_scaling_factor") and "vae" in comps:
+            comps["vae"].register_to_config(scaling_factor=float(doc["vae_scaling_factor"]))
+        trainer = json.loads((state / "trainer.json").read_text())
+        docs.append({"run": str(path), "stage": doc["stage"], "steps": trainer["step"],
+                     "wall_time_s": round(trainer.get("wall_time", 0.0)), "losses": trainer.get("last_logs", {}),
+                     "config": doc.get("config", {}), "data": doc.get("data_info", {})})
+    return comps, docs
+
+
+def export_model(runs: list[str], dst: str | os.PathLike, *, dtype: torch.dtype | None = torch.float16,
+                 card: str | None = None, metrics: dict | None = None, overwrite: bool = False) -> Path:
+    """Gather the components of ``runs`` (and their ancestors) into a model bundle."""
+    from controlmat.models.bundle import Bundle, save_bundle
+
+    comps: dict[str, nn.Module] = {}
+    docs: list[dict] = []
+    origin: dict[str, str] = {}
+    for r in runs:
+        c, d = load_components(r)
+        for name, module in c.items():
+            src = next(x["run"] for x in d if name in _trains(x["stage"]))
+            if name in comps and origin[name] != src:
+                raise InputError(f"{r}: its {name} comes from {src}, another run's from {origin[name]}; "
+                                 "export runs that share their ancestors")
+            comps.setdefault(name, module)
+            origin.setdefault(name, src)
+        docs += [x for x in d if x["run"] not in {y["run"] for y in docs}]
+    for need in ("vae", "unet", "encoder"):
+        if need not in comps:
+            raise InputError(f"the runs give no {need}: a model needs at least a vae and a matgen run")
+    preset = get_preset(read_run(runs[0])["preset"])
+    training = {"stages": docs, "steps": {d["stage"]: d["steps"] for d in docs},
+                "wall_time": f"{sum(d['wall_time_s'] for d in docs) / 3600:.2f} h",
+                "perceptual_loss": next((("LPIPS" if d["config"].get("lpips") else "rendering loss")
+                                         for d in docs if d["stage"] == "vae" and d["config"].get("perceptual") != "none"),
+                                        "none")}
+    if metrics:
+        training["metrics"] = metrics
+    bundle = Bundle(preset, comps["vae"], comps["unet"], comps["encoder"], comps.get("controlnet"), comps.get("prior"))
+    return save_bundle(bundle, dst, dtype=dtype, training=training, card=card, overwrite=overwrite)
+
+
+def _trains(stage: str) -> tuple[str, ...]:
+    from controlmat.train.stages import TRAINS
+
+    return TRAINS[stage]

@@ -1,0 +1,334 @@
+"""The four training stages of ControlMat (Sec. 4, 6.2), each an ``nn.Module`` whose
+forward returns the loss, so that the same code runs on one CPU process and under DDP.
+
+- ``vae``: L2 + perceptual (LPIPS when its weights are given, else a rendering loss through
+  our renderer, as in single-image SVBRDF capture) + KL, and a per-map patch GAN switched
+  on after ``gan_start`` steps.
+- ``matgen``: the VAE frozen; epsilon MSE, the global condition (the photo's embedding)
+  dropped 10% of the time for classifier-free guidance.
+- ``controlnet``: MatGen frozen; the ControlNet initialised from MatGen's encoder; the photo
+  randomly downsampled and JPEG-compressed, random inpainting masks over 0-40% of it, the
+  global condition from the whole photo.
+- ``prior``: text embedding -> image embedding (MSE + cosine), the image encoder frozen.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from controlmat.diffusion.schedule import NoiseSchedule
+from controlmat.material.maps import CHANNELS, MAP_NAMES, MaterialMaps
+from controlmat.models.presets import Preset
+from controlmat.train.config import TrainConfig
+
+#: Which components each stage trains (and exports).
+TRAINS = {"vae": ("vae",), "matgen": ("unet", "encoder"), "controlnet": ("controlnet",), "prior": ("prior",)}
+#: The map groups of the per-map discriminators (opacity is left out: it is 1 almost everywhere).
+GAN_MAPS = ("basecolor", "normal", "height", "roughness", "metallic")
+
+
+def _slices() -> dict[str, slice]:
+    out, c = {}, 0
+    for name in MAP_NAMES:
+        out[name] = slice(c, c + CHANNELS[name])
+        c += CHANNELS[name]
+    return out
+
+
+MAP_SLICES = _slices()
+
+
+def rand(g: torch.Generator, *shape: int, device=None) -> torch.Tensor:
+    return torch.rand(shape, generator=g).to(device)
+
+
+def randn_like(x: torch.Tensor, g: torch.Generator) -> torch.Tensor:
+    return torch.randn(x.shape, generator=g, dtype=torch.float32).to(device=x.device, dtype=x.dtype)
+
+
+# --------------------------------------------------------------------------- losses
+class PatchDiscriminator(nn.Module):
+    """A PatchGAN discriminator (pix2pix): strided convolutions to a map of real/fake logits."""
+
+    def __init__(self, in_channels: int, width: int = 32, layers: int = 3):
+        super().__init__()
+        mods: list[nn.Module] = [nn.Conv2d(in_channels, width, 4, 2, 1), nn.LeakyReLU(0.2)]
+        c = width
+        for _ in range(1, layers):
+            mods += [nn.Conv2d(c, c * 2, 4, 2, 1), nn.GroupNorm(8, c * 2), nn.LeakyReLU(0.2)]
+            c *= 2
+        mods += [nn.Conv2d(c, 1, 3, 1, 1)]
+        self.net = nn.Sequential(*mods)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+def random_lights(g: torch.Generator, n: int = 2) -> list[list]:
+    """Light setups of the rendering loss: a flash at a random height and a point light at
+    a random position above the sample (Deschaintre et al. 2018 use the same idea)."""
+    from controlmat.render.lights import FlashLight, PointLight
+
+    setups = []
+    for i in range(n):
+        if i == 0:
+            setups.append(([FlashLight(intensity=(1.5,) * 3)], 0.8 + 1.2 * float(rand(g, 1))))
+        else:
+            phi = 2 * math.pi * float(rand(g, 1))
+            r, h = 1.2 * float(rand(g, 1)), 0.6 + 1.4 * float(rand(g, 1))
+            setups.append(([PointLight(position=(r * math.cos(phi), r * math.sin(phi), h),
+                                       intensity=(1.5 * h * h,) * 3)], 1.0))
+    return setups
+
+
+def rendering_loss(pred: torch.Tensor, target: torch.Tensor, g: torch.Generator) -> torch.Tensor:
+    """Mean L1 between log renderings of predicted and target materials (B, 9, H, W)."""
+    from controlmat.render.shading import Camera, render
+
+    mp, mt = MaterialMaps.from_tensor(pred.float()), MaterialMaps.from_tensor(target.float())
+    loss = pred.new_zeros(())
+    setups = random_lights(g)
+    for lights, dist in setups:
+        cam = Camera(fov=45.0, distance=dist)
+        loss = loss + (torch.log1p(render(mp, lights, cam)) - torch.log1p(render(mt, lights, cam))).abs().mean()
+    return loss / len(setups)
+
+
+class LPIPSLoss(nn.Module):
+    """LPIPS on basecolor and normals (3-channel maps) with the user's weights."""
+
+    def __init__(self, weights: str):
+        super().__init__()
+        from controlmat.eval.lpips import LPIPS
+
+        self.net = LPIPS.from_file(weights).eval().requires_grad_(False)
+
+    def forward(self, pred: torch.Tensor, target: torch.Tensor, g: torch.Generator) -> torch.Tensor:
+        s = MAP_SLICES
+        bc = self.net(pred[:, s["basecolor"]], target[:, s["basecolor"]])
+        nz = lambda x: torch.cat([x[:, s["normal"]], torch.ones_like(x[:, :1])], 1)  # noqa: E731
+        return (bc + self.net(nz(pred), nz(target))).mean() / 2
+
+
+# --------------------------------------------------------------------------- stages
+class VAEStage(nn.Module):
+    name = "vae"
+
+    def __init__(self, cfg: TrainConfig, preset: Preset, parent: dict):
+        super().__init__()
+        from controlmat.models.vae import build_vae
+
+        self.cfg = cfg
+        self.vae = build_vae(preset)
+        self.perceptual = (LPIPSLoss(cfg.lpips) if cfg.perceptual_kind == "lpips" else None)
+        self.disc = nn.ModuleDict({k: PatchDiscriminator(CHANNELS[k]) for k in GAN_MAPS}) if cfg.gan_weight > 0 else None
+        self._fake: torch.Tensor | None = None
+
+    def param_groups(self) -> dict[str, list[nn.Parameter]]:
+        groups = {"main": list(self.vae.parameters())}
+        if self.disc is not None:
+            groups["disc"] = list(self.disc.parameters())
+        return groups
+
+    def components(self) -> dict[str, nn.Module]:
+        return {"vae": self.vae}
+
+    def gan_on(self, step: int) -> bool:
+        return self.disc is not None and step >= self.cfg.gan_start
+
+    def forward(self, batch: dict, g: torch.Generator, step: int = 0, phase: str = "main"):
+        x = batch["material"]
+        if phase == "disc":
+            fake, loss = self._fake, x.new_zeros(())
+            for k in GAN_MAPS:
+                s = MAP_SLICES[k]
+                loss = loss + F.relu(1 - self.disc[k](x[:, s])).mean() + F.relu(1 + self.disc[k](fake[:, s])).mean()
+            return loss, {"d_loss": float(loss.detach())}
+        post = self.vae.encode(x).latent_dist
+        z = post.mean + post.std * randn_like(post.mean, g)
+        y = self.vae.decode(z).sample
+        l2 = F.mse_loss(y, x)
+        # KL summed over the latent, per material element (LDM's weighting with a mean L2)
+        kl = post.kl().mean() / x[0].numel()
+        loss = l2 + self.cfg.kl_weight * kl
+        logs = {"l2": float(l2.detach()), "kl": float(kl.detach())}
+        if self.cfg.perceptual_kind == "render":
+            p = rendering_loss(y, x, g)
+            loss = loss + self.cfg.perceptual_weight * p
+            logs["render"] = float(p.detach())
+        elif self.cfg.perceptual_kind == "lpips":
+            p = self.perceptual(y, x, g)
+            loss = loss + self.cfg.perceptual_weight * p
+            logs["lpips"] = float(p.detach())
+        if self.gan_on(step):
+            adv = sum(-self.disc[k](y[:, MAP_SLICES[k]]).mean() for k in GAN_MAPS)
+            loss = loss + self.cfg.gan_weight * adv
+            logs["g_adv"] = float(adv.detach())
+        elif self.disc is not None:  # keep DDP's graph static: the discriminators take part
+            loss = loss + 0.0 * sum(p.sum() for p in self.disc.parameters())
+        self._fake = y.detach()
+        return loss, logs
+
+
+def _diffusion_inputs(vae, x: torch.Tensor, g: torch.Generator, schedule: NoiseSchedule):
+    with torch.no_grad():
+        dist = vae.encode(x).latent_dist
+        z0 = (dist.mean + dist.std * randn_like(dist.mean, g)) * vae.config.scaling_factor
+    t = torch.randint(0, schedule.num_train_timesteps, (x.shape[0],), generator=g)
+    a = schedule.alphas_cumprod[t].to(device=x.device, dtype=z0.dtype).view(-1, 1, 1, 1)
+    noise = randn_like(z0, g)
+    return a.sqrt() * z0 + (1 - a).sqrt() * noise, t.to(x.device), noise
+
+
+class MatGenStage(nn.Module):
+    name = "matgen"
+
+    def __init__(self, cfg: TrainConfig, preset: Preset, parent: dict):
+        super().__init__()
+        from controlmat.models.encoders import GlobalCondition
+        from controlmat.models.unet import build_unet
+
+        self.cfg = cfg
+        self.vae = parent["vae"].requires_grad_(False).eval()
+        self.unet = build_unet(preset)
+        self.encoder = GlobalCondition(preset.encoder, preset.unet.cross_attention_dim)
+        self.schedule = NoiseSchedule.scaled_linear()
+
+    def param_groups(self):
+        return {"main": list(self.unet.parameters()) + list(self.encoder.parameters())}
+
+    def components(self):
+        return {"unet": self.unet, "encoder": self.encoder}
+
+    def tokens(self, photo: torch.Tensor, g: torch.Generator) -> torch.Tensor:
+        emb = self.encoder.embed(photo)
+        keep = rand(g, photo.shape[0], device=photo.device) >= self.cfg.cond_drop
+        return self.encoder.tokens(self.encoder.drop(emb, keep))
+
+    def forward(self, batch: dict, g: torch.Generator, step: int = 0, phase: str = "main"):
+        zt, t, noise = _diffusion_inputs(self.vae, batch["material"], g, self.schedule)
+        eps = self.unet(zt, t, encoder_hidden_states=self.tokens(batch["photo"], g)).sample
+        loss = F.mse_loss(eps.float(), noise.float())
+        return loss, {}
+
+
+def random_masks(b: int, h: int, w: int, g: torch.Generator, p_mask: float, mask_max: float) -> torch.Tensor:
+    """(B, 1, H, W) inpainting masks: none, a border band (the tileable mode of Sec. 5.2), or
+    random rectangles, covering up to ``mask_max`` of the photo."""
+    from controlmat.diffusion.decode import border_mask
+
+    masks = torch.zeros(b, 1, h, w)
+    for i in range(b):
+        if float(rand(g, 1)) >= p_mask:
+            continue
+        target = mask_max * float(rand(g, 1))
+        if float(rand(g, 1)) < 0.4:
+            frac = max(1 / 64, (1 - math.sqrt(1 - target)) / 2)
+            masks[i, 0] = border_mask(h, w, frac)
+            continue
+        while masks[i].mean() < target:
+            mh, mw = (max(1, int(s * (0.1 + 0.4 * float(rand(g, 1))))) for s in (h, w))
+            top, left = int(rand(g, 1) * (h - mh + 1)), int(rand(g, 1) * (w - mw + 1))
+            masks[i, 0, top : top + mh, left : left + mw] = 1.0
+    return masks
+
+
+def degrade(photo: torch.Tensor, g: torch.Generator, p: float) -> torch.Tensor:
+    """Random downsampling (x1-4) and JPEG (quality 30-95) of photos (B, 3, H, W)."""
+    from controlmat.data.photos import jpeg
+
+    out = []
+    for x in photo:
+        if float(rand(g, 1)) < p:
+            f = 1 + 3 * float(rand(g, 1))
+            h, w = x.shape[-2:]
+            small = F.interpolate(x[None], size=(max(4, int(h / f)), max(4, int(w / f))), mode="bilinear",
+                                  antialias=True, align_corners=False)
+            x = F.interpolate(small, size=(h, w), mode="bilinear", align_corners=False)[0].clamp(0, 1)
+        if float(rand(g, 1)) < p:
+            x = jpeg(x.cpu().float(), int(30 + 65 * float(rand(g, 1)))).to(photo)
+        out.append(x)
+    return torch.stack(out)
+
+
+class ControlNetStage(nn.Module):
+    name = "controlnet"
+
+    def __init__(self, cfg: TrainConfig, preset: Preset, parent: dict):
+        super().__init__()
+        from controlmat.models.controlnet import build_controlnet
+
+        self.cfg = cfg
+        self.vae = parent["vae"].requires_grad_(False).eval()
+        self.unet = parent["unet"].requires_grad_(False).eval()
+        self.encoder = parent["encoder"].requires_grad_(False).eval()
+        self.controlnet = build_controlnet(self.unet, preset)
+        self.schedule = NoiseSchedule.scaled_linear()
+
+    def param_groups(self):
+        return {"main": list(self.controlnet.parameters())}
+
+    def components(self):
+        return {"controlnet": self.controlnet}
+
+    def condition(self, photo: torch.Tensor, g: torch.Generator) -> torch.Tensor:
+        b, _, h, w = photo.shape
+        mask = random_masks(b, h, w, g, self.cfg.p_mask, self.cfg.mask_max).to(photo)
+        rgb = degrade(photo, g, self.cfg.p_degrade) * 2 - 1
+        return torch.cat([rgb * (1 - mask), mask], dim=1)
+
+    def forward(self, batch: dict, g: torch.Generator, step: int = 0, phase: str = "main"):
+        from controlmat.models.controlnet import predict_noise
+
+        photo = batch["photo"]
+        zt, t, noise = _diffusion_inputs(self.vae, batch["material"], g, self.schedule)
+        with torch.no_grad():
+            emb = self.encoder.embed(photo)
+            keep = rand(g, photo.shape[0], device=photo.device) >= self.cfg.cond_drop
+            tokens = self.encoder.tokens(self.encoder.drop(emb, keep))
+        eps = predict_noise(self.unet, self.controlnet, zt, t, tokens, self.condition(photo, g))
+        return F.mse_loss(eps.float(), noise.float()), {}
+
+
+class PriorStage(nn.Module):
+    name = "prior"
+
+    def __init__(self, cfg: TrainConfig, preset: Preset, parent: dict):
+        super().__init__()
+        from controlmat.models.encoders import MiniLMTextEncoder, TextPrior
+
+        self.cfg = cfg
+        self.encoder = parent["encoder"].requires_grad_(False).eval()
+        self.prior = TextPrior(preset.prior, preset.encoder.embed_dim)
+        self._text = [MiniLMTextEncoder(cfg.text_encoder)]  # a list: not a submodule (not trained, not synced)
+        self._cache: dict[str, torch.Tensor] = {}
+
+    def param_groups(self):
+        return {"main": list(self.prior.parameters())}
+
+    def components(self):
+        return {"prior": self.prior}
+
+    def text_embeddings(self, captions: list[str], device) -> torch.Tensor:
+        missing = [c for c in dict.fromkeys(captions) if c not in self._cache]
+        if missing:
+            with torch.no_grad():
+                for c, e in zip(missing, self._text[0](missing), strict=True):
+                    self._cache[c] = e.float().cpu()
+        return torch.stack([self._cache[c] for c in captions]).to(device)
+
+    def forward(self, batch: dict, g: torch.Generator, step: int = 0, phase: str = "main"):
+        photo = batch["photo"]
+        with torch.no_grad():
+            target = self.encoder.embed(photo)
+        pred = self.prior(self.text_embeddings(list(batch["caption"]), photo.device))
+        mse = F.mse_loss(pred, target)
+        cos = 1 - F.cosine_similarity(pred, target, dim=-1).mean()
+        return mse + cos, {"mse": float(mse.detach()), "cos_dist": float(cos.detach())}
+
+
+STAGE_CLASSES = {"vae": VAEStage, "matgen": MatGenStage, "controlnet": ControlNetStage, "prior": PriorStage}
