@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -89,10 +90,16 @@ def _tile(t: torch.Tensor) -> np.ndarray:
     return t.numpy().transpose(1, 2, 0)
 
 
+@lru_cache(maxsize=1)
+def _clay_sky():
+    """The clay render's sky, prefiltered once (seconds each time otherwise)."""
+    return procedural_sky(64, sun_elevation=35, sun_azimuth=200)
+
+
 def figure_row(photo: torch.Tensor, m: MaterialMaps, renders: list[torch.Tensor]) -> np.ndarray:
     from controlmat.render.previews import clay
 
-    clay_img = to_display(render(clay(m), [procedural_sky(64, sun_elevation=35, sun_azimuth=200)]))
+    clay_img = to_display(render(clay(m), [_clay_sky()]))
     tiles = [photo, m.basecolor, m.unit_normal() * 0.5 + 0.5, m.normalized_height().height, m.roughness,
              m.metallic, clay_img, *renders[:3]]
     return np.concatenate([_tile(t) for t in tiles], axis=1)

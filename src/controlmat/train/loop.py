@@ -173,7 +173,10 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
     if cfg.deterministic:
         torch.use_deterministic_algorithms(True)
     ddp = DistributedDataParallelKwargs(find_unused_parameters=False)
-    acc = Accelerator(mixed_precision=cfg.mixed_precision, kwargs_handlers=[ddp])
+    # Without a GPU, processes started by `accelerate launch --multi_gpu` or torchrun join
+    # through gloo (Accelerate's MULTI_CPU); Accelerate needs cpu=True to see them.
+    no_gpu = not torch.cuda.is_available() and not torch.backends.mps.is_available()
+    acc = Accelerator(mixed_precision=cfg.mixed_precision, kwargs_handlers=[ddp], cpu=no_gpu)
     rank, world, main = acc.process_index, acc.num_processes, acc.is_main_process
     resume_from = _prepare_run(run, cfg, resume)
     acc.wait_for_everyone()

@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +21,9 @@ from controlmat.material.maps import MaterialMaps
 VAL_GUIDANCE = 3.0
 
 
+@lru_cache(maxsize=1)
 def _lights():
+    """Made once: an environment's prefiltering costs seconds."""
     from controlmat.render.lights import FlashLight, procedural_sky
 
     return [[FlashLight()], [procedural_sky(64, sun_elevation=40, sun_azimuth=120)]]

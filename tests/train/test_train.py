@@ -1,0 +1,235 @@
+"""Training: the stages run and chain into a bundle, a SIGKILLed run resumes on the same
+loss curve with the same weights, two gloo processes stay in sync on different samples,
+and the pieces (masks, degradation, EMA, optimizer states, data skipping) do what they say."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from controlmat.cli import main
+from controlmat.data.datasets import ShardDataset
+from controlmat.data.shards import synth
+
+PY = sys.executable
+TINY = ["--preset", "tiny", "--batch-size", "2", "--log-every", "1", "--quiet"]
+
+
+@pytest.fixture(scope="module")
+def shards(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("data") / "shards"
+    synth(d, count=8, size=64, seed=0, per_shard=2)
+    return d
+
+
+def cli(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
+    e = {**os.environ, "OMP_NUM_THREADS": "1", **(env or {})}
+    return subprocess.run([PY, "-m", "controlmat.cli", *args], capture_output=True, text=True, env=e, timeout=600)
+
+
+def losses(run: Path) -> list[tuple[int, str]]:
+    with open(run / "logs" / "train.csv", newline="") as f:
+        return [(int(r["step"]), r["loss"]) for r in csv.DictReader(f) if r.get("loss")]
+
+
+def digest(run: Path, rank: int = 0) -> str:
+    return json.loads((run / "logs" / f"rank-{rank}.json").read_text())["weights_sha256"]
+
+
+@pytest.fixture(scope="module")
+def chain(shards, tmp_path_factory) -> dict[str, Path]:
+    """vae -> matgen -> controlnet, matgen -> prior, each for a few steps."""
+    root = tmp_path_factory.mktemp("runs")
+    runs = {}
+    parent = None
+    for stage, init in (("vae", None), ("matgen", "vae"), ("controlnet", "matgen"), ("prior", "matgen")):
+        out = root / stage
+        args = ["train", stage, "--data", str(shards), "--out", str(out), "--max-steps", "3",
+                "--save-every", "3", "--val-every", "3", *TINY]
+        if init:
+            args += ["--init", str(runs[init])]
+        r = cli(*args)
+        assert r.returncode == 0, r.stderr
+        runs[stage] = out
+        parent = out
+    del parent
+    return runs
+
+
+def test_every_stage_writes_state_logs_and_validation(chain):
+    for stage, run in chain.items():
+        assert (run / "state" / "trainer.json").is_file(), stage
+        assert json.loads((run / "state" / "trainer.json").read_text())["step"] == 3
+        assert [s for s, _ in losses(run)] == [1, 2, 3], stage
+        if stage != "prior":
+            assert (run / "val" / "step-0000003.png").is_file(), stage
+    doc = json.loads((chain["matgen"] / "run.json").read_text())
+    assert doc["parent"] == str(chain["vae"].resolve())
+    assert doc["vae_scaling_factor"] > 0
+    # no pickles anywhere in a training state
+    for run in chain.values():
+        names = {p.suffix for p in (run / "state").iterdir()}
+        assert names <= {".safetensors", ".json"}, names
+
+
+def test_export_model_gives_a_bundle_that_captures(chain, tmp_path):
+    from controlmat.models.bundle import load_bundle, verify_bundle
+    from controlmat.pipeline import SamplingOptions, capture
+
+    dst = tmp_path / "model"
+    assert main(["export-model", str(chain["controlnet"]), str(chain["prior"]), "-o", str(dst), "--quiet"]) == 0
+    doc = verify_bundle(dst)
+    assert doc["dtype"] == "float16"
+    assert set(doc["components"]) == {"vae", "unet", "controlnet", "encoder", "prior"}
+    assert doc["training"]["steps"] == {"vae": 3, "matgen": 3, "controlnet": 3, "prior": 3}
+    card = (dst / "README.md").read_text()
+    assert "rendering loss" in card and "matgen" in card
+    b = load_bundle(dst)
+    # the exported VAE carries the scale measured by the matgen run
+    assert b.vae.config.scaling_factor == pytest.approx(json.loads((chain["matgen"] / "run.json").read_text())["vae_scaling_factor"])
+    out = capture(torch.rand(3, 64, 64), b, SamplingOptions(size=(64, 64), steps=2, seed=0))
+    assert out[0].maps.shape == (64, 64)
+    # the exported weights are the runs' EMA weights
+    from safetensors.torch import load_file
+
+    ema = load_file(str(chain["controlnet"] / "state" / "ema.safetensors"))
+    k = next(k for k in ema if k.startswith("controlnet.") and ema[k].dim() > 1)
+    got = b.controlnet.state_dict()[k[len("controlnet."):]]
+    assert torch.allclose(got.float(), ema[k].half().float())
+
+
+def test_resume_after_sigkill_follows_the_same_loss_curve(shards, tmp_path):
+    common = ["train", "vae", "--data", str(shards), "--max-steps", "6", "--save-every", "2", "--val-every", "100",
+              "--gan-start", "3", "--deterministic", *TINY]
+    ref, cut = tmp_path / "ref", tmp_path / "cut"
+    r = cli(*common, "--out", str(ref))
+    assert r.returncode == 0, r.stderr
+    killed = cli(*common, "--out", str(cut), env={"CONTROLMAT_FAULT_AT_STEP": "3"})
+    assert killed.returncode == -signal.SIGKILL
+    assert json.loads((cut / "state" / "trainer.json").read_text())["step"] == 2
+    # without --resume the run refuses to start over the state
+    again = cli(*common, "--out", str(cut))
+    assert again.returncode == 2 and "--resume" in again.stderr
+    resumed = cli(*common, "--out", str(cut), "--resume")
+    assert resumed.returncode == 0, resumed.stderr
+    assert losses(cut) == losses(ref)  # steps 1-6, step 3 logged once (the killed row dropped)
+    assert [s for s, _ in losses(cut)] == [1, 2, 3, 4, 5, 6]
+    assert digest(cut) == digest(ref)
+
+
+def test_two_gloo_processes_keep_identical_weights_and_read_different_samples(shards, tmp_path):
+    accelerate = shutil.which("accelerate", path=str(Path(PY).parent))
+    if accelerate is None:
+        pytest.skip("the accelerate launcher is not installed")
+    out = tmp_path / "dist"
+    e = {**os.environ, "OMP_NUM_THREADS": "1"}
+    r = subprocess.run([accelerate, "launch", "--multi_gpu", "--num_processes", "2", "--num_machines", "1",
+                        "--mixed_precision", "no", "--dynamo_backend", "no", "-m", "controlmat.cli", "train", "matgen",
+                        "--data", str(shards), "--out", str(out), "--max-steps", "2", "--save-every", "2",
+                        "--val-every", "100", "--init", str(_vae_run(shards, tmp_path)), *TINY],
+                       capture_output=True, text=True, env=e, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    a, b = (json.loads((out / "logs" / f"rank-{i}.json").read_text()) for i in (0, 1))
+    assert a["world_size"] == b["world_size"] == 2
+    assert a["weights_sha256"] == b["weights_sha256"]
+    assert len(a["keys"]) == len(b["keys"]) == 4  # 2 steps x batch 2, one pass over each rank's shards
+    assert not set(a["keys"]) & set(b["keys"])
+    assert {(out / "state" / f"rng-{i}.safetensors").is_file() for i in (0, 1)} == {True}
+
+
+def _vae_run(shards: Path, tmp_path: Path) -> Path:
+    out = tmp_path / "vae1"
+    r = cli("train", "vae", "--data", str(shards), "--out", str(out), "--max-steps", "1", "--save-every", "1",
+            "--val-every", "100", *TINY)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def test_bad_training_inputs_are_clear_errors(shards, tmp_path, capsys):
+    assert main(["train", "matgen", "--data", str(shards), "--out", str(tmp_path / "x"), "--preset", "tiny"]) == 2
+    assert "--init" in capsys.readouterr().err
+    assert main(["train", "vae", "--data", str(tmp_path / "none"), "--out", str(tmp_path / "y")]) == 2
+    assert "no such data folder" in capsys.readouterr().err
+    bad = tmp_path / "c.toml"
+    bad.write_text("learning_rat = 3\n")
+    assert main(["train", "vae", "--data", str(shards), "--out", str(tmp_path / "z"), "--config", str(bad)]) == 2
+    assert "learning_rat" in capsys.readouterr().err
+    assert main(["export-model", str(tmp_path / "nothing"), "-o", str(tmp_path / "m")]) == 2
+    assert not (tmp_path / "m").exists()
+
+
+# --------------------------------------------------------------------------- pieces
+def test_random_masks_cover_at_most_mask_max():
+    from controlmat.train.stages import random_masks
+
+    g = torch.Generator().manual_seed(0)
+    m = random_masks(64, 32, 32, g, p_mask=1.0, mask_max=0.4)
+    cover = m.mean(dim=(1, 2, 3))
+    assert cover.max() <= 0.4 + 0.15  # the last rectangle can overshoot a little
+    assert (cover > 0).all() and cover.std() > 0.05
+    assert set(m.unique().tolist()) <= {0.0, 1.0}
+    assert random_masks(8, 16, 16, g, p_mask=0.0, mask_max=0.4).sum() == 0
+
+
+def test_degrade_keeps_shape_and_range():
+    from controlmat.train.stages import degrade
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(4, 3, 32, 32)
+    y = degrade(x, g, 1.0)
+    assert y.shape == x.shape and y.min() >= 0 and y.max() <= 1
+    assert not torch.equal(x, y)
+    assert torch.equal(degrade(x, g, 0.0), x)
+
+
+def test_ema_applied_restores_the_trained_weights():
+    from controlmat.train.loop import EMA
+
+    m = torch.nn.Linear(3, 2)
+    ema = EMA({"m": m}, decay=0.9)
+    before = {k: v.clone() for k, v in m.state_dict().items()}
+    with torch.no_grad():
+        m.weight.add_(1.0)
+    ema.update({"m": m}, step=100)
+    trained = m.weight.clone()
+    with ema.applied({"m": m}):
+        assert torch.allclose(m.weight, before["weight"] + 0.1)
+    assert torch.equal(m.weight, trained)
+
+
+def test_optimizer_state_round_trips_without_pickle(tmp_path):
+    from controlmat.train.state import optimizer_from_files, optimizer_to_files
+
+    torch.manual_seed(0)
+    m = torch.nn.Linear(4, 4)
+    opt = torch.optim.AdamW(m.parameters(), lr=1e-3)
+    for _ in range(3):
+        m(torch.randn(2, 4)).sum().backward()
+        opt.step()
+    optimizer_to_files(opt, tmp_path, "main")
+    opt2 = torch.optim.AdamW(m.parameters(), lr=5.0)
+    optimizer_from_files(opt2, tmp_path, "main")
+    a, b = opt.state_dict(), opt2.state_dict()
+    assert a["param_groups"] == b["param_groups"]
+    for i in a["state"]:
+        for k in a["state"][i]:
+            assert torch.equal(a["state"][i][k], b["state"][i][k])
+
+
+def test_shard_stream_skips_exactly(shards):
+    it = iter(ShardDataset(shards, size=32, shuffle_buffer=3, seed=1, loop=True))
+    full = [next(it) for _ in range(12)]
+    it5 = iter(ShardDataset(shards, size=32, shuffle_buffer=3, seed=1, loop=True, start=5))
+    rest = [next(it5) for _ in range(7)]
+    for a, b in zip(full[5:], rest, strict=True):
+        assert a["key"] == b["key"]
+        assert torch.equal(a["material"], b["material"]) and torch.equal(a["photo"], b["photo"])
