@@ -351,8 +351,21 @@ def cmd_eval(args: argparse.Namespace) -> int:
             print(f"{name}: renderings {scores['renderings']:.3f}, basecolor {scores['basecolor']:.3f}, "
                   f"normal {scores['normal']:.3f}, roughness {scores['roughness']:.3f}", flush=True)
 
+    methods = [m.strip() for m in args.method.split(",") if m.strip()]
+    if len(methods) > 1:
+        from controlmat.eval.report import compare
+
+        rs = compare(args.materials, methods, args.output, size=args.size, photos=args.photos, steps=args.steps,
+                     seed=args.seed, overwrite=args.overwrite, progress=progress, lpips=args.lpips)
+        if not args.quiet:
+            for label, r in rs.items():
+                m = r["mean"]
+                print(f"{label}: renderings {m['renderings']:.3f}, basecolor {m['basecolor']:.3f}, normal "
+                      f"{m['normal']:.3f}, height {m['height']:.3f}, roughness {m['roughness']:.3f}")
+            print(f"wrote {args.output}/comparison.md and side_by_side/")
+        return EXIT_OK
     r = evaluate(args.materials, args.method, args.output, size=args.size, photos=args.photos, steps=args.steps,
-                 seed=args.seed, overwrite=args.overwrite, progress=progress)
+                 seed=args.seed, overwrite=args.overwrite, progress=progress, lpips=args.lpips)
     if not args.quiet:
         m = r["mean"]
         print(f"mean: renderings {m['renderings']:.3f}, basecolor {m['basecolor']:.3f}, normal {m['normal']:.3f}, "
@@ -519,7 +532,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("eval", help="evaluate a method on real materials (the paper's metrics)")
     p.add_argument("--materials", required=True, help="folder of material folders (ground truth)")
-    p.add_argument("--method", default="default", help="default | trivial | heuristic | MODEL_DIR")
+    p.add_argument("--method", default="default",
+                   help="default | trivial | heuristic | MODEL_DIR, or several separated by commas (a comparison)")
+    p.add_argument("--lpips", default=None, help="LPIPS (AlexNet) weights, .safetensors, for Table 2's LPIPS")
     p.add_argument("--photos", default=None, help="real photos named <material>.* (default: rendered)")
     p.add_argument("--size", type=int, default=512)
     p.add_argument("--steps", type=int, default=50)

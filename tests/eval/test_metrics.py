@@ -1,5 +1,7 @@
 import math
 
+import numpy as np
+
 import pytest
 import torch
 
@@ -106,3 +108,64 @@ def test_eval_cli_writes_report_and_figures(tmp_path):
     assert (tmp_path / "rep" / "figures" / "m0.png").exists()
     assert main(["eval", "--materials", str(tmp_path / "nothing"), "--method", "trivial",
                  "-o", str(tmp_path / "r2"), "--quiet"]) == 2
+
+
+def test_eval_compares_several_methods_side_by_side(tmp_path):
+    import json
+
+    from controlmat.cli import main
+    from controlmat.material.images import read_image
+    from controlmat.material.io import write_material
+
+    for k in range(2):
+        write_material(random_material(size=(40, 40), seed=k), tmp_path / "mats" / f"m{k}")
+    assert main(["eval", "--materials", str(tmp_path / "mats"), "--method", "trivial,heuristic", "--size", "32",
+                 "-o", str(tmp_path / "cmp"), "--quiet"]) == 0
+    doc = json.loads((tmp_path / "cmp" / "comparison.json").read_text())
+    assert set(doc) == {"trivial", "heuristic"}
+    assert doc["trivial"]["flip_renderings"] > 0
+    table = (tmp_path / "cmp" / "comparison.md").read_text()
+    assert "| trivial |" in table and "| heuristic |" in table
+    sheet = read_image(tmp_path / "cmp" / "side_by_side" / "m0.png").pixels
+    assert sheet.shape[0] == 3 * 32  # ground truth + two methods
+    single = read_image(tmp_path / "cmp" / "heuristic" / "figures" / "m0.png").pixels
+    assert np.allclose(sheet[64:], single[32:], atol=1 / 255)
+
+
+def test_flip_identities():
+    from controlmat.eval.metrics import flip
+
+    g = torch.Generator().manual_seed(0)
+    a = torch.rand(3, 32, 32, generator=g)
+    assert flip(a, a) == pytest.approx(0.0, abs=1e-6)
+    b = (a + 0.2 * torch.rand(3, 32, 32, generator=g)).clamp(0, 1)
+    c = (a + 0.5 * torch.rand(3, 32, 32, generator=g)).clamp(0, 1)
+    assert 0 < flip(b, a) < flip(c, a) <= 1
+
+
+def test_lpips_with_random_weights(tmp_path):
+    from safetensors.torch import save_file
+
+    from controlmat.errors import InputError
+    from controlmat.eval.lpips import ALEXNET, TORCHVISION_INDEX, LPIPS
+
+    torch.manual_seed(0)
+    state = {}
+    for j, (i, o, k, _s, _p) in enumerate(ALEXNET):
+        state[f"features.{TORCHVISION_INDEX[j]}.weight"] = torch.randn(o, i, k, k) * 0.05
+        state[f"features.{TORCHVISION_INDEX[j]}.bias"] = torch.zeros(o)
+        state[f"lin{j}.model.1.weight"] = torch.rand(1, o, 1, 1)  # the lpips package's key layout
+    save_file(state, str(tmp_path / "lpips.safetensors"))
+    net = LPIPS.from_file(tmp_path / "lpips.safetensors")
+    g = torch.Generator().manual_seed(1)
+    a, b = torch.rand(2, 3, 64, 64, generator=g), torch.rand(2, 3, 64, 64, generator=g)
+    assert torch.allclose(net(a, a), torch.zeros(2), atol=1e-6)
+    assert torch.allclose(net(a, b), net(b, a), atol=1e-6)
+    assert (net(a, b) > 0).all()
+    near = (a + 0.02 * torch.randn(a.shape, generator=g)).clamp(0, 1)
+    assert (net(a, near) < net(a, b)).all()
+    save_file({"x": torch.zeros(1)}, str(tmp_path / "bad.safetensors"))
+    with pytest.raises(InputError, match="not LPIPS"):
+        LPIPS.from_file(tmp_path / "bad.safetensors")
+    with pytest.raises(InputError, match="safetensors"):
+        LPIPS.from_file(tmp_path / "lpips.pth")

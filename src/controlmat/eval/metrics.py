@@ -115,3 +115,14 @@ def ssim(a: torch.Tensor, b: torch.Tensor, data_range: float = 1.0) -> float:
     sxy = F.conv2d(x * y, w) - mx * my
     s = ((2 * mx * my + c1) * (2 * sxy + c2)) / ((mx * mx + my * my + c1) * (sxx + syy + c2))
     return float(s.mean())
+
+
+def flip(pred: torch.Tensor, target: torch.Tensor) -> float:
+    """Mean FLIP error (NVIDIA's perceptual image difference, LDR) between two displayed
+    images (3, H, W) sRGB in [0, 1]; 0 = identical."""
+    import flip_evaluator
+
+    a = pred.detach().float().clamp(0, 1).permute(1, 2, 0).contiguous().cpu().numpy()
+    b = target.detach().float().clamp(0, 1).permute(1, 2, 0).contiguous().cpu().numpy()
+    _, mean, _ = flip_evaluator.evaluate(b, a, "LDR", applyMagma=False)
+    return float(mean)

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from controlmat.errors import InputError
-from controlmat.eval.metrics import map_rmse, mean_ci95, rerender_rmse, ssim
+from controlmat.eval.metrics import flip, map_rmse, mean_ci95, rerender_rmse, ssim
 from controlmat.material.maps import MaterialMaps
 from controlmat.render.lights import FlashLight, load_environment, procedural_sky
 from controlmat.render.shading import render
@@ -106,8 +106,9 @@ def figure_row(photo: torch.Tensor, m: MaterialMaps, renders: list[torch.Tensor]
 
 
 def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int = 512, photos: str | Path | None = None,
-             steps: int = 50, seed: int = 0, overwrite: bool = False, progress=None) -> dict:
-    """Evaluate ``method`` on every material folder under ``materials``; see the module."""
+             steps: int = 50, seed: int = 0, overwrite: bool = False, progress=None, lpips: str | None = None) -> dict:
+    """Evaluate ``method`` on every material folder under ``materials``; see the module.
+    ``lpips``: LPIPS weights (safetensors) to add LPIPS of the renderings (Table 2)."""
     from controlmat.material.images import write_image
     from controlmat.material.io import atomic_folder, load_photo
 
@@ -117,7 +118,12 @@ def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int =
         raise InputError(f"{materials}: no material folders")
     input_light, setups, light_names = eval_lights()
     run = method_fn(method, steps, seed)
-    results: dict = {"method": method, "size": size, "lights": light_names, "materials": {}}
+    lp = None
+    if lpips:
+        from controlmat.eval.lpips import LPIPS
+
+        lp = LPIPS.from_file(lpips)
+    results: dict = {"method": method, "size": size, "lights": light_names, "materials": {}, "lpips": bool(lp)}
     with atomic_folder(out, overwrite=overwrite) as tmp:
         (tmp / "figures").mkdir()
         for folder in folders:
@@ -140,14 +146,19 @@ def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int =
                 renders_t = [to_display(render(target, s)) for s in setups]
             scores["renderings"], scores["renderings_ci95"] = rr["mean"], rr["ci95"]
             scores["ssim_basecolor"] = ssim(pred.basecolor, target.basecolor)
-            scores["ssim_renderings"] = sum(ssim(a, b) for a, b in zip(renders_p, renders_t, strict=True)) / len(setups)
+            pairs = list(zip(renders_p, renders_t, strict=True))
+            scores["ssim_renderings"] = sum(ssim(a, b) for a, b in pairs) / len(setups)
+            scores["flip_renderings"] = sum(flip(a, b) for a, b in pairs) / len(setups)
+            if lp is not None:
+                with torch.no_grad():
+                    scores["lpips_renderings"] = float(lp(torch.stack(renders_p), torch.stack(renders_t)).mean())
             results["materials"][folder.name] = scores
             sheet = np.concatenate([figure_row(photo, target, renders_t), figure_row(photo, pred, renders_p)], axis=0)
             write_image(tmp / "figures" / f"{folder.name}.png", sheet)
             if progress:
                 progress(folder.name, scores)
         keys = ["renderings", "basecolor", "normal", "height", "roughness", "metallic", "ssim_basecolor",
-                "ssim_renderings"]
+                "ssim_renderings", "flip_renderings"] + (["lpips_renderings"] if lp is not None else [])
         per = results["materials"]
         results["mean"] = {k: sum(v[k] for v in per.values()) / len(per) for k in keys}
         m_r, ci = mean_ci95([v["renderings"] for v in per.values()])
@@ -161,7 +172,7 @@ def report_markdown(results: dict) -> str:
     per = results["materials"]
     lines = [f"# Evaluation: method `{results['method']}` at {results['size']} px", "",
              f"Re-render lights (never used in training): {', '.join(results['lights'])}. "
-             "LPIPS: not computed (its weights are not on this machine).", "",
+             + ("" if results.get("lpips") else "LPIPS: not computed (no LPIPS weights given: `--lpips FILE`)."), "",
              "## Table 1: RMSE (normal: cosine distance), lower is better", "",
              "| material | renderings | basecolor | normal | height | roughness | metallic |",
              "|---|---|---|---|---|---|---|"]
@@ -174,13 +185,60 @@ def report_markdown(results: dict) -> str:
     p = PAPER_TABLE1
     lines.append(f"| paper (ControlMat, synthetic test set, for scale) | {p['renderings']:.3f} | {p['basecolor']:.3f} | "
                  f"{p['normal']:.3f} | {p['height']:.3f} | {p['roughness']:.3f} | {p['metallic']:.3f} |")
-    lines += ["", "## Table 2: SSIM, higher is better", "", "| material | basecolor | renderings |", "|---|---|---|"]
-    for name, v in per.items():
-        lines.append(f"| {name} | {v['ssim_basecolor']:.3f} | {v['ssim_renderings']:.3f} |")
-    lines.append(f"| **mean** | **{m['ssim_basecolor']:.3f}** | **{m['ssim_renderings']:.3f}** |")
+    has_lp = "lpips_renderings" in m
+    lines += ["", "## Table 2: SSIM (higher is better), FLIP and LPIPS of renderings (lower is better)", "",
+              "| material | SSIM basecolor | SSIM renderings | FLIP renderings |" + (" LPIPS renderings |" if has_lp else ""),
+              "|---|---|---|---|" + ("---|" if has_lp else "")]
+    for name, v in list(per.items()) + [("**mean**", m)]:
+        lines.append(f"| {name} | {v['ssim_basecolor']:.3f} | {v['ssim_renderings']:.3f} | {v.get('flip_renderings', float('nan')):.3f} |"
+                     + (f" {v['lpips_renderings']:.3f} |" if has_lp else ""))
     lines += ["", "Figures: `figures/<material>.png`, rows ground truth then estimate; columns input | basecolor | "
               "normal | height | roughness | metallic | clay | 3 renders."]
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["evaluate", "report_markdown"]
+TABLE_KEYS = ("renderings", "basecolor", "normal", "height", "roughness", "metallic", "ssim_renderings",
+              "flip_renderings")
+
+
+def method_label(method: str) -> str:
+    """A folder-safe short name for a method (a model folder gives its own name)."""
+    name = Path(method).name if ("/" in method or Path(method).is_dir()) else method
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name) or "method"
+
+
+def compare(materials: str | Path, methods: list[str], out: str | Path, *, overwrite: bool = False,
+            progress=None, **kw) -> dict:
+    """Evaluate several methods on the same photos: one report folder per method, then
+    comparison.md (the mean of every metric per method) and side-by-side sheets (rows:
+    ground truth, then each method's estimate)."""
+    from controlmat.material.images import read_image, write_image
+    from controlmat.material.io import atomic_folder
+
+    labels = [method_label(m) for m in methods]
+    if len(set(labels)) != len(labels):
+        raise InputError(f"two methods have the same name: {', '.join(labels)}")
+    all_results = {}
+    with atomic_folder(out, overwrite=overwrite) as tmp:
+        for method, label in zip(methods, labels, strict=True):
+            all_results[label] = evaluate(materials, method, tmp / label, progress=progress, **kw)
+        (tmp / "side_by_side").mkdir()
+        first = all_results[labels[0]]
+        for name in first["materials"]:
+            sheets = [read_image(tmp / label / "figures" / f"{name}.png").pixels for label in labels]
+            h = sheets[0].shape[0] // 2
+            rows = [sheets[0][:h]] + [s[h:] for s in sheets]
+            write_image(tmp / "side_by_side" / f"{name}.png", np.concatenate(rows, axis=0))
+        lines = [f"# Comparison at {first['size']} px", "", "Rows of `side_by_side/<material>.png`: ground truth, then "
+                 + ", ".join(f"`{lab}`" for lab in labels) + ".", "",
+                 "| method | " + " | ".join(TABLE_KEYS) + " |", "|---" * (len(TABLE_KEYS) + 1) + "|"]
+        for label, r in all_results.items():
+            lines.append(f"| {label} | " + " | ".join(f"{r['mean'][k]:.3f}" for k in TABLE_KEYS) + " |")
+        p = PAPER_TABLE1
+        lines.append("| paper (for scale) | " + " | ".join(f"{p[k]:.3f}" if k in p else "" for k in TABLE_KEYS) + " |")
+        (tmp / "comparison.md").write_text("\n".join(lines) + "\n")
+        (tmp / "comparison.json").write_text(json.dumps({k: v["mean"] for k, v in all_results.items()}, indent=2) + "\n")
+    return all_results
+
+
+__all__ = ["compare", "evaluate", "report_markdown"]
