@@ -296,6 +296,18 @@ def cmd_export_model(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+
+# --------------------------------------------------------------------------- serve
+def cmd_serve(args: argparse.Namespace) -> int:
+    from controlmat.app.server import serve
+    from controlmat.models.bundle import verify_bundle
+    from controlmat.models.shipped import default_model_dir
+
+    verify_bundle(args.model or default_model_dir())  # fail now, not at the first job
+    serve(args.host, args.port, data_dir=args.data, model_dir=args.model, device=args.device)
+    return EXIT_OK
+
+
 # --------------------------------------------------------------------------- dataset
 def cmd_dataset_synth(args: argparse.Namespace) -> int:
     from controlmat.data.shards import synth
@@ -509,6 +521,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_export_model)
+
+    p = sub.add_parser("serve", help="the local web app: upload a photo, watch it captured, preview it in 3D")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--model", default=None, help="model folder (default: the shipped model)")
+    p.add_argument("--device", choices=["cpu", "cuda", "mps"], default="cpu")
+    p.add_argument("--data", default=str(Path.home() / ".cache" / "controlmat" / "app"),
+                   help="folder of jobs and results (kept across restarts)")
+    p.set_defaults(func=cmd_serve)
 
     p = sub.add_parser("dataset", help="training data: procedural materials and photos in tar shards")
     dsub = p.add_subparsers(dest="dataset_command", metavar="ACTION", required=True)

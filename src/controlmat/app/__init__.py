@@ -1,0 +1,1 @@
+"""`controlmat serve`: the local web app (FastAPI server, job queue, three.js preview)."""

@@ -1,0 +1,353 @@
+"""The web app's HTTP API (FastAPI) and static page.
+
+Endpoints (JSON unless said; errors are ``{"error": message}`` with a 4xx/5xx status):
+
+- ``GET /``: the page; ``/static/...`` its scripts; ``/vendor/three/...`` three.js (npm).
+- ``POST /api/jobs``: multipart form: ``task`` (capture | generate), ``photo`` (file, for
+  capture or as generate's reference image), ``prompt``, ``size``, ``tileable``, ``seed``,
+  ``samples``, ``steps``, ``guidance``. Returns the job with its queue position.
+- ``GET /api/jobs``: every job, newest first (the history, finished ones kept on disk).
+- ``GET /api/jobs/{id}``, ``POST /api/jobs/{id}/cancel``, ``DELETE /api/jobs/{id}``.
+- ``GET /api/jobs/{id}/events``: server-sent events, one JSON job per change, until done.
+- ``GET /api/jobs/{id}/files/{result}/{file}``: a map, preview or export of a result.
+- ``GET /api/env/{name}.exr``: a procedural environment for the 3D preview.
+- ``GET /api/info``: the model in use and the limits.
+
+Security: binds to 127.0.0.1 by default; uploads are size-limited and decoded by the
+foundation's photo loader before a job is queued; ids are random and validated; files
+are served only from inside the data folder, by name from the job's own result list.
+"""
+
+
+import asyncio
+import json
+import os
+import re
+from pathlib import Path
+
+from controlmat.app.jobs import Job, JobStore, valid_id
+from controlmat.errors import InputError
+
+STATIC = Path(__file__).resolve().parent / "static"
+REPO_NODE_MODULES = Path(__file__).resolve().parents[3] / "node_modules"
+MAX_UPLOAD = 25 * 1024 * 1024
+MAX_SAMPLES = 4
+SIZES = (256, 512, 1024, 2048)
+ENVIRONMENTS = ("studio", "sky", "sunset", "overcast")
+FILE_RE = re.compile(r"^[A-Za-z0-9_.-]{1,128}$")
+
+
+def three_dir() -> Path | None:
+    """three.js as installed by `npm ci` (the Makefile's set-up): the package's static copy
+    first, then the repository's node_modules."""
+    env = os.environ.get("CONTROLMAT_THREE_DIR")
+    for p in ([Path(env)] if env else []) + [STATIC / "vendor" / "three", REPO_NODE_MODULES / "three"]:
+        if (p / "build" / "three.module.js").is_file():
+            return p
+    return None
+
+
+def _int(value, name: str, lo: int, hi: int, default: int | None) -> int | None:
+    if value in (None, ""):
+        return default
+    try:
+        v = int(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a whole number, got {value!r}") from None
+    if not lo <= v <= hi:
+        raise InputError(f"{name} must be between {lo} and {hi}, got {v}")
+    return v
+
+
+def parse_options(form: dict) -> dict:
+    size = _int(form.get("size"), "size", 64, 4096, 512)
+    if size % 64:
+        raise InputError("size must be a multiple of 64")
+    guidance = form.get("guidance")
+    try:
+        guidance = 3.0 if guidance in (None, "") else float(guidance)
+    except ValueError:
+        raise InputError(f"guidance must be a number, got {guidance!r}") from None
+    if not 0 <= guidance <= 20:
+        raise InputError("guidance must be between 0 and 20")
+    return {
+        "size": size,
+        "tileable": str(form.get("tileable", "false")).lower() in ("1", "true", "on", "yes"),
+        "seed": _int(form.get("seed"), "seed", 0, 2**31 - 1, None),
+        "samples": _int(form.get("samples"), "samples", 1, MAX_SAMPLES, 1),
+        "steps": _int(form.get("steps"), "steps", 1, 200, 50),
+        "guidance": guidance,
+    }
+
+
+def check_photo(data: bytes, filename: str) -> str:
+    """Validate an upload with the foundation's loader; return the name to store it under."""
+    import tempfile
+
+    from controlmat.material.io import load_photo
+
+    if not data:
+        raise InputError("the uploaded file is empty")
+    if len(data) > MAX_UPLOAD:
+        raise InputError(f"the upload is larger than {MAX_UPLOAD // (1024 * 1024)} MB")
+    ext = Path(filename or "").suffix.lower()
+    if ext not in (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".webp", ".bmp"):
+        raise InputError(f"{filename or 'the upload'}: not a supported image type (PNG, JPEG, TIFF, EXR, WebP, BMP)")
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / f"upload{ext}"
+        p.write_bytes(data)
+        try:
+            load_photo(p)
+        except InputError as e:
+            raise InputError(str(e).replace(str(p), filename or "the upload")) from None
+    return f"photo{ext}"
+
+
+class Runner:
+    """Runs one job with the model (loaded once, on first use)."""
+
+    def __init__(self, model_dir: Path | None, device: str = "cpu"):
+        self.model_dir, self.device, self._bundle = model_dir, device, None
+
+    @property
+    def bundle(self):
+        if self._bundle is None:
+            from controlmat.models.bundle import load_bundle
+            from controlmat.models.shipped import default_model_dir
+
+            self._bundle = load_bundle(self.model_dir or default_model_dir(), device=self.device).channels_last()
+        return self._bundle
+
+    def __call__(self, job: Job, folder: Path, progress) -> list[dict]:
+        from controlmat.material.io import load_photo
+        from controlmat.outputs import write_result
+        from controlmat.pipeline import SamplingOptions, capture, generate, plan_sizes, target_size, total_units
+
+        o = job.options
+        opts = SamplingOptions(size=(o["size"], o["size"]), steps=o["steps"], guidance=o["guidance"], seed=o["seed"],
+                               samples=o["samples"], tileable=o["tileable"]).check()
+        bundle = self.bundle
+        photo = load_photo(folder / job.photo) if job.photo else None
+        base = bundle.preset.unet.sample_size * 8
+        if job.task == "capture":
+            target = target_size((photo.shape[-1], photo.shape[-2]), opts)
+        else:
+            target = target_size(opts.size, opts)
+        total = max(1, total_units(bundle, plan_sizes(target, base, opts.multiscale), opts) * opts.samples)
+        done = [0]
+
+        def units(n: int) -> None:
+            done[0] += n
+            progress(0.95 * done[0] / total, f"denoising and decoding ({done[0]}/{total})")
+
+        progress(0.0, "loading" if self._bundle is None else "starting")
+        if job.task == "capture":
+            results = capture(photo, bundle, opts, progress=units)
+        else:
+            results = generate(bundle, opts, prompt=job.prompt, image=photo, progress=units)
+        out = []
+        for k, r in enumerate(results):
+            name = f"material_{k}"
+            progress(0.95 + 0.05 * k / len(results), f"writing {name}")
+            r.meta["photo"] = job.photo
+            write_result(r.maps, folder / name, meta=r.meta, exports=["glb", "mtlx", "zip"], overwrite=True)
+            doc = json.loads((folder / name / "material.json").read_text())
+            out.append({
+                "name": name,
+                "maps": {role: v["file"] for role, v in doc["maps"].items()},
+                "previews": {p: f"{p}.png" for p in ("render", "clay", "tiled")},
+                "downloads": {"zip": f"{name}.zip", "glb": f"{name}.glb", "mtlx": f"{name}.mtlx"},
+                "size": r.meta["size"], "seed": r.meta["seed"], "seconds": r.meta["seconds"],
+                "has_alpha": bool(float(r.maps.opacity.min()) < 0.99) if r.maps.opacity is not None else False,
+            })
+        return out
+
+
+def create_app(data_dir: str | os.PathLike, *, model_dir: str | os.PathLike | None = None, device: str = "cpu",
+               runner=None):
+    from fastapi import FastAPI, File, Form, Request, UploadFile
+    from fastapi.exceptions import RequestValidationError
+    from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response, StreamingResponse
+    from fastapi.staticfiles import StaticFiles
+    from starlette.exceptions import HTTPException as StarletteHTTPException
+
+    store = JobStore(data_dir, runner or Runner(Path(model_dir) if model_dir else None, device))
+    app = FastAPI(title="controlmat", docs_url=None, redoc_url=None, openapi_url=None)
+    app.state.store = store
+
+    @app.exception_handler(InputError)
+    async def _input_error(_req, exc: InputError):
+        return JSONResponse({"error": str(exc)}, status_code=400)
+
+    @app.exception_handler(KeyError)
+    async def _missing(_req, exc: KeyError):
+        return JSONResponse({"error": "no such job"}, status_code=404)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(_req, exc: StarletteHTTPException):
+        return JSONResponse({"error": str(exc.detail)}, status_code=exc.status_code)
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(_req, exc: RequestValidationError):
+        first = exc.errors()[0] if exc.errors() else {}
+        where = ".".join(str(x) for x in first.get("loc", []) if x != "body")
+        return JSONResponse({"error": f"bad request: {where} {first.get('msg', '')}".strip()}, status_code=400)
+
+    @app.exception_handler(Exception)
+    async def _bug(_req, exc: Exception):
+        import traceback
+
+        traceback.print_exception(exc)
+        return JSONResponse({"error": f"internal error ({type(exc).__name__}); see the server's log"}, status_code=500)
+
+    @app.get("/", response_class=HTMLResponse)
+    async def index():
+        return HTMLResponse((STATIC / "index.html").read_text(encoding="utf-8"))
+
+    app.mount("/static", StaticFiles(directory=STATIC), name="static")
+    three = three_dir()
+    if three is not None:
+        app.mount("/vendor/three", StaticFiles(directory=three), name="three")
+
+    @app.get("/api/info")
+    async def info():
+        r = store.runner
+        return {"model": str(getattr(r, "model_dir", None) or "shipped"), "max_upload": MAX_UPLOAD,
+                "sizes": SIZES, "max_samples": MAX_SAMPLES, "environments": ENVIRONMENTS,
+                "three": three is not None}
+
+    @app.post("/api/jobs")
+    async def submit(request: Request, task: str = Form("capture"), photo: UploadFile | None = File(None),
+                     prompt: str | None = Form(None), size: str | None = Form(None), tileable: str | None = Form(None),
+                     seed: str | None = Form(None), samples: str | None = Form(None), steps: str | None = Form(None),
+                     guidance: str | None = Form(None)):
+        length = request.headers.get("content-length")
+        if length and length.isdigit() and int(length) > MAX_UPLOAD + 1024 * 1024:
+            return JSONResponse({"error": f"the upload is larger than {MAX_UPLOAD // (1024 * 1024)} MB"}, status_code=413)
+        if task not in ("capture", "generate"):
+            raise InputError("task must be capture or generate")
+        options = parse_options({"size": size, "tileable": tileable, "seed": seed, "samples": samples,
+                                 "steps": steps, "guidance": guidance})
+        upload = None
+        if photo is not None and photo.filename:
+            data = await photo.read(MAX_UPLOAD + 1)
+            name = await asyncio.to_thread(check_photo, data, photo.filename)
+            upload = (name, data)
+        if task == "capture" and upload is None:
+            raise InputError("a capture needs a photo")
+        prompt = (prompt or "").strip() or None
+        if prompt is not None and len(prompt) > 500:
+            raise InputError("the prompt is longer than 500 characters")
+        if task == "generate" and prompt and upload:
+            raise InputError("give a prompt or a reference image, not both")
+        job = store.submit(task, options, photo=upload, prompt=prompt if task == "generate" else None)
+        return JSONResponse(job.public(store.position(job.id)), status_code=201)
+
+    @app.get("/api/jobs")
+    async def jobs():
+        return {"jobs": store.list()}
+
+    @app.get("/api/jobs/{job_id}")
+    async def job(job_id: str):
+        j = store.get(job_id)
+        return j.public(store.position(j.id))
+
+    @app.post("/api/jobs/{job_id}/cancel")
+    async def cancel(job_id: str):
+        j = store.cancel(job_id)
+        return j.public(store.position(j.id))
+
+    @app.delete("/api/jobs/{job_id}")
+    async def delete(job_id: str):
+        store.delete(job_id)
+        return Response(status_code=204)
+
+    @app.get("/api/jobs/{job_id}/events")
+    async def events(job_id: str):
+        j = store.get(job_id)
+
+        async def stream():
+            last = None
+            while True:
+                doc = json.dumps(j.public(store.position(j.id)))
+                if doc != last:
+                    last = doc
+                    yield f"data: {doc}\n\n"
+                if j.state in ("done", "failed", "cancelled"):
+                    return
+                await asyncio.to_thread(store.wait_change, 1.0)
+
+        return StreamingResponse(stream(), media_type="text/event-stream",
+                                 headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+
+    @app.get("/api/jobs/{job_id}/files/{result}/{name}")
+    async def file(job_id: str, result: str, name: str):
+        j = store.get(job_id)
+        res = next((r for r in j.results if r["name"] == result), None)
+        allowed = set()
+        if res is not None:
+            allowed = {*res["maps"].values(), *res["previews"].values(), *res["downloads"].values(), "material.json"}
+        if res is None or name not in allowed or not FILE_RE.match(name):
+            return JSONResponse({"error": "no such file"}, status_code=404)
+        folder = store.folder(valid_id(job_id)).resolve()
+        path = (folder / result / name).resolve()
+        if folder not in path.parents or not path.is_file():
+            return JSONResponse({"error": "no such file"}, status_code=404)
+        download = name.endswith((".zip", ".glb", ".mtlx"))
+        return FileResponse(path, filename=name if download else None,
+                            content_disposition_type="attachment" if download else "inline")
+
+    @app.get("/api/jobs/{job_id}/photo")
+    async def photo_file(job_id: str):
+        j = store.get(job_id)
+        if not j.photo:
+            return JSONResponse({"error": "this job has no photo"}, status_code=404)
+        return FileResponse(store.folder(job_id) / j.photo)
+
+    @app.get("/api/env/{name}.exr")
+    async def environment(name: str):
+        if name not in ENVIRONMENTS:
+            return JSONResponse({"error": f"unknown environment; choose one of {', '.join(ENVIRONMENTS)}"}, status_code=404)
+        data = await asyncio.to_thread(environment_exr, name)
+        return Response(data, media_type="image/x-exr", headers={"Cache-Control": "max-age=86400"})
+
+    return app
+
+
+_ENV_CACHE: dict[str, bytes] = {}
+
+
+def environment_exr(name: str) -> bytes:
+    """A procedural environment map as EXR bytes (the renderer's own skies and studio)."""
+    if name in _ENV_CACHE:
+        return _ENV_CACHE[name]
+    import tempfile
+
+    from controlmat.material.images import write_image
+    from controlmat.render.lights import procedural_sky, studio
+
+    env = {"studio": lambda: studio(256),
+           "sky": lambda: procedural_sky(256, sun_elevation=45, sun_azimuth=40),
+           "sunset": lambda: procedural_sky(256, sun_elevation=8, sun_azimuth=100),
+           "overcast": lambda: procedural_sky(256, sun_elevation=60, sun_azimuth=0, overcast=0.9)}[name]()
+    rad = (env.radiance * env.intensity).clamp_min(0).float()
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "env.exr"
+        write_image(p, rad.numpy().transpose(1, 2, 0))
+        data = p.read_bytes()
+    _ENV_CACHE[name] = data
+    return data
+
+
+def serve(host: str = "127.0.0.1", port: int = 8000, *, data_dir: str | os.PathLike, model_dir=None,
+          device: str = "cpu", log=print) -> None:
+    import uvicorn
+
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        log(f"warning: serving on {host}: anyone who can reach this machine can use the app and read its results")
+    app = create_app(data_dir, model_dir=model_dir, device=device)
+    log(f"controlmat: http://{host}:{port}/  (results in {Path(data_dir).resolve()}; Ctrl-C stops)")
+    uvicorn.run(app, host=host, port=port, log_level="warning")
+
+
+__all__ = ["create_app", "serve"]
