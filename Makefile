@@ -16,11 +16,19 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --disable-pip-version-check -q -e '.[dev]'
 	@touch $@
 
-# JavaScript tools (the glTF validator; later the web app's three.js) from the lockfile.
+# JavaScript from the lockfile: the glTF validator (tests) and three.js (the web app's 3D
+# preview, copied into the package's static folder so that an installed package serves it).
+VENDOR := src/controlmat/app/static/vendor/three
 $(NODE_STAMP): package.json package-lock.json
 	@if command -v npm >/dev/null 2>&1; then \
-		npm ci --no-audit --no-fund --loglevel=error && touch $@; \
-	else echo "npm not found: the glTF validator tests will be skipped"; fi
+		npm ci --no-audit --no-fund --loglevel=error && \
+		rm -rf $(VENDOR) && mkdir -p $(VENDOR)/build $(VENDOR)/examples/jsm/controls $(VENDOR)/examples/jsm/loaders $(VENDOR)/examples/jsm/libs && \
+		cp node_modules/three/build/three.module.js node_modules/three/build/three.core.js $(VENDOR)/build/ && \
+		cp node_modules/three/examples/jsm/controls/OrbitControls.js $(VENDOR)/examples/jsm/controls/ && \
+		cp node_modules/three/examples/jsm/loaders/EXRLoader.js $(VENDOR)/examples/jsm/loaders/ && \
+		cp node_modules/three/examples/jsm/libs/fflate.module.js $(VENDOR)/examples/jsm/libs/ && \
+		cp node_modules/three/LICENSE $(VENDOR)/ && touch $@; \
+	else echo "npm not found: the glTF validator tests skip and the web app has no 3D preview"; fi
 
 demo: setup
 	$(VENV)/bin/controlmat demo -o demo_out
@@ -36,4 +44,4 @@ lint: setup
 	$(VENV)/bin/ruff check src tests
 
 clean:
-	rm -rf $(VENV) node_modules demo_out .pytest_cache
+	rm -rf $(VENV) node_modules demo_out .pytest_cache $(VENDOR)

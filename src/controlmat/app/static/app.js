@@ -169,9 +169,9 @@ async function setupViewer(info) {
   const texLoader = new THREE.TextureLoader();
   const material = new THREE.MeshPhysicalMaterial({ color: 0xffffff });
   const geometries = {
-    plane: new THREE.PlaneGeometry(2, 2, 256, 256),
-    sphere: new THREE.SphereGeometry(0.9, 256, 128),
-    cube: new THREE.BoxGeometry(1.3, 1.3, 1.3, 128, 128, 128),
+    plane: new THREE.PlaneGeometry(2, 2, 192, 192),
+    sphere: new THREE.SphereGeometry(0.9, 192, 96),
+    cube: new THREE.BoxGeometry(1.3, 1.3, 1.3, 96, 96, 96),
   };
   const mesh = new THREE.Mesh(geometries.sphere, material);
   scene.add(mesh);
