@@ -36,9 +36,9 @@ demo: setup
 test: setup
 	$(PY) -m pytest $(PYTEST_ARGS)
 
+# Reruns every benchmark and rewrites its tables in docs/benchmarks.md (long: about an hour).
 bench: setup
-	@if ls bench/*.py >/dev/null 2>&1; then for b in bench/*.py; do $(PY) $$b || exit 1; done; \
-	else echo "no benchmarks yet"; fi
+	$(PY) bench/update_docs.py
 
 lint: setup
 	$(VENV)/bin/ruff check src tests

@@ -239,9 +239,18 @@ def _upsample(bundle: Bundle, z: torch.Tensor, options: SamplingOptions, size: t
     return up
 
 
+#: Smallest latent patch of patched decoding: the decoder is convolutional, so its patches
+#: need not be as small as the diffusion's (fewer patches, fewer borders to blend).
+MIN_DECODE_PATCH = 32
+
+
+def decode_patch(bundle: Bundle, options: SamplingOptions) -> int:
+    return max(MIN_DECODE_PATCH, options.patch or bundle.preset.unet.sample_size)
+
+
 def _decode(bundle: Bundle, z: torch.Tensor, options: SamplingOptions, progress: Progress | None = None) -> torch.Tensor:
     dtype = next(bundle.vae.parameters()).dtype
-    p = options.patch or bundle.preset.unet.sample_size
+    p = decode_patch(bundle, options)
 
     def dec(t: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():
@@ -264,6 +273,7 @@ def total_units(bundle: Bundle, sizes: list[tuple[int, int]], options: SamplingO
         units += steps * count_batches(lh, lw, p, mode, options.max_batch)
     w, h = sizes[-1]
     lh, lw = h // DOWNSAMPLE, w // DOWNSAMPLE
+    p = decode_patch(bundle, options)
     if options.decode_mode != "full" and (lh > p or lw > p):
         stride = p if options.decode_mode == "naive" else max(1, p - p // 4)
         n = (-(-lh // stride)) * (-(-lw // stride))

@@ -1,0 +1,189 @@
+"""The ablations of the paper's Sec. 6.4 as numbers, with the shipped model (or --model DIR).
+
+1. Patched diffusion at SIZE without multiscale: naive fixed patches, overlapping windows
+   averaged (MultiDiffusion), and noise rolling (ours): seam score at the patch grid of
+   the basecolor and normal maps (1.0 = no seam), patches denoised, time.
+2. Patched decoding of one latent at SIZE: naive, overlap, mean-match (ours) against the
+   full decode: seam score at the decode grid, RMSE against the full decode, peak memory
+   of the decode (each in its own process).
+3. Native against multiscale at SIZE: low-frequency energy of the normal map (the share of
+   its spectral energy at wavelengths above a quarter of the image, which patches alone
+   cannot coordinate), time.
+
+The input photo is a procedural brick material (the demo's) rendered under a sky.
+Run: .venv/bin/python bench/ablations.py [--size 1024] [--steps 20] [--model DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+
+def photo(size: int) -> torch.Tensor:
+    from controlmat.data.procedural.recipes import make
+    from controlmat.demo import _photo
+
+    maps, _, _ = make("brick", size, torch.Generator().manual_seed(17))
+    return _photo(maps)
+
+
+def load(model: str | None):
+    from controlmat.models.bundle import load_bundle
+    from controlmat.models.shipped import default_model_dir
+
+    return load_bundle(model or default_model_dir()).channels_last()
+
+
+def low_frequency_share(normal: torch.Tensor, fraction: float = 0.25) -> float:
+    """Share of the (x, y) normal map's spectral energy at wavelengths longer than
+    ``fraction`` of the image (mean removed)."""
+    xy = normal[:2].double()
+    xy = xy - xy.mean(dim=(-2, -1), keepdim=True)
+    spec = torch.fft.fft2(xy).abs() ** 2
+    h, w = xy.shape[-2:]
+    fy = torch.fft.fftfreq(h).abs()[:, None]
+    fx = torch.fft.fftfreq(w).abs()[None, :]
+    low = (torch.maximum(fy, fx) <= 1.0 / (fraction * min(h, w))) & ((fy > 0) | (fx > 0))
+    return float(spec[:, low].sum() / spec.sum().clamp_min(1e-20))
+
+
+def seams(m, grid: int) -> float:
+    from controlmat.eval.metrics import patch_seam_score
+
+    return 0.5 * (patch_seam_score(m.basecolor, grid) + patch_seam_score(m.unit_normal(), grid))
+
+
+def patched_diffusion(bundle, size: int, steps: int) -> list[str]:
+    from controlmat.eval.metrics import seam_score
+    from controlmat.pipeline import SamplingOptions, capture
+
+    p = photo(size)
+    grid = bundle.preset.unet.sample_size * 8
+    rows = ["| patching | seam score at the patch grid | tiling seam score | patches denoised | time (s) |",
+            "|---|---|---|---|---|"]
+    for name, kw in (("naive (fixed grid)", {"patch_mode": "grid", "rolling": False}),
+                     ("overlap (MultiDiffusion)", {"patch_mode": "overlap", "rolling": False}),
+                     ("rolling (ours)", {"patch_mode": "grid", "rolling": True})):
+        t = time.perf_counter()
+        r = capture(p, bundle, SamplingOptions(size=(size, size), steps=steps, seed=0, multiscale=False,
+                                               decode_mode="full" if size <= 1024 else "mean-match", **kw))[0]
+        dt = time.perf_counter() - t
+        rows.append(f"| {name} | {seams(r.maps, grid):.3f} | {seam_score(r.maps.basecolor):.3f} | "
+                    f"{r.meta['patches_denoised']} | {dt:.1f} |")
+        print(rows[-1], file=sys.stderr, flush=True)
+    return rows
+
+
+def _decode_one(latent_path: str, mode: str, out_path: str, model: str | None) -> None:
+    import resource
+
+    from safetensors.torch import load_file, save_file
+
+    from controlmat.diffusion.decode import patched_decode
+    from controlmat.models.vae import decode as vae_decode
+    from controlmat.pipeline import MIN_DECODE_PATCH
+
+    torch.set_grad_enabled(False)
+    bundle = load(model)
+    z = load_file(latent_path)["z"]
+    base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    t = time.perf_counter()
+    x = patched_decode(lambda v: vae_decode(bundle.vae, v), z, mode=mode, patch=MIN_DECODE_PATCH)
+    dt = time.perf_counter() - t
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    save_file({"x": x.contiguous()}, out_path)
+    print(json.dumps({"seconds": dt, "extra_gb": (peak - base) / 1e9}))
+
+
+def patched_decoding(bundle, size: int, steps: int, model: str | None) -> list[str]:
+    from safetensors.torch import load_file, save_file
+
+    import controlmat.pipeline as pl
+    from controlmat.material.maps import MaterialMaps
+    from controlmat.pipeline import MIN_DECODE_PATCH
+
+    # the latent of a capture at SIZE (kept instead of decoded; decoded several ways below)
+    captured = {}
+    real_decode = pl._decode
+
+    def keep(b, z, options, progress=None):
+        captured["z"] = z.detach().float().clone()
+        return torch.zeros(z.shape[0], 9, z.shape[-2] * 8, z.shape[-1] * 8)
+
+    pl._decode = keep
+    try:
+        pl.capture(photo(size), bundle, pl.SamplingOptions(size=(size, size), steps=steps, seed=0))
+    finally:
+        pl._decode = real_decode
+    rows = ["| decoding | seam score at the decode grid | RMSE against the full decode | extra peak memory (GB) | time (s) |",
+            "|---|---|---|---|---|"]
+    grid = MIN_DECODE_PATCH * 8
+    with tempfile.TemporaryDirectory() as d:
+        save_file({"z": captured["z"].contiguous()}, f"{d}/z.safetensors")
+        outs = {}
+        for mode in ("full", "naive", "overlap", "mean-match"):
+            cmd = [sys.executable, __file__, "--decode-one", f"{d}/z.safetensors", mode, f"{d}/{mode}.safetensors"]
+            if model:
+                cmd += ["--model", model]
+            proc = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "PYTHONWARNINGS": "ignore"})
+            if proc.returncode != 0:
+                rows.append(f"| {mode} | failed: {(proc.stderr.strip().splitlines() or ['?'])[-1][:60]} | | | |")
+                continue
+            stats = json.loads(proc.stdout.strip().splitlines()[-1])
+            outs[mode] = load_file(f"{d}/{mode}.safetensors")["x"]
+            m = MaterialMaps.from_tensor(outs[mode][0])
+            rmse = float((outs[mode] - outs["full"]).pow(2).mean().sqrt() / 2) if "full" in outs else float("nan")
+            rows.append(f"| {mode} | {seams(m, grid):.3f} | {rmse:.4f} | {stats['extra_gb']:.2f} | {stats['seconds']:.1f} |")
+            print(rows[-1], file=sys.stderr, flush=True)
+    return rows
+
+
+def multiscale(bundle, size: int, steps: int) -> list[str]:
+    from controlmat.pipeline import SamplingOptions, capture
+
+    p = photo(size)
+    rows = ["| sampling | low-frequency share of the normal map | scales | patches denoised | time (s) |",
+            "|---|---|---|---|---|"]
+    for name, ms in (("native (patches at the target size)", False), ("multiscale (ours)", True)):
+        t = time.perf_counter()
+        r = capture(p, bundle, SamplingOptions(size=(size, size), steps=steps, seed=0, multiscale=ms))[0]
+        dt = time.perf_counter() - t
+        rows.append(f"| {name} | {low_frequency_share(r.maps.unit_normal()):.4f} | {len(r.meta['scales'])} | "
+                    f"{r.meta['patches_denoised']} | {dt:.1f} |")
+        print(rows[-1], file=sys.stderr, flush=True)
+    return rows
+
+
+def main() -> None:
+    if len(sys.argv) > 1 and sys.argv[1] == "--decode-one":
+        model = sys.argv[sys.argv.index("--model") + 1] if "--model" in sys.argv else None
+        _decode_one(sys.argv[2], sys.argv[3], sys.argv[4], model)
+        return
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--size", type=int, default=1024)
+    ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--model", default=None)
+    a = ap.parse_args()
+    torch.set_grad_enabled(False)
+    bundle = load(a.model)
+    print(f"Model: {a.model or 'shipped'} ({bundle.preset.name}); photo: procedural bricks, {a.size} px, "
+          f"{a.steps} DDIM steps.\n")
+    print("### Patched diffusion (Sec. 5.1, Fig. 11)\n")
+    print("\n".join(patched_diffusion(bundle, a.size, a.steps)))
+    print("\n### Patched decoding (Sec. 5.4, Fig. 13)\n")
+    print("\n".join(patched_decoding(bundle, a.size, a.steps, a.model)))
+    print("\n### Native against multiscale diffusion (Sec. 5.3, Fig. 12)\n")
+    print("\n".join(multiscale(bundle, a.size, a.steps)))
+
+
+if __name__ == "__main__":
+    main()
