@@ -43,19 +43,6 @@ def load(model: str | None):
     return load_bundle(model or default_model_dir()).channels_last()
 
 
-def low_frequency_share(normal: torch.Tensor, fraction: float = 0.25) -> float:
-    """Share of the (x, y) normal map's spectral energy at wavelengths longer than
-    ``fraction`` of the image (mean removed)."""
-    xy = normal[:2].double()
-    xy = xy - xy.mean(dim=(-2, -1), keepdim=True)
-    spec = torch.fft.fft2(xy).abs() ** 2
-    h, w = xy.shape[-2:]
-    fy = torch.fft.fftfreq(h).abs()[:, None]
-    fx = torch.fft.fftfreq(w).abs()[None, :]
-    low = (torch.maximum(fy, fx) <= 1.0 / (fraction * min(h, w))) & ((fy > 0) | (fx > 0))
-    return float(spec[:, low].sum() / spec.sum().clamp_min(1e-20))
-
-
 def seams(m, grid: int) -> float:
     from controlmat.eval.metrics import patch_seam_score
 
@@ -148,6 +135,7 @@ def patched_decoding(bundle, size: int, steps: int, model: str | None) -> list[s
 
 
 def multiscale(bundle, size: int, steps: int) -> list[str]:
+    from controlmat.eval.metrics import low_frequency_share
     from controlmat.pipeline import SamplingOptions, capture
 
     p = photo(size)

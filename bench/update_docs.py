@@ -21,6 +21,7 @@ SECTIONS = {  # name: (title for a new section, command)
     "pipeline": ("Capture time and memory (`bench/pipeline.py`)", ["bench/pipeline.py"]),
     "data": ("Training data (`bench/data.py`)", ["bench/data.py"]),
     "training": ("Training cost (`bench/training.py`)", ["bench/training.py"]),
+    "vae_recon": ("VAE reconstruction (`bench/vae_recon.py`)", ["bench/vae_recon.py"]),
     "quality": ("Quality on the real materials (`bench/quality.py`)", ["bench/quality.py"]),
     "ablations": ("Ablations of Sec. 6.4 (`bench/ablations.py`)", ["bench/ablations.py"]),
 }

@@ -65,10 +65,27 @@ def test_debug_shows_tracebacks(tmp_path):
 
 
 def test_demo_runs(tmp_path):
-    r = run("demo", "-o", str(tmp_path), "--size", "128")
+    from controlmat.models.shipped import SHIPPED
+
+    r = run("demo", "-o", str(tmp_path), "--size", "128", "--steps", "10")
     assert r.returncode == 0, r.stderr
-    names = {p.name for p in (tmp_path / "demo_bricks").iterdir()}
-    assert {"basecolor.png", "normal.png", "height.png", "material.json", "demo_bricks.glb"} <= names
+    truth = {p.name for p in (tmp_path / "demo_bricks_truth").iterdir()}
+    assert {"basecolor.png", "normal.png", "height.png", "material.json"} <= truth
+    if (SHIPPED / "bundle.json").is_file():  # the captured material, from the rendered photo
+        names = {p.name for p in (tmp_path / "demo_bricks").iterdir()}
+        assert {"basecolor.png", "normal.png", "height.png", "material.json", "demo_bricks.glb"} <= names
+        assert (tmp_path / "demo_photo.png").is_file()
+        assert "RMSE against the ground truth" in r.stdout
+
+
+def test_demo_without_a_shipped_model_writes_the_procedural_material(tmp_path, monkeypatch, capsys):
+    from controlmat import demo
+
+    monkeypatch.setattr("controlmat.models.shipped.SHIPPED", tmp_path / "no-model")
+    assert demo.run(tmp_path / "out", 64, 17) == 0
+    assert (tmp_path / "out" / "demo_bricks_truth" / "basecolor.png").is_file()
+    assert not (tmp_path / "out" / "demo_bricks").exists()
+    assert "No trained model is shipped" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("argv", [["--version"], ["info", "--help"], ["convert", "--help"]])

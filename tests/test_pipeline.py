@@ -219,7 +219,8 @@ def test_generate_cli(tmp_path, model_dir):
     assert not (tmp_path / "g" / "noise" / "render.png").exists()
 
 
-def test_capture_without_a_shipped_model_says_what_to_do(tmp_path, capsys):
+def test_capture_without_a_shipped_model_says_what_to_do(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr("controlmat.models.shipped.SHIPPED", tmp_path / "no-model")
     good = write_photo(tmp_path / "p.png")
     assert main(["capture", str(good), "-o", str(tmp_path / "o")]) == 2
     assert "init-model" in capsys.readouterr().err

@@ -169,3 +169,15 @@ def test_lpips_with_random_weights(tmp_path):
         LPIPS.from_file(tmp_path / "bad.safetensors")
     with pytest.raises(InputError, match="safetensors"):
         LPIPS.from_file(tmp_path / "lpips.pth")
+
+
+def test_low_frequency_share():
+    from controlmat.eval.metrics import low_frequency_share
+
+    yy, xx = torch.meshgrid(torch.arange(64.0), torch.arange(64.0), indexing="ij")
+    slow = torch.stack([torch.sin(2 * math.pi * xx / 64), torch.cos(2 * math.pi * yy / 32), torch.ones_like(xx)])
+    fast = torch.stack([torch.sin(2 * math.pi * xx / 4), torch.cos(2 * math.pi * yy / 4), torch.ones_like(xx)])
+    assert low_frequency_share(slow) > 0.99
+    assert low_frequency_share(fast) < 0.01
+    mixed = 0.5 * (slow + fast)
+    assert 0.3 < low_frequency_share(mixed) < 0.7

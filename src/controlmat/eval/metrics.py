@@ -126,3 +126,16 @@ def flip(pred: torch.Tensor, target: torch.Tensor) -> float:
     b = target.detach().float().clamp(0, 1).permute(1, 2, 0).contiguous().cpu().numpy()
     _, mean, _ = flip_evaluator.evaluate(b, a, "LDR", applyMagma=False)
     return float(mean)
+
+
+def low_frequency_share(normal: torch.Tensor, fraction: float = 0.25) -> float:
+    """Share of the (x, y) normal map's spectral energy at wavelengths longer than
+    ``fraction`` of the image (mean removed)."""
+    xy = normal[:2].double()
+    xy = xy - xy.mean(dim=(-2, -1), keepdim=True)
+    spec = torch.fft.fft2(xy).abs() ** 2
+    h, w = xy.shape[-2:]
+    fy = torch.fft.fftfreq(h).abs()[:, None]
+    fx = torch.fft.fftfreq(w).abs()[None, :]
+    low = (torch.maximum(fy, fx) <= 1.0 / (fraction * min(h, w))) & ((fy > 0) | (fx > 0))
+    return float(spec[:, low].sum() / spec.sum().clamp_min(1e-20))

@@ -1,0 +1,77 @@
+"""Reconstruction RMSE of the shipped model's VAE (or --model DIR), per map: on held-out
+procedural samples (a shard folder made with another seed than the training data) and on
+the real materials of ../shared/data/materials (resized to --size). Height is compared
+after normalising both to [0, 1]; normal is the cosine distance.
+Run: .venv/bin/python bench/vae_recon.py [--val DIR] [--size 256] [--model DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+MATERIALS = ROOT.parent / "shared" / "data" / "materials"
+MAPS = ("basecolor", "normal", "height", "roughness", "metallic")
+
+
+def recon(bundle, x: torch.Tensor) -> torch.Tensor:
+    from controlmat.models.vae import decode, encode
+
+    with torch.no_grad():
+        return decode(bundle.vae, encode(bundle.vae, x[None], sample=False))[0]
+
+
+def main() -> int:
+    from controlmat.data.shards import decode_sample, iter_shard
+    from controlmat.eval.metrics import map_rmse
+    from controlmat.eval.report import load_target
+    from controlmat.material.maps import MaterialMaps
+    from controlmat.models.bundle import load_bundle
+    from controlmat.models.shipped import default_model_dir
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--val", default=str(Path.home() / ".cache" / "controlmat" / "data" / "val256-s1"))
+    ap.add_argument("--size", type=int, default=256)
+    ap.add_argument("--count", type=int, default=64)
+    ap.add_argument("--model", default=None)
+    a = ap.parse_args()
+    bundle = load_bundle(a.model or default_model_dir())
+    rows = {}
+    sets = []
+    shards = sorted(Path(a.val).glob("shard-*.tar"))
+    if shards:
+        mats = []
+        for path in shards:
+            for files in iter_shard(path):
+                mats.append(decode_sample(files)[0])
+                if len(mats) >= a.count:
+                    break
+            if len(mats) >= a.count:
+                break
+        sets.append((f"held-out procedural ({len(mats)} samples, {mats[0].shape[0]} px)", mats))
+    else:
+        print(f"({a.val}: no shards; make them with `controlmat dataset synth --seed 1`)", file=sys.stderr)
+    if MATERIALS.is_dir():
+        reals = [load_target(p, a.size) for p in sorted(MATERIALS.iterdir()) if p.is_dir()]
+        sets.append((f"real materials ({len(reals)}, {a.size} px)", reals))
+    for name, mats in sets:
+        acc = dict.fromkeys(MAPS, 0.0)
+        for m in mats:
+            y = MaterialMaps.from_tensor(recon(bundle, m.to_tensor()))
+            for k, v in map_rmse(y, m).items():
+                if k in acc:
+                    acc[k] += v / len(mats)
+        rows[name] = acc
+    print("| set | " + " | ".join(MAPS) + " |")
+    print("|---" * (len(MAPS) + 1) + "|")
+    for name, acc in rows.items():
+        print(f"| {name} | " + " | ".join(f"{acc[k]:.3f}" for k in MAPS) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
