@@ -24,6 +24,7 @@ SECTIONS = {  # name: (title for a new section, command)
     "vae_recon": ("VAE reconstruction (`bench/vae_recon.py`)", ["bench/vae_recon.py"]),
     "quality": ("Quality on the real materials (`bench/quality.py`)", ["bench/quality.py"]),
     "ablations": ("Ablations of Sec. 6.4 (`bench/ablations.py`)", ["bench/ablations.py"]),
+    "plots": ("Plots (`bench/plots.py`)", ["bench/plots.py"]),  # last: it reads the tables above
 }
 
 

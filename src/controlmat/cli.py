@@ -368,7 +368,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         from controlmat.eval.report import compare
 
         rs = compare(args.materials, methods, args.output, size=args.size, photos=args.photos, steps=args.steps,
-                     seed=args.seed, overwrite=args.overwrite, progress=progress, lpips=args.lpips)
+                     seed=args.seed, overwrite=args.overwrite, progress=progress, lpips=args.lpips,
+                     envmaps=args.envmaps)
         if not args.quiet:
             for label, r in rs.items():
                 m = r["mean"]
@@ -377,7 +378,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
             print(f"wrote {args.output}/comparison.md and side_by_side/")
         return EXIT_OK
     r = evaluate(args.materials, args.method, args.output, size=args.size, photos=args.photos, steps=args.steps,
-                 seed=args.seed, overwrite=args.overwrite, progress=progress, lpips=args.lpips)
+                 seed=args.seed, overwrite=args.overwrite, progress=progress, lpips=args.lpips,
+                 envmaps=args.envmaps)
     if not args.quiet:
         m = r["mean"]
         print(f"mean: renderings {m['renderings']:.3f}, basecolor {m['basecolor']:.3f}, normal {m['normal']:.3f}, "
@@ -556,6 +558,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", default="default",
                    help="default | trivial | heuristic | MODEL_DIR, or several separated by commas (a comparison)")
     p.add_argument("--lpips", default=None, help="LPIPS (AlexNet) weights, .safetensors, for Table 2's LPIPS")
+    p.add_argument("--envmaps", default=None,
+                   help="folder with the two environment maps to render photos and re-renders under "
+                   "(default: the two held out from training, from ../shared/data/envmaps)")
     p.add_argument("--photos", default=None, help="real photos named <material>.* (default: rendered)")
     p.add_argument("--size", type=int, default=512)
     p.add_argument("--steps", type=int, default=50)

@@ -36,7 +36,13 @@ PAPER_TABLE1 = {"renderings": 0.097, "basecolor": 0.067, "normal": 0.280, "heigh
 def eval_lights(envmap_dir: Path | None = None) -> tuple[list, list[list], list[str]]:
     """(input light setup, four re-render setups, their names), none seen in training."""
     folder = envmap_dir or SHARED_ENVMAPS
-    envs = [load_environment(folder / n) for n in EVAL_ENVMAPS if (folder / n).is_file()]
+    if envmap_dir is not None:  # the user's: the first two maps of the folder
+        files = sorted(p for p in folder.iterdir() if p.suffix.lower() in (".hdr", ".exr"))[:2]
+        if not files:
+            raise InputError(f"{folder}: no .hdr or .exr environment maps")
+    else:
+        files = [folder / n for n in EVAL_ENVMAPS if (folder / n).is_file()]
+    envs = [load_environment(f) for f in files]
     names = [e.name for e in envs]
     while len(envs) < 2:
         envs.append(procedural_sky(128, sun_elevation=25 + 30 * len(envs), sun_azimuth=80))
@@ -106,7 +112,8 @@ def figure_row(photo: torch.Tensor, m: MaterialMaps, renders: list[torch.Tensor]
 
 
 def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int = 512, photos: str | Path | None = None,
-             steps: int = 50, seed: int = 0, overwrite: bool = False, progress=None, lpips: str | None = None) -> dict:
+             steps: int = 50, seed: int = 0, overwrite: bool = False, progress=None, lpips: str | None = None,
+             envmaps: str | Path | None = None) -> dict:
     """Evaluate ``method`` on every material folder under ``materials``; see the module.
     ``lpips``: LPIPS weights (safetensors) to add LPIPS of the renderings (Table 2)."""
     from controlmat.material.images import write_image
@@ -116,7 +123,9 @@ def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int =
     folders = sorted(p for p in materials.iterdir() if p.is_dir()) if materials.is_dir() else []
     if not folders:
         raise InputError(f"{materials}: no material folders")
-    input_light, setups, light_names = eval_lights()
+    if envmaps is not None and not Path(envmaps).is_dir():
+        raise InputError(f"{envmaps}: no such folder of environment maps")
+    input_light, setups, light_names = eval_lights(Path(envmaps) if envmaps else None)
     run = method_fn(method, steps, seed)
     lp = None
     if lpips:
