@@ -35,7 +35,7 @@ def main() -> None:
         bs = 8
         x = torch.randn(bs, 9, px, px)
         for name, vae in (("vae (16-channel top level, shipped)", b.vae), ("vae (32-channel top level)", old_vae)):
-            def vae_step(vae=vae):
+            def vae_step(vae=vae, x=x):
                 z = vae.encode(x).latent_dist.sample()
                 ((vae.decode(z).sample - x) ** 2).mean().backward()
             s = per_step(vae_step, 2)
@@ -43,20 +43,20 @@ def main() -> None:
         lat, tok = torch.randn(bs, 14, px // 8, px // 8), torch.randn(bs, 4, 192)
         cond, ts = torch.randn(bs, 4, px, px), torch.randint(0, 1000, (bs,))
 
-        def enc():
+        def enc(x=x):
             with torch.no_grad():
                 b.vae.encode(x).latent_dist.mean  # noqa: B018
 
         e = per_step(enc)
 
-        def unet_step():
+        def unet_step(lat=lat, ts=ts, tok=tok):
             b.unet(lat, ts, encoder_hidden_states=tok).sample.pow(2).mean().backward()
 
         s = per_step(unet_step) + e
         print(f"| matgen (U-Net + VAE encode) | {px} | {bs} | {s:.2f} | {bs / s:.1f} |", flush=True)
         b.unet.requires_grad_(False)
 
-        def cn_step():
+        def cn_step(lat=lat, ts=ts, tok=tok, cond=cond):
             predict_noise(b.unet, b.controlnet, lat, ts, tok, cond).pow(2).mean().backward()
 
         s = per_step(cn_step) + e

@@ -130,7 +130,7 @@ def test_upload_capture_preview_switch_and_download(chromium, server, tmp_path):
                                    timeout=60_000)
         except Exception:
             page.screenshot(path=str(ARTIFACTS / "page-failed.png"), full_page=True)
-            raise AssertionError(f"the 3D preview never got its textures; page errors {errors}, console {console}")
+            raise AssertionError(f"the 3D preview never got its textures; page errors {errors}, console {console}") from None
         page.wait_for_timeout(1500)  # a few frames with the textures
         shot = canvas_shot(page, ARTIFACTS / "viewer.png")
         assert variance(shot) > 1e-3, "the 3D canvas is blank"

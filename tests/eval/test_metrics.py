@@ -1,7 +1,6 @@
 import math
 
 import numpy as np
-
 import pytest
 import torch
 
@@ -147,7 +146,7 @@ def test_lpips_with_random_weights(tmp_path):
     from safetensors.torch import save_file
 
     from controlmat.errors import InputError
-    from controlmat.eval.lpips import ALEXNET, TORCHVISION_INDEX, LPIPS
+    from controlmat.eval.lpips import ALEXNET, LPIPS, TORCHVISION_INDEX
 
     torch.manual_seed(0)
     state = {}

@@ -18,9 +18,10 @@ import shutil
 import threading
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from controlmat.errors import InputError
 
@@ -180,35 +181,37 @@ class JobStore:
             if job_id is None:
                 return
             job = self.jobs.get(job_id)
-            if job is None or job.state != "queued":
-                continue
-            flag = self.cancel_flags[job_id]
-            self._update(job, state="running", message="starting")
-            t0 = time.perf_counter()
-            last = [0.0]
+            if job is not None and job.state == "queued":
+                self._run(job)
 
-            def progress(fraction: float, message: str) -> None:
-                if flag.is_set():
-                    raise Cancelled()
-                now = time.perf_counter()
-                if now - last[0] > 0.2 or fraction >= 1:
-                    last[0] = now
-                    self._update(job, progress=round(min(1.0, fraction), 4), message=message)
+    def _run(self, job: Job) -> None:
+        flag = self.cancel_flags[job.id]
+        self._update(job, state="running", message="starting")
+        t0 = time.perf_counter()
+        last = [0.0]
 
-            try:
-                results = self.runner(job, self.folder(job_id), progress)
-                self._update(job, state="done", progress=1.0, message="done", results=results,
-                             seconds=round(time.perf_counter() - t0, 2))
-            except Cancelled:
-                self._update(job, state="cancelled", message="cancelled")
-            except InputError as e:
-                self._update(job, state="failed", error=str(e), message="failed")
-            except Exception as e:  # noqa: BLE001 - a bug: keep the server alive, say so, log the traceback
-                traceback.print_exc()
-                self._update(job, state="failed", message="failed",
-                             error=f"internal error ({type(e).__name__}); see the server's log")
-            finally:
-                with self.lock:
-                    if job_id in self.order:
-                        self.order.remove(job_id)
-                    self.changed.notify_all()
+        def progress(fraction: float, message: str) -> None:
+            if flag.is_set():
+                raise Cancelled()
+            now = time.perf_counter()
+            if now - last[0] > 0.2 or fraction >= 1:
+                last[0] = now
+                self._update(job, progress=round(min(1.0, fraction), 4), message=message)
+
+        try:
+            results = self.runner(job, self.folder(job.id), progress)
+            self._update(job, state="done", progress=1.0, message="done", results=results,
+                         seconds=round(time.perf_counter() - t0, 2))
+        except Cancelled:
+            self._update(job, state="cancelled", message="cancelled")
+        except InputError as e:
+            self._update(job, state="failed", error=str(e), message="failed")
+        except Exception as e:  # noqa: BLE001 - a bug: keep the server alive, say so, log the traceback
+            traceback.print_exc()
+            self._update(job, state="failed", message="failed",
+                         error=f"internal error ({type(e).__name__}); see the server's log")
+        finally:
+            with self.lock:
+                if job.id in self.order:
+                    self.order.remove(job.id)
+                self.changed.notify_all()

@@ -121,7 +121,14 @@ class Runner:
     def __call__(self, job: Job, folder: Path, progress) -> list[dict]:
         from controlmat.material.io import load_photo
         from controlmat.outputs import write_result
-        from controlmat.pipeline import SamplingOptions, capture, generate, plan_sizes, target_size, total_units
+        from controlmat.pipeline import (
+            SamplingOptions,
+            capture,
+            generate,
+            plan_sizes,
+            target_size,
+            total_units,
+        )
 
         o = job.options
         opts = SamplingOptions(size=(o["size"], o["size"]), steps=o["steps"], guidance=o["guidance"], seed=o["seed"],
@@ -167,7 +174,13 @@ def create_app(data_dir: str | os.PathLike, *, model_dir: str | os.PathLike | No
                runner=None):
     from fastapi import FastAPI, File, Form, Request, UploadFile
     from fastapi.exceptions import RequestValidationError
-    from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response, StreamingResponse
+    from fastapi.responses import (
+        FileResponse,
+        HTMLResponse,
+        JSONResponse,
+        Response,
+        StreamingResponse,
+    )
     from fastapi.staticfiles import StaticFiles
     from starlette.exceptions import HTTPException as StarletteHTTPException
 
@@ -217,7 +230,7 @@ def create_app(data_dir: str | os.PathLike, *, model_dir: str | os.PathLike | No
                 "three": three is not None}
 
     @app.post("/api/jobs")
-    async def submit(request: Request, task: str = Form("capture"), photo: UploadFile | None = File(None),
+    async def submit(request: Request, task: str = Form("capture"), photo: UploadFile | None = File(None),  # noqa: B008
                      prompt: str | None = Form(None), size: str | None = Form(None), tileable: str | None = Form(None),
                      seed: str | None = Form(None), samples: str | None = Form(None), steps: str | None = Form(None),
                      guidance: str | None = Form(None)):
