@@ -224,3 +224,18 @@ def test_capture_without_a_shipped_model_says_what_to_do(tmp_path, capsys, monke
     good = write_photo(tmp_path / "p.png")
     assert main(["capture", str(good), "-o", str(tmp_path / "o")]) == 2
     assert "init-model" in capsys.readouterr().err
+
+
+def test_guidance_defaults_to_the_models_recommendation(tmp_path):
+    from controlmat.models.bundle import build_bundle, load_bundle, save_bundle
+
+    save_bundle(build_bundle("tiny", seed=0), tmp_path / "m", sampling={"guidance": 1.5})
+    b = load_bundle(tmp_path / "m")
+    photo = torch.rand(3, 64, 64, generator=torch.Generator().manual_seed(0))
+    r = capture(photo, b, SamplingOptions(size=(64, 64), steps=1, seed=0))[0]
+    assert r.meta["options"]["guidance"] == 1.5
+    r = capture(photo, b, SamplingOptions(size=(64, 64), steps=1, seed=0, guidance=2.0))[0]
+    assert r.meta["options"]["guidance"] == 2.0
+    save_bundle(build_bundle("tiny", seed=0), tmp_path / "plain")
+    r = capture(photo, load_bundle(tmp_path / "plain"), SamplingOptions(size=(64, 64), steps=1, seed=0))[0]
+    assert r.meta["options"]["guidance"] == 3.0

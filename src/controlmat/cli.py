@@ -235,7 +235,8 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--output", required=True, help="output folder (one subfolder per material)")
     p.add_argument("--size", default=None, help="output size: N or WxH (default: 512 on the longer side)")
     p.add_argument("--steps", type=int, default=50, help="DDIM steps (default 50, as in the paper)")
-    p.add_argument("--guidance", type=float, default=3.0, help="classifier-free guidance scale")
+    p.add_argument("--guidance", type=float, default=None,
+                   help="classifier-free guidance scale (default: the model's recommended, else 3.0)")
     p.add_argument("--seed", type=int, default=None, help="random seed (same seed, same result)")
     p.add_argument("--samples", type=int, default=1, help="number of variations")
     p.add_argument("--model", default=None, help="model folder (default: the shipped model)")
@@ -289,8 +290,9 @@ def cmd_export_model(args: argparse.Namespace) -> int:
 
     card = Path(args.card).read_text(encoding="utf-8") if args.card else None
     dtype = {"fp16": torch.float16, "fp32": None}[args.dtype]
+    sampling = {"guidance": args.guidance} if args.guidance is not None else None
     dst = export_model([str(run_dir(r)) for r in args.runs], args.output, dtype=dtype, card=card,
-                       overwrite=args.overwrite)
+                       overwrite=args.overwrite, sampling=sampling)
     if not args.quiet:
         print(f"wrote {dst}")
     return EXIT_OK
@@ -369,7 +371,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
         rs = compare(args.materials, methods, args.output, size=args.size, photos=args.photos, steps=args.steps,
                      seed=args.seed, overwrite=args.overwrite, progress=progress, lpips=args.lpips,
-                     envmaps=args.envmaps)
+                     envmaps=args.envmaps, guidance=args.guidance)
         if not args.quiet:
             for label, r in rs.items():
                 m = r["mean"]
@@ -379,7 +381,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         return EXIT_OK
     r = evaluate(args.materials, args.method, args.output, size=args.size, photos=args.photos, steps=args.steps,
                  seed=args.seed, overwrite=args.overwrite, progress=progress, lpips=args.lpips,
-                 envmaps=args.envmaps)
+                 envmaps=args.envmaps, guidance=args.guidance)
     if not args.quiet:
         m = r["mean"]
         print(f"mean: renderings {m['renderings']:.3f}, basecolor {m['basecolor']:.3f}, normal {m['normal']:.3f}, "
@@ -520,6 +522,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True)
     p.add_argument("--dtype", choices=["fp16", "fp32"], default="fp16")
     p.add_argument("--card", default=None, help="model card (markdown) to ship as README.md")
+    p.add_argument("--guidance", type=float, default=None, help="the guidance scale to recommend in bundle.json")
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_export_model)
@@ -561,6 +564,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--envmaps", default=None,
                    help="folder with the two environment maps to render photos and re-renders under "
                    "(default: the two held out from training, from ../shared/data/envmaps)")
+    p.add_argument("--guidance", type=float, default=None, help="guidance scale of model methods (default: the model's)")
     p.add_argument("--photos", default=None, help="real photos named <material>.* (default: rendered)")
     p.add_argument("--size", type=int, default=512)
     p.add_argument("--steps", type=int, default=50)

@@ -56,7 +56,7 @@ class SamplingOptions:
 
     size: tuple[int, int] | None = None  # (width, height); None: 512 on the longer side
     steps: int = 50  # DDIM steps at the base scale (Sec. 6.2: 50)
-    guidance: float = 3.0  # classifier-free guidance scale
+    guidance: float | None = None  # classifier-free guidance; None: the model's recommended (3.0 if none)
     eta: float = 0.0
     seed: int | None = None
     samples: int = 1
@@ -75,6 +75,8 @@ class SamplingOptions:
     square: bool = False  # centre-crop non-square photos instead of keeping the aspect
 
     def check(self) -> SamplingOptions:
+        if self.guidance is not None and not 0 <= self.guidance <= 50:
+            raise InputError(f"--guidance must be between 0 and 50, got {self.guidance}")
         if self.patch_mode not in PATCH_MODES:
             raise InputError(f"patch mode must be one of {', '.join(PATCH_MODES)}")
         if self.decode_mode not in DECODE_MODES:
@@ -304,10 +306,22 @@ def _with_oom_retry(run: Callable[[SamplingOptions], Result], options: SamplingO
 
 
 # --------------------------------------------------------------------------- public
+DEFAULT_GUIDANCE = 3.0
+
+
+def model_defaults(options: SamplingOptions, bundle: Bundle) -> SamplingOptions:
+    """Fill what the caller left to the model: the guidance scale recommended in its
+    bundle.json ("sampling", chosen by measurement when it was exported), else 3.0."""
+    if options.guidance is None:
+        rec = (bundle.info.get("sampling") or {}).get("guidance", DEFAULT_GUIDANCE)
+        options = replace(options, guidance=float(rec))
+    return options
+
+
 def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None = None, *,
             progress: Progress | None = None) -> list[Result]:
     """Estimate the material in a photo: (3, H, W) sRGB in [0, 1] -> ``samples`` Results."""
-    options = (options or SamplingOptions()).check()
+    options = model_defaults((options or SamplingOptions()).check(), bundle)
     if bundle.controlnet is None:
         raise InputError("this model has no ControlNet: it can generate but not capture")
     # 1. check the photo
@@ -341,7 +355,7 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
 def generate(bundle: Bundle, options: SamplingOptions | None = None, *, prompt: str | None = None,
              image: torch.Tensor | None = None, text_encoder=None, progress: Progress | None = None) -> list[Result]:
     """A new tileable material from a text prompt, a reference image, or nothing."""
-    options = (options or SamplingOptions()).check()
+    options = model_defaults((options or SamplingOptions()).check(), bundle)
     if prompt is not None and image is not None:
         raise InputError("give a prompt or an image, not both")
     device = next(bundle.unet.parameters()).device

@@ -65,10 +65,10 @@ def parse_options(form: dict) -> dict:
         raise InputError("size must be a multiple of 64")
     guidance = form.get("guidance")
     try:
-        guidance = 3.0 if guidance in (None, "") else float(guidance)
+        guidance = None if guidance in (None, "") else float(guidance)
     except ValueError:
         raise InputError(f"guidance must be a number, got {guidance!r}") from None
-    if not 0 <= guidance <= 20:
+    if guidance is not None and not 0 <= guidance <= 20:
         raise InputError("guidance must be between 0 and 20")
     return {
         "size": size,

@@ -69,7 +69,7 @@ def load_target(folder: Path, size: int) -> MaterialMaps:
     return m.resize(size) if s != size else m
 
 
-def method_fn(method: str, steps: int, seed: int) -> Callable[[torch.Tensor], MaterialMaps]:
+def method_fn(method: str, steps: int, seed: int, guidance: float | None = None) -> Callable[[torch.Tensor], MaterialMaps]:
     from controlmat.eval.baselines import heuristic, trivial
 
     if method == "trivial":
@@ -84,7 +84,7 @@ def method_fn(method: str, steps: int, seed: int) -> Callable[[torch.Tensor], Ma
 
     def run(photo: torch.Tensor) -> MaterialMaps:
         s = photo.shape[-1]
-        return capture(photo, bundle, SamplingOptions(size=(s, s), steps=steps, seed=seed))[0].maps
+        return capture(photo, bundle, SamplingOptions(size=(s, s), steps=steps, seed=seed, guidance=guidance))[0].maps
 
     return run
 
@@ -113,7 +113,7 @@ def figure_row(photo: torch.Tensor, m: MaterialMaps, renders: list[torch.Tensor]
 
 def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int = 512, photos: str | Path | None = None,
              steps: int = 50, seed: int = 0, overwrite: bool = False, progress=None, lpips: str | None = None,
-             envmaps: str | Path | None = None) -> dict:
+             envmaps: str | Path | None = None, guidance: float | None = None) -> dict:
     """Evaluate ``method`` on every material folder under ``materials``; see the module.
     ``lpips``: LPIPS weights (safetensors) to add LPIPS of the renderings (Table 2)."""
     from controlmat.material.images import write_image
@@ -126,7 +126,7 @@ def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int =
     if envmaps is not None and not Path(envmaps).is_dir():
         raise InputError(f"{envmaps}: no such folder of environment maps")
     input_light, setups, light_names = eval_lights(Path(envmaps) if envmaps else None)
-    run = method_fn(method, steps, seed)
+    run = method_fn(method, steps, seed, guidance)
     lp = None
     if lpips:
         from controlmat.eval.lpips import LPIPS

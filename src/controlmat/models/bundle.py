@@ -92,7 +92,8 @@ def _save_module(module: nn.Module, folder: Path, config: dict, dtype: torch.dty
 
 
 def save_bundle(bundle: Bundle, dst: str | os.PathLike, *, dtype: torch.dtype | None = None,
-                training: dict | None = None, card: str | None = None, overwrite: bool = False) -> Path:
+                training: dict | None = None, card: str | None = None, overwrite: bool = False,
+                sampling: dict | None = None) -> Path:
     """Write a bundle folder atomically (fp16 with ``dtype=torch.float16`` for shipping)."""
     from controlmat import __version__
     from controlmat.material.io import atomic_folder
@@ -124,6 +125,7 @@ def save_bundle(bundle: Bundle, dst: str | os.PathLike, *, dtype: torch.dtype | 
             "components": [n for n in ("vae", "unet", "controlnet", "encoder", "prior")
                            if getattr(bundle, n) is not None],
             "training": training or bundle.info.get("training", {}),
+            "sampling": sampling or bundle.info.get("sampling", {}),
             "files": files,
         }
         (tmp / BUNDLE_JSON).write_text(json.dumps(doc, indent=2) + "\n")

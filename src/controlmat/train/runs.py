@@ -99,7 +99,8 @@ def load_components(run: str | os.PathLike, *, ema: bool = True) -> tuple[dict[s
 
 
 def export_model(runs: list[str], dst: str | os.PathLike, *, dtype: torch.dtype | None = torch.float16,
-                 card: str | None = None, metrics: dict | None = None, overwrite: bool = False) -> Path:
+                 card: str | None = None, metrics: dict | None = None, overwrite: bool = False,
+                 sampling: dict | None = None) -> Path:
     """Gather the components of ``runs`` (and their ancestors) into a model bundle."""
     from controlmat.models.bundle import Bundle, save_bundle
 
@@ -128,7 +129,7 @@ def export_model(runs: list[str], dst: str | os.PathLike, *, dtype: torch.dtype 
     if metrics:
         training["metrics"] = metrics
     bundle = Bundle(preset, comps["vae"], comps["unet"], comps["encoder"], comps.get("controlnet"), comps.get("prior"))
-    return save_bundle(bundle, dst, dtype=dtype, training=training, card=card, overwrite=overwrite)
+    return save_bundle(bundle, dst, dtype=dtype, training=training, card=card, overwrite=overwrite, sampling=sampling)
 
 
 def _trains(stage: str) -> tuple[str, ...]:
