@@ -250,6 +250,11 @@ def decode_patch(bundle: Bundle, options: SamplingOptions) -> int:
     return max(MIN_DECODE_PATCH, options.patch or bundle.preset.unet.sample_size)
 
 
+#: Latent margin wrapped around a latent decoded in one piece, so that the decoder's zero
+#: padding does not draw a seam at the tile borders (patched decoding wraps anyway).
+WRAP_MARGIN = 4
+
+
 def _decode(bundle: Bundle, z: torch.Tensor, options: SamplingOptions, progress: Progress | None = None) -> torch.Tensor:
     dtype = next(bundle.vae.parameters()).dtype
     p = decode_patch(bundle, options)
@@ -257,6 +262,12 @@ def _decode(bundle: Bundle, z: torch.Tensor, options: SamplingOptions, progress:
     def dec(t: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():
             return vae_decode(bundle.vae, t.to(dtype)).float()
+
+    h, w = z.shape[-2:]
+    if options.decode_mode != "full" and h <= p and w <= p:
+        m = min(WRAP_MARGIN, h, w)
+        x = dec(torch.nn.functional.pad(z.float(), (m, m, m, m), mode="circular"))
+        return x[..., m * DOWNSAMPLE : -m * DOWNSAMPLE, m * DOWNSAMPLE : -m * DOWNSAMPLE].contiguous()
 
     return patched_decode(dec, z.float(), mode=options.decode_mode, patch=p, max_batch=max(1, options.max_batch // 2),
                           on_batch=(lambda: progress(1)) if progress else None)

@@ -20,7 +20,7 @@ def test_shipped_bundle_is_verified_and_small():
     total = sum(p.stat().st_size for p in SHIPPED.rglob("*") if p.is_file())
     assert total <= 60 * 1024 * 1024, f"{total / 2**20:.1f} MB"
     assert doc["training"]["steps"]["controlnet"] > 0
-    assert "README.md" in doc["files"]
+    assert (SHIPPED / "README.md").is_file() and "undertrained" in (SHIPPED / "README.md").read_text()
 
 
 def test_shipped_model_captures_a_tileable_material():
