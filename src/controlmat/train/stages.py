@@ -184,6 +184,14 @@ def _diffusion_inputs(vae, x: torch.Tensor, g: torch.Generator, schedule: NoiseS
     return a.sqrt() * z0 + (1 - a).sqrt() * noise, t.to(x.device), noise
 
 
+def dropped_tokens(encoder, photo: torch.Tensor, g: torch.Generator, drop: float) -> torch.Tensor:
+    """Global-condition tokens of the photos, each replaced by the empty condition with
+    probability ``drop`` (classifier-free guidance training)."""
+    emb = encoder.embed(photo)
+    keep = rand(g, photo.shape[0], device=photo.device) >= drop
+    return encoder.tokens(encoder.drop(emb, keep))
+
+
 class MatGenStage(nn.Module):
     name = "matgen"
 
@@ -205,9 +213,7 @@ class MatGenStage(nn.Module):
         return {"unet": self.unet, "encoder": self.encoder}
 
     def tokens(self, photo: torch.Tensor, g: torch.Generator) -> torch.Tensor:
-        emb = self.encoder.embed(photo)
-        keep = rand(g, photo.shape[0], device=photo.device) >= self.cfg.cond_drop
-        return self.encoder.tokens(self.encoder.drop(emb, keep))
+        return dropped_tokens(self.encoder, photo, g, self.cfg.cond_drop)
 
     def forward(self, batch: dict, g: torch.Generator, step: int = 0, phase: str = "main"):
         zt, t, noise = _diffusion_inputs(self.vae, batch["material"], g, self.schedule)
@@ -287,9 +293,7 @@ class ControlNetStage(nn.Module):
         photo = batch["photo"]
         zt, t, noise = _diffusion_inputs(self.vae, batch["material"], g, self.schedule)
         with torch.no_grad():
-            emb = self.encoder.embed(photo)
-            keep = rand(g, photo.shape[0], device=photo.device) >= self.cfg.cond_drop
-            tokens = self.encoder.tokens(self.encoder.drop(emb, keep))
+            tokens = dropped_tokens(self.encoder, photo, g, self.cfg.cond_drop)
         eps = predict_noise(self.unet, self.controlnet, zt, t, tokens, self.condition(photo, g))
         return F.mse_loss(eps.float(), noise.float()), {}
 
