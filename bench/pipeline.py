@@ -4,8 +4,10 @@ The weights are random (the trained model is the training issue's), which change
 about time or memory. Each row runs in its own process; peak memory is that process's
 maximum RSS. Rows above 512 use fewer DDIM steps (given in the table); per-step time is
 also shown so that a 50-step run can be estimated. Rows marked `full` decode the whole
-latent at once instead of by mean-matched patches.
-Run: .venv/bin/python bench/pipeline.py [--quick]
+latent at once instead of by mean-matched patches. "working" is the peak less the input
+photo and the returned maps (float32, which on a CPU must live in the same memory): the
+memory the capture itself needs, the quantity the paper reports flat (14 GB at 2K and 4K).
+Run: .venv/bin/python bench/pipeline.py [--quick] [SIZE ...]
 """
 
 from __future__ import annotations
@@ -39,20 +41,32 @@ def one(size: int, steps: int, decode_mode: str) -> dict:
                                                decode_mode=decode_mode))[0]
     dt = time.perf_counter() - t
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    storages = {}
+    for name in ("basecolor", "normal", "height", "roughness", "metallic", "opacity"):
+        st = getattr(r.maps, name).untyped_storage()
+        storages[st.data_ptr()] = st.nbytes()
+    result = sum(storages.values())
+    held = photo.untyped_storage().nbytes()
     return {"size": size, "steps": steps, "decode": decode_mode, "seconds": dt,
             "patches": r.meta["patches_denoised"], "scales": len(r.meta["scales"]),
-            "peak_gb": peak / 1e9, "extra_gb": (peak - base) / 1e9}
+            "peak_gb": peak / 1e9, "extra_gb": (peak - base) / 1e9, "result_gb": result / 1e9,
+            "working_gb": (peak - result - held) / 1e9}
 
 
 def main() -> None:
-    if len(sys.argv) == 4:
-        print(json.dumps(one(int(sys.argv[1]), int(sys.argv[2]), sys.argv[3])))
+    if sys.argv[1:2] == ["--row"]:
+        print(json.dumps(one(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4])))
         return
     rows = ROWS[:2] + ROWS[4:6] if "--quick" in sys.argv else ROWS
-    print("| size | decode | DDIM steps per scale | scales | patches denoised | time (s) | peak RSS (GB) |")
-    print("|---|---|---|---|---|---|---|")
+    only = [int(a) for a in sys.argv[1:] if a.isdigit()]  # e.g. `pipeline.py 2048 4096`
+    if only:
+        rows = [r for r in rows if r[0] in only]
+    print("| size | decode | DDIM steps per scale | scales | patches denoised | time (s) | peak RSS (GB) "
+          "| maps returned (GB) | working (GB) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    done = {}
     for size, steps, mode in rows:
-        proc = subprocess.run([sys.executable, __file__, str(size), str(steps), mode], capture_output=True,
+        proc = subprocess.run([sys.executable, __file__, "--row", str(size), str(steps), mode], capture_output=True,
                               text=True, env={**os.environ, "PYTHONWARNINGS": "ignore"})
         if proc.returncode != 0:
             tail = (proc.stderr.strip().splitlines() or ["?"])[-1][:80]
@@ -60,7 +74,14 @@ def main() -> None:
             continue
         r = json.loads(proc.stdout.strip().splitlines()[-1])
         print(f"| {r['size']} | {r['decode']} | {r['steps']} (refinements {max(1, round(r['steps'] * 0.5))}) | "
-              f"{r['scales']} | {r['patches']} | {r['seconds']:.1f} | {r['peak_gb']:.2f} |", flush=True)
+              f"{r['scales']} | {r['patches']} | {r['seconds']:.1f} | {r['peak_gb']:.2f} | {r['result_gb']:.2f} "
+              f"| {r['working_gb']:.2f} |", flush=True)
+        done[(size, mode)] = r
+    a, b = done.get((2048, "mean-match")), done.get((4096, "mean-match"))
+    if a and b:
+        print(f"\n4K / 2K (mean-match): peak RSS {b['peak_gb'] / a['peak_gb']:.2f}x, working memory "
+              f"{b['working_gb'] / a['working_gb']:.2f}x (goal 1.3x); time {b['seconds'] / a['seconds']:.2f}x for 4x "
+              f"the pixels (goal at most {4 * 1.4:.1f}x)")
 
 
 if __name__ == "__main__":

@@ -366,12 +366,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
                   f"normal {scores['normal']:.3f}, roughness {scores['roughness']:.3f}", flush=True)
 
     methods = [m.strip() for m in args.method.split(",") if m.strip()]
+    common = dict(size=args.size, photos=args.photos, steps=args.steps, seed=args.seed, overwrite=args.overwrite,
+                  progress=progress, lpips=args.lpips, envmaps=args.envmaps, guidance=args.guidance)
     if len(methods) > 1:
         from controlmat.eval.report import compare
 
-        rs = compare(args.materials, methods, args.output, size=args.size, photos=args.photos, steps=args.steps,
-                     seed=args.seed, overwrite=args.overwrite, progress=progress, lpips=args.lpips,
-                     envmaps=args.envmaps, guidance=args.guidance)
+        rs = compare(args.materials, methods, args.output, **common)
         if not args.quiet:
             for label, r in rs.items():
                 m = r["mean"]
@@ -379,9 +379,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
                       f"{m['normal']:.3f}, height {m['height']:.3f}, roughness {m['roughness']:.3f}")
             print(f"wrote {args.output}/comparison.md and side_by_side/")
         return EXIT_OK
-    r = evaluate(args.materials, args.method, args.output, size=args.size, photos=args.photos, steps=args.steps,
-                 seed=args.seed, overwrite=args.overwrite, progress=progress, lpips=args.lpips,
-                 envmaps=args.envmaps, guidance=args.guidance)
+    r = evaluate(args.materials, args.method, args.output, **common)
     if not args.quiet:
         m = r["mean"]
         print(f"mean: renderings {m['renderings']:.3f}, basecolor {m['basecolor']:.3f}, normal {m['normal']:.3f}, "

@@ -21,7 +21,6 @@ import torch.nn.functional as F
 
 from controlmat.diffusion.decode import (
     DECODE_MODES,
-    border_mask,
     patched_decode,
     patched_encode,
     upsample_latent,
@@ -30,6 +29,7 @@ from controlmat.diffusion.patching import (
     PATCH_MODES,
     Condition,
     PatchStats,
+    PhotoCondition,
     bind,
     count_batches,
     guided,
@@ -176,16 +176,20 @@ def _model_fn(bundle: Bundle, control_scale: float, use_control: bool):
     return fn
 
 
-#: The spatial condition is held in float16 (8-bit photos lose nothing), halving the
-#: largest full-resolution buffers of a capture; the model casts each patch batch back.
+#: The spatial condition is made in float16 (8-bit photos lose nothing); the model casts
+#: each patch batch back.
 SPATIAL_DTYPE = torch.float16
 
 
+def spatial_condition(photo: torch.Tensor, w: int, h: int, tileable: bool, border: float) -> PhotoCondition:
+    """The spatial condition at (w, h) (Sec. 5.2): the photo resized (no copy when it has
+    that size already), cut into patches on demand."""
+    return PhotoCondition(_resize(photo, w, h), tileable, border, dtype=SPATIAL_DTYPE)
+
+
 def _spatial(photo: torch.Tensor, w: int, h: int, tileable: bool, border: float) -> torch.Tensor:
-    """(1, 4, h, w): photo in [-1, 1] times (1 - mask), and the mask (Sec. 5.2)."""
-    rgb = _resize(photo, w, h) * 2 - 1
-    mask = border_mask(h, w, border, rgb.dtype).to(rgb.device) if tileable else torch.zeros(1, h, w, device=rgb.device)
-    return torch.cat([rgb * (1 - mask), mask])[None].to(SPATIAL_DTYPE)
+    """(1, 4, h, w): photo in [-1, 1] times (1 - mask), and the mask, as one tensor."""
+    return spatial_condition(photo, w, h, tileable, border).materialize()
 
 
 # --------------------------------------------------------------------------- core
@@ -343,7 +347,9 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
     if options.square:
         photo = centre_square(photo)
     device = next(bundle.unet.parameters()).device
-    photo = photo.to(device=device, dtype=torch.float32).clamp(0, 1)
+    photo = photo.to(device=device, dtype=torch.float32)
+    if photo.min() < 0 or photo.max() > 1:  # a copy only when needed: at 4K a photo is 200 MB
+        photo = photo.clamp(0, 1)
     base_px = bundle.preset.unet.sample_size * DOWNSAMPLE
     # 2. sizes: the target rounded to the patch grid, and the multiscale ladder
     target = target_size((photo.shape[-1], photo.shape[-2]), options)
@@ -357,7 +363,7 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
         tokens, null = bundle.encoder.tokens(emb), bundle.encoder.null_tokens(1)
 
     def cond_at(w: int, h: int) -> Condition:
-        return Condition(tokens, null, _spatial(photo, w, h, options.tileable, options.border))
+        return Condition(tokens, null, spatial_condition(photo, w, h, options.tileable, options.border))
 
     return [_sample(bundle, sizes, cond_at, options, k, True, progress, {"task": "capture"})
             for k in range(options.samples)]

@@ -6,6 +6,7 @@ from torch import nn
 from controlmat.diffusion.patching import (
     Condition,
     PatchStats,
+    PhotoCondition,
     bind,
     grid_patches,
     grid_unpatches,
@@ -200,3 +201,39 @@ def test_bind_gives_the_sampler_signature():
     c = cond_for(1, 8, 8)
     x = torch.randn(1, 6, 8, 8)
     assert torch.equal(bind(model, c)(x, 7), model(x, 7, c))
+
+
+def test_photo_condition_cuts_equal_the_materialised_condition():
+    """The lazy condition (cut per patch batch) is the whole tensor, rolled and cropped."""
+    from controlmat.diffusion.decode import border_mask
+
+    photo = torch.rand(3, 48, 40, generator=torch.Generator().manual_seed(1))
+    for tileable in (True, False):
+        lazy = PhotoCondition(photo, tileable, 1 / 16, dtype=torch.float32)
+        whole = lazy.materialize()
+        mask = border_mask(48, 40) if tileable else torch.zeros(1, 48, 40)
+        assert torch.equal(whole[0, 3:], mask)
+        assert torch.equal(whole[0, :3], (photo * 2 - 1) * (1 - mask))
+        for dy, dx, top, left in [(0, 0, 0, 0), (8, 16, 40, 32), (-5, 3, 17, 2), (48, 40, 5, 39)]:
+            rolled_whole = torch.roll(whole, (dy, dx), dims=(-2, -1))
+            rows = torch.arange(top, top + 16) % 48
+            cols = torch.arange(left, left + 16) % 40
+            expected = rolled_whole[..., rows, :][..., cols]
+            assert torch.equal(lazy.rolled(dy, dx).crop(top, left, 16, 16), expected)
+
+
+@pytest.mark.parametrize("mode", ["grid", "overlap", "full"])
+def test_lazy_and_materialised_conditions_denoise_alike(mode):
+    model = Pointwise()
+    photo = torch.rand(3, 8 * 20, 8 * 12, generator=torch.Generator().manual_seed(2))
+    lazy = PhotoCondition(photo, True, 1 / 16, dtype=torch.float32)
+    tokens = torch.randn(1, 2, D, generator=torch.Generator().manual_seed(3))
+    x = torch.randn(1, 6, 20, 12, generator=torch.Generator().manual_seed(4))
+    outs = []
+    for spatial in (lazy, lazy.materialize()):
+        stats = PatchStats()
+        fn = rolled(patched(model, 8, mode=mode, max_batch=3, stats=stats), torch.Generator().manual_seed(5), 8)
+        with torch.no_grad():
+            outs.append(fn(x, 0, Condition(tokens, torch.zeros(1, 2, D), spatial)))
+        assert stats.max_batch_seen <= 3
+    assert torch.equal(outs[0], outs[1])

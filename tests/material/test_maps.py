@@ -211,3 +211,13 @@ def test_from_tensor_inplace_equals_copy():
     b = MaterialMaps.from_tensor(x.clone(), inplace=True)
     for name in ("basecolor", "normal", "height", "roughness", "metallic", "opacity"):
         assert torch.equal(getattr(a, name), getattr(b, name)), name
+
+
+def test_normals_from_xy_by_bands_equal_one_pass():
+    from controlmat.material.maps import normal_from_xy, normal_z, renormalize
+
+    xy = torch.rand(2, 2, 70, 33, generator=torch.Generator().manual_seed(0)) * 2.4 - 1.2
+    xy[0, :, 5, 5] = 0  # flat
+    one_pass = renormalize(torch.cat([xy, normal_z(xy)], dim=-3))
+    assert torch.equal(normal_from_xy(xy, rows=16), one_pass)
+    assert torch.equal(normal_from_xy(xy), one_pass)

@@ -127,6 +127,10 @@ def test_bundle_roundtrip(tiny, tmp_path):
     doc = json.loads((tmp_path / "m" / "bundle.json").read_text())
     assert doc["preset"] == "tiny" and doc["training"]["steps"] == 0
     assert all(len(h) == 64 for h in doc["files"].values())
+    assert set(doc["files"]) == names - {"bundle.json"}  # the model card is hashed too
+    (tmp_path / "m" / "README.md").write_text("a card someone changed")
+    with pytest.raises(InputError, match="README.md"):
+        load_bundle(tmp_path / "m")
 
 
 def test_fp16_bundle_is_half_the_size(tiny, tmp_path):

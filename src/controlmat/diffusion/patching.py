@@ -13,6 +13,10 @@ the latent. The wrappers below return functions of the same signature:
   condition before, and back after, every call (noise rolling).
 
 ``bind`` turns the result into the sampler's ``denoise(x, t)``.
+
+The spatial condition may be a tensor or a :class:`PhotoCondition`, which holds only the
+photo and cuts (and rolls) the condition per patch batch: at 4K the whole condition is
+134 MB in float16 and its per-step rolled and patched copies as much again.
 """
 
 from __future__ import annotations
@@ -54,6 +58,62 @@ class Condition:
 ModelFn = Callable[[torch.Tensor, int, Condition], torch.Tensor]
 
 
+class PhotoCondition:
+    """The spatial condition (1, 4, H, W) of a photo, made on demand: photo RGB in [-1, 1]
+    times (1 - mask), and the mask, 1 on a border band of ``border`` of each side when
+    ``tileable`` (Sec. 5.2). ``shift`` is a circular roll (dy, dx) applied lazily.
+
+    ``crop`` gives exactly the values of the materialised tensor (same operations, same
+    order), in ``dtype``.
+    """
+
+    def __init__(self, photo: torch.Tensor, tileable: bool, border: float, *, dtype=torch.float16,
+                 shift: tuple[int, int] = (0, 0)):
+        self.photo, self.tileable, self.border, self.dtype, self.shift = photo, tileable, border, dtype, shift
+        H, W = photo.shape[-2:]
+        self.band = (max(1, round(H * border)), max(1, round(W * border))) if tileable else (0, 0)
+
+    @property
+    def shape(self) -> tuple[int, int, int, int]:
+        return (1, 4, *self.photo.shape[-2:])
+
+    def rolled(self, dy: int, dx: int) -> PhotoCondition:
+        sy, sx = self.shift
+        return PhotoCondition(self.photo, self.tileable, self.border, dtype=self.dtype, shift=(sy + dy, sx + dx))
+
+    def crop(self, top: int, left: int, h: int, w: int) -> torch.Tensor:
+        """(1, 4, h, w) of the (rolled) condition from (top, left), wrapping around."""
+        H, W = self.photo.shape[-2:]
+        dev = self.photo.device
+        rows = (torch.arange(top, top + h, device=dev) - self.shift[0]) % H
+        cols = (torch.arange(left, left + w, device=dev) - self.shift[1]) % W
+        rgb = self.photo.index_select(-2, rows).index_select(-1, cols).float() * 2 - 1
+        by, bx = self.band
+        if self.tileable:
+            inside_r = (rows >= by) & (rows < H - by)
+            inside_c = (cols >= bx) & (cols < W - bx)
+            mask = (~(inside_r[:, None] & inside_c[None, :])).to(rgb.dtype)[None]
+        else:
+            mask = torch.zeros(1, h, w, dtype=rgb.dtype, device=dev)
+        return torch.cat([rgb * (1 - mask), mask])[None].to(self.dtype)
+
+    def materialize(self) -> torch.Tensor:
+        return self.crop(0, 0, *self.photo.shape[-2:])
+
+
+def materialize(spatial) -> torch.Tensor | None:
+    """The spatial condition as a tensor (a no-op for tensors and None)."""
+    return spatial.materialize() if isinstance(spatial, PhotoCondition) else spatial
+
+
+def cut(spatial, item: int, top: int, left: int, size: int) -> torch.Tensor:
+    """(1, 4, size, size): a pixel window of batch item ``item`` of a spatial condition,
+    wrapping around."""
+    if isinstance(spatial, PhotoCondition):
+        return spatial.crop(top, left, size, size)
+    return _crop_wrap(spatial[item : item + 1], top, left, size)
+
+
 @dataclass
 class PatchStats:
     """Counts of what the patched wrapper did (for tests and benchmarks)."""
@@ -71,7 +131,8 @@ def guided(fn: ModelFn, scale: float) -> ModelFn:
     def wrapped(x: torch.Tensor, t: int, cond: Condition) -> torch.Tensor:
         if cond.null_tokens is None:
             raise ValueError("guidance needs the empty condition's tokens (null_tokens)")
-        spatial = None if cond.spatial is None else torch.cat([cond.spatial, cond.spatial])
+        spatial = materialize(cond.spatial)
+        spatial = None if spatial is None else torch.cat([spatial, spatial])
         both = Condition(torch.cat([cond.tokens, cond.null_tokens]), None, spatial)
         eps_c, eps_u = fn(torch.cat([x, x]), t, both).chunk(2)
         return eps_u + scale * (eps_c - eps_u)
@@ -132,12 +193,23 @@ def patched(fn: ModelFn, p: int, *, mode: str = "grid", max_batch: int = 8,
     if max_batch < 1:
         raise ValueError("max_batch must be >= 1")
 
-    def run(patches: torch.Tensor, t: int, cond: Condition) -> torch.Tensor:
+    def run(patches: torch.Tensor, t: int, cond: Condition, windows: list[tuple[int, int]] | None = None,
+            size: int = 0) -> torch.Tensor:
+        """Denoise ``patches`` in batches; the spatial condition is either already cut
+        (a tensor batched like ``patches``), or cut here per batch at the pixel
+        ``windows`` of each batch item (batch-major), so that only one batch of it exists."""
         outs = []
         for i in range(0, patches.shape[0], max_batch):
             sl = slice(i, i + max_batch)
-            c = Condition(cond.tokens[sl], None if cond.null_tokens is None else cond.null_tokens[sl],
-                          None if cond.spatial is None else cond.spatial[sl])
+            if cond.spatial is None:
+                spatial = None
+            elif windows is None:
+                spatial = cond.spatial[sl]
+            else:
+                n = len(windows)
+                spatial = torch.cat([cut(cond.spatial, k // n, *windows[k % n], size)
+                                     for k in range(i, min(i + max_batch, patches.shape[0]))])
+            c = Condition(cond.tokens[sl], None if cond.null_tokens is None else cond.null_tokens[sl], spatial)
             outs.append(fn(patches[sl], t, c))
             if stats is not None:
                 stats.calls += 1
@@ -150,16 +222,15 @@ def patched(fn: ModelFn, p: int, *, mode: str = "grid", max_batch: int = 8,
     def wrapped(x: torch.Tensor, t: int, cond: Condition) -> torch.Tensor:
         b, _, h, w = x.shape
         if mode == "full":
-            return run(x, t, cond)
+            return run(x, t, cond.with_spatial(materialize(cond.spatial)))
         if mode == "grid":
             hp, wp = -(-h // p) * p, -(-w // p) * p
             xe = pad_wrap(x, hp, wp)
             n = (hp // p) * (wp // p)
-            spatial = None
-            if cond.spatial is not None:
-                spatial = grid_patches(pad_wrap(cond.spatial, hp * DOWNSAMPLE, wp * DOWNSAMPLE), p * DOWNSAMPLE)
-            c = cond.repeat_tokens(n, spatial)
-            eps = grid_unpatches(run(grid_patches(xe, p), t, c), b, hp, wp)
+            s8 = p * DOWNSAMPLE
+            windows = [(ty * s8, tx * s8) for ty in range(hp // p) for tx in range(wp // p)]  # row-major
+            eps = grid_unpatches(run(grid_patches(xe, p), t, cond.repeat_tokens(n, cond.spatial), windows, s8),
+                                 b, hp, wp)
             return eps[..., :h, :w]
         # overlap: MultiDiffusion averaging of windows at stride p/2 on the torus
         stride = max(1, p // 2)
@@ -167,13 +238,9 @@ def patched(fn: ModelFn, p: int, *, mode: str = "grid", max_batch: int = 8,
         starts = [(tp, lf) for tp in tops for lf in lefts]
         crops = torch.stack([_crop_wrap(x, tp, lf, p) for tp, lf in starts], dim=1)  # (B, N, C, p, p)
         crops = crops.reshape(b * len(starts), *crops.shape[2:])
-        spatial = None
-        if cond.spatial is not None:
-            s8 = p * DOWNSAMPLE
-            sp = torch.stack([_crop_wrap(cond.spatial, tp * DOWNSAMPLE, lf * DOWNSAMPLE, s8)
-                              for tp, lf in starts], dim=1)
-            spatial = sp.reshape(b * len(starts), *sp.shape[2:])
-        eps_p = run(crops, t, cond.repeat_tokens(len(starts), spatial))
+        s8 = p * DOWNSAMPLE
+        windows = [(tp * DOWNSAMPLE, lf * DOWNSAMPLE) for tp, lf in starts]
+        eps_p = run(crops, t, cond.repeat_tokens(len(starts), cond.spatial), windows, s8)
         eps_p = eps_p.reshape(b, len(starts), *eps_p.shape[1:])
         acc = torch.zeros_like(x)
         count = torch.zeros(h, w, dtype=x.dtype, device=x.device)
@@ -202,9 +269,11 @@ def rolled(fn: ModelFn, generator: torch.Generator, max_roll: int,
         if shifts is not None:
             shifts.append((ry, rx))
         xr = torch.roll(x, shifts=(ry, rx), dims=(-2, -1))
-        spatial = None
-        if cond.spatial is not None:
-            spatial = torch.roll(cond.spatial, shifts=(ry * DOWNSAMPLE, rx * DOWNSAMPLE), dims=(-2, -1))
+        spatial = cond.spatial
+        if isinstance(spatial, PhotoCondition):
+            spatial = spatial.rolled(ry * DOWNSAMPLE, rx * DOWNSAMPLE)
+        elif spatial is not None:
+            spatial = torch.roll(spatial, shifts=(ry * DOWNSAMPLE, rx * DOWNSAMPLE), dims=(-2, -1))
         eps = fn(xr, t, cond.with_spatial(spatial))
         return torch.roll(eps, shifts=(-ry, -rx), dims=(-2, -1))
 

@@ -80,6 +80,18 @@ def normal_z(xy: torch.Tensor) -> torch.Tensor:
     return (1.0 - (xy**2).sum(dim=-3, keepdim=True)).clamp_min(0.0).sqrt()
 
 
+def normal_from_xy(xy: torch.Tensor, rows: int = 256) -> torch.Tensor:
+    """Unit normals (..., 3, H, W) from the network's (..., 2, H, W) x, y: z reconstructed,
+    then renormalised, by bands of ``rows`` rows (the same values as one pass, without
+    five full-size temporaries: at 4K one pass needs 1 GB)."""
+    h = xy.shape[-2]
+    out = torch.empty(*xy.shape[:-3], 3, *xy.shape[-2:], dtype=xy.dtype, device=xy.device)
+    for r in range(0, h, rows):
+        band = xy[..., r : r + rows, :]
+        out[..., r : r + rows, :] = renormalize(torch.cat([band, normal_z(band)], dim=-3))
+    return out
+
+
 def renormalize(normal: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
     """Unit-length normals with z >= 0 from (..., 3, H, W) vectors.
 
@@ -268,15 +280,13 @@ class MaterialMaps:
         if inplace:
             x.clamp_(-1.0, 1.0)
             parts = dict(zip(MAP_NAMES, torch.split(x, list(CHANNELS.values()), dim=-3), strict=True))
-            xy = parts.pop("normal")
-            normal = renormalize(torch.cat([xy, normal_z(xy)], dim=-3))
+            normal = normal_from_xy(parts.pop("normal"))
             maps = {name: value.add_(1.0).mul_(0.5) for name, value in parts.items()}
             return cls(normal=normal, **maps, **kwargs)
         x = x.clamp(-1.0, 1.0)
         parts = dict(zip(MAP_NAMES, torch.split(x, list(CHANNELS.values()), dim=-3), strict=True))
-        xy = parts.pop("normal")
+        normal = normal_from_xy(parts.pop("normal"))
         maps = {name: (value + 1.0) * 0.5 for name, value in parts.items()}
-        normal = renormalize(torch.cat([xy, normal_z(xy)], dim=-3))
         return cls(normal=normal, **maps, **kwargs)
 
     def to_tensor(self) -> torch.Tensor:

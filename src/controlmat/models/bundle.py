@@ -114,7 +114,6 @@ def save_bundle(bundle: Bundle, dst: str | os.PathLike, *, dtype: torch.dtype | 
             prior_cfg = {"prior": dataclasses.asdict(bundle.prior.config),
                          "embed_dim": bundle.encoder.config.embed_dim}
             _save_module(bundle.prior, tmp / "prior", prior_cfg, dtype)
-        files = {str(p.relative_to(tmp)): sha256(p) for p in sorted(tmp.rglob("*")) if p.is_file()}
         doc = {
             "format": FORMAT,
             "version": FORMAT_VERSION,
@@ -126,10 +125,10 @@ def save_bundle(bundle: Bundle, dst: str | os.PathLike, *, dtype: torch.dtype | 
                            if getattr(bundle, n) is not None],
             "training": training or bundle.info.get("training", {}),
             "sampling": sampling or bundle.info.get("sampling", {}),
-            "files": files,
         }
+        (tmp / "README.md").write_text(card or default_card(doc))  # the model card is hashed too
+        doc["files"] = {str(p.relative_to(tmp)): sha256(p) for p in sorted(tmp.rglob("*")) if p.is_file()}
         (tmp / BUNDLE_JSON).write_text(json.dumps(doc, indent=2) + "\n")
-        (tmp / "README.md").write_text(card or default_card(doc))
     return dst
 
 

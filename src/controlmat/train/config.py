@@ -55,6 +55,7 @@ class TrainConfig:
     p_mask: float = 0.5
     p_degrade: float = 0.5  # random downsampling and JPEG of the ControlNet's photo
     val_steps: int = 20  # DDIM steps of the validation samples
+    control_lr_scale: float = 1.0  # ControlNet: learning-rate factor of E_c and the zero convolutions
     # Prior
     text_encoder: str | None = None  # a local sentence-transformers folder (default: MiniLM)
 
@@ -75,6 +76,8 @@ class TrainConfig:
             raise InputError("perceptual = lpips needs --lpips WEIGHTS.safetensors")
         if not 0 <= self.mask_max <= 1 or not 0 <= self.cond_drop <= 1:
             raise InputError("mask_max and cond_drop must be in [0, 1]")
+        if self.control_lr_scale <= 0:
+            raise InputError("control_lr_scale must be positive")
         return self
 
     @property

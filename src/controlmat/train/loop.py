@@ -219,6 +219,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
     opts = {n: torch.optim.AdamW(p, lr=cfg.learning_rate, weight_decay=cfg.weight_decay, betas=(0.9, 0.999))
             for n, p in groups.items()}
     scheds = {n: torch.optim.lr_scheduler.LambdaLR(o, _warmup(cfg.warmup)) for n, o in opts.items()}
+    clipped = [p for grp in opts["main"].param_groups for p in grp["params"]]
     trainables = {**stage.components(), **({"disc": stage.disc} if getattr(stage, "disc", None) is not None else {})}
     g = torch.Generator().manual_seed(cfg.seed * 1_000 + rank)
     step, position, wall, last_logs = 0, 0, 0.0, {}
@@ -258,8 +259,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
         acc.wait_for_everyone()
         st.rng_to_files(tmp, rank, g)
         if main:
-            st._tensors_to_file(_prefixed(trainables), tmp / "model.safetensors")
-            st._tensors_to_file(ema.shadow, tmp / "ema.safetensors")
+            st.tensors_to_file(_prefixed(trainables), tmp / "model.safetensors")
+            st.tensors_to_file(ema.shadow, tmp / "ema.safetensors")
             for n, o in opts.items():
                 st.optimizer_to_files(o, tmp, n)
         acc.wait_for_everyone()
@@ -291,7 +292,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
                 logs[k] = logs.get(k, 0.0) + v / cfg.grad_accum
             position += cfg.batch_size
         if cfg.grad_clip > 0:
-            acc.clip_grad_norm_(groups["main"], cfg.grad_clip)
+            acc.clip_grad_norm_(clipped, cfg.grad_clip)
         prepared["main"].step()
         scheds["main"].step()
         prepared["main"].zero_grad(set_to_none=True)

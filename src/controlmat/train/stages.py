@@ -275,8 +275,19 @@ class ControlNetStage(nn.Module):
         self.controlnet = build_controlnet(self.unet, preset)
         self.schedule = NoiseSchedule.scaled_linear()
 
+    #: The parts that carry the photo in: E_c and the zero convolutions. They start at zero,
+    #: so the photo's signal grows as a product of small factors (ControlNet's "sudden
+    #: convergence"); ``control_lr_scale`` speeds them up on a short CPU budget.
+    CONTROL_PATH = ("controlnet_cond_embedding.", "controlnet_down_blocks.", "controlnet_mid_block.")
+
     def param_groups(self):
-        return {"main": list(self.controlnet.parameters())}
+        path, trunk = [], []
+        for name, p in self.controlnet.named_parameters():
+            (path if name.startswith(self.CONTROL_PATH) else trunk).append(p)
+        if self.cfg.control_lr_scale == 1.0:
+            return {"main": trunk + path}
+        return {"main": [{"params": trunk},
+                         {"params": path, "lr": self.cfg.learning_rate * self.cfg.control_lr_scale}]}
 
     def components(self):
         return {"controlnet": self.controlnet}

@@ -24,7 +24,7 @@ STATE = "state"
 TRAINER_JSON = "trainer.json"
 
 
-def _tensors_to_file(tensors: dict[str, torch.Tensor], path: Path) -> None:
+def tensors_to_file(tensors: dict[str, torch.Tensor], path: Path) -> None:
     save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(path))
 
 
@@ -37,7 +37,7 @@ def optimizer_to_files(opt: torch.optim.Optimizer, folder: Path, name: str) -> N
                 tensors[f"{idx}.{key}"] = value
             else:
                 scalars[f"{idx}.{key}"] = value
-    _tensors_to_file(tensors, folder / f"optim-{name}.safetensors")
+    tensors_to_file(tensors, folder / f"optim-{name}.safetensors")
     (folder / f"optim-{name}.json").write_text(json.dumps({"param_groups": sd["param_groups"], "scalars": scalars}))
 
 
@@ -62,7 +62,7 @@ def rng_to_files(folder: Path, rank: int, generator: torch.Generator) -> None:
     tensors = {"torch": torch.get_rng_state(), "trainer": generator.get_state()}
     if torch.cuda.is_available() and torch.cuda.is_initialized():
         tensors["cuda"] = torch.cuda.get_rng_state()
-    _tensors_to_file(tensors, folder / f"rng-{rank}.safetensors")
+    tensors_to_file(tensors, folder / f"rng-{rank}.safetensors")
     py = random.getstate()
     np_state = np.random.get_state()
     doc = {"python": [py[0], list(py[1]), py[2]],

@@ -204,25 +204,31 @@ def wood_planks(s: int, d: Draw):
     g = d.g
     rows = d.integer("boards", 3, 8)
     lengths = d.integer("pieces_per_board", 1, 3)
-    ring = d.uniform("ring_density", 8.0, 30.0)
+    lengths = max(1, min(lengths, rows // 3))  # pieces at least 3x longer than wide, as planks are
+    ring = d.uniform("ring_density", 4.0, 14.0)
     hue = d.uniform("hue", 0.04, 0.11)
     sat = d.uniform("saturation", 0.3, 0.75)
     val = d.uniform("brightness", 0.25, 0.8)
     varnish = d.uniform("varnish_roughness", 0.15, 0.7)
     gap = d.uniform("gap", 0.01, 0.05)
+    figure = d.uniform("figure", 0.5, 2.5)  # how far the grain lines wander (cathedral arches)
     stagger = torch.rand(rows, generator=g)
     lay = P.planks(s, s, rows, lengths, stagger)
     y, x = N.grid(s, s)
-    wy, wx = N.warp(s, 0.05, 4, g)
     board = per_cell(lay["cell"], None, g)
-    # grain: rings along the board (x), periodic because ring counts per board are integers
-    rings = torch.sin(2 * math.pi * (torch.round(torch.tensor(ring)) * (wy * rows) + 3 * board + 2 * N.fbm(s, 4, 3, generator=g).double()))
-    grain = (0.5 + 0.5 * rings).float() * 0.6 + 0.4 * N.fbm((s, s), 32, 3, generator=g)
+    # flat-sawn grain: lines along the board (x), wandering slowly along it, with long
+    # pores; the noise is stretched along x by integer factors, so it still tiles
+    wander = N.fbm(s, 2, 4, generator=g, coords=(y * 4 * rows, x)).double() - 0.5
+    phase = round(ring) * rows * y + 7 * board.double() + figure * wander
+    rings = torch.sin(2 * math.pi * phase)
+    late = N.remap((0.5 + 0.5 * rings).float(), 0.55, 0.95)  # dark latewood lines
+    pores = N.fbm(s, 8, 3, generator=g, coords=(y * 8, x)).float()
+    grain = 1 - 0.6 * late - 0.25 * N.remap(pores, 0.6, 0.9)
     body = N.remap(lay["edge"], gap / (2 * rows), gap / rows + 0.004)
     wood = colour(hsv(hue, sat, val), 0.7 + 0.35 * grain) * (0.85 + 0.3 * board)[None]
     base = mix(colour(hsv(hue, sat, val * 0.25), torch.ones(s, s)), wood, body)
-    height = 0.2 + 0.7 * body + 0.06 * grain
-    rough = varnish + 0.15 * (1 - grain) * 0.5 + 0.3 * (1 - body)
+    height = 0.2 + 0.7 * body + 0.04 * grain
+    rough = varnish + 0.1 * (1 - grain) + 0.3 * (1 - body)
     return height, base, rough, None, 0.008, f"{'varnished ' if varnish < 0.35 else ''}wood floor planks"
 
 
@@ -382,32 +388,57 @@ def concrete(s: int, d: Draw):
 
 def marble(s: int, d: Draw):
     g = d.g
-    kind = d.choice("kind", ["marble", "terrazzo"])
-    val = d.uniform("brightness", 0.3, 0.95)
+    kind = d.choice("kind", ["marble", "marble", "terrazzo"])
+    val = d.uniform("brightness", 0.15, 0.95)
     hue = d.uniform("hue", 0.0, 1.0)
     sat = d.uniform("saturation", 0.0, 0.25)
-    vein_density = d.integer("veins", 2, 8)
-    vein_contrast = d.uniform("vein_contrast", 0.2, 0.9)
+    vein_density = d.integer("veins", 1, 3)
+    vein_contrast = d.uniform("vein_contrast", 0.3, 0.9)
+    vein_width = d.uniform("vein_width", 0.02, 0.08)
+    turbulence = d.uniform("turbulence", 0.4, 1.6)
     polish = d.uniform("polish_roughness", 0.03, 0.3)
-    chip_cells = d.integer("chips_per_side", 12, 40)
-    y, x = N.grid(s, s)
-    wy, wx = N.warp(s, 0.25, 2, g)
+    chip_cells = d.integer("chips_per_side", 10, 28)
+    coverage = d.uniform("chip_coverage", 0.45, 0.9)
     if kind == "marble":
-        veins = N.ridged((0.5 + 0.5 * torch.sin(2 * math.pi * vein_density * (wx + wy))).float())
-        veins = N.remap(veins, 0.85, 1.0) * vein_contrast
-        base = colour(hsv(hue, sat, val), 1 - veins * 0.8)
-        height = 0.5 + 0.02 * veins
+        # veins: where a domain-warped fractal noise crosses its middle (random, branching
+        # networks rather than parallel bands), thickness varying along them, a soft halo,
+        # and a thinner second network; dark veins on light stone, light on dark stone
+        wy, wx = N.warp(s, 0.3 * turbulence, 2, g)
+        width = vein_width * (0.3 + 1.4 * N.fbm(s, 4, 3, generator=g).double())
+        r1 = (N.fbm(s, vein_density + 1, 6, gain=0.55, generator=g, coords=(wy, wx)).double() - 0.5).abs() * 2
+        veins = torch.exp(-((r1 / width) ** 2)) + 0.15 * torch.exp(-((r1 / (4 * width)) ** 2))
+        r2 = (N.fbm(s, 2 * vein_density + 3, 5, generator=g, coords=(wy, wx)).double() - 0.5).abs() * 2
+        veins = (veins + 0.4 * torch.exp(-((r2 / (0.4 * width)) ** 2))).clamp(0, 1).float() * vein_contrast
+        cloud = 0.9 + 0.2 * N.fbm(s, 2, 5, generator=g)
+        stone = colour(hsv(hue, sat, val), cloud)
+        if val < 0.4:
+            vein_colour = colour(hsv(hue + 0.05, sat * 0.5, 0.9), torch.ones(s, s))
+        else:
+            vein_colour = colour(hsv(hue + d.uniform("vein_hue", -0.1, 0.1), sat + 0.15, val * 0.35),
+                                 torch.ones(s, s))
+        base = mix(stone, vein_colour, veins)
+        height = 0.5 - 0.01 * veins
+        rough = polish + 0.05 * N.fbm(s, 8, 3, generator=g) + 0.05 * veins
+        caption = f"polished {'dark' if val < 0.4 else 'white' if val > 0.75 else ''} veined marble".replace("  ", " ")
     else:
-        f1, f2, cid = N.worley(s, chip_cells, g, jitter=0.9)
-        chip = N.remap(f2 - f1, 0.1, 0.2)
-        tone = per_cell(cid, None, g)
-        palette = torch.stack([hsv(hue + 0.3 * k, sat + 0.3, 0.3 + 0.6 * ((k * 0.37) % 1)) for k in range(5)])
-        chips = palette[(tone * 4.999).long()].permute(2, 0, 1)
+        # terrazzo: angular chips of two sizes scattered in a cement matrix
         matrix = colour(hsv(hue, sat * 0.5, val), 0.95 + 0.1 * N.fbm(s, 16, 3, generator=g))
-        base = mix(matrix, chips, chip)
-        height = 0.5 + 0.02 * chip
-    rough = polish + 0.05 * N.fbm(s, 8, 3, generator=g)
-    return height, base, rough, None, 0.002, f"polished {kind}"
+        # marble and stone chips: mostly near-neutral, around one hue
+        palette = torch.stack([hsv(hue + 0.08 * (k - 2), (sat + 0.1) * (k % 3) / 2, 0.15 + 0.8 * ((k * 0.37) % 1))
+                               for k in range(5)])
+        base, chip_any = matrix, torch.zeros(s, s)
+        for cells, gap in ((chip_cells, d.uniform("chip_gap", 0.12, 0.35)), (chip_cells * 3, 0.2)):
+            f1, f2, cid = N.worley(s, cells, g, jitter=0.9)
+            keep = (per_cell(cid, None, g) < coverage).float()
+            chip = N.remap(f2 - f1, gap, gap + 0.04) * keep * (1 - chip_any)
+            tone = per_cell(cid, None, g)
+            chips = palette[(tone * 4.999).long()].permute(2, 0, 1) * (0.85 + 0.3 * per_cell(cid, None, g))[None]
+            base = mix(base, chips, chip)
+            chip_any = (chip_any + chip).clamp(0, 1)
+        height = 0.5 + 0.01 * chip_any
+        rough = polish + 0.05 * N.fbm(s, 8, 3, generator=g) + 0.1 * (1 - chip_any)
+        caption = "polished terrazzo"
+    return height, base, rough, None, 0.002, caption
 
 
 def plastic(s: int, d: Draw):
