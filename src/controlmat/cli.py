@@ -273,6 +273,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         overrides["gradient_checkpointing"] = True
     if args.deterministic:
         overrides["deterministic"] = True
+    if args.decoder_only:
+        overrides["train_encoder"] = False
     cfg = make_config(args.stage, args.data, args.out, args.config, **overrides)
     if not Path(cfg.data).is_dir():
         raise InputError(f"{cfg.data}: no such data folder (make shards with `controlmat dataset synth`)")
@@ -292,7 +294,8 @@ def cmd_export_model(args: argparse.Namespace) -> int:
     dtype = {"fp16": torch.float16, "fp32": None}[args.dtype]
     sampling = {"guidance": args.guidance} if args.guidance is not None else None
     dst = export_model([str(run_dir(r)) for r in args.runs], args.output, dtype=dtype, card=card,
-                       overwrite=args.overwrite, sampling=sampling)
+                       overwrite=args.overwrite, sampling=sampling,
+                       vae=str(run_dir(args.vae)) if args.vae else None)
     if not args.quiet:
         print(f"wrote {dst}")
     return EXIT_OK
@@ -503,6 +506,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mixed-precision", choices=["no", "fp16", "bf16"], default=None)
     p.add_argument("--gradient-checkpointing", action="store_true")
     p.add_argument("--deterministic", action="store_true", help="deterministic algorithms only")
+    p.add_argument("--decoder-only", action="store_true",
+                   help="VAE: fine-tune the decoder of the --init vae run only (the latent space stays valid)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--save-every", type=int, default=None)
     p.add_argument("--val-every", type=int, default=None)
@@ -521,6 +526,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dtype", choices=["fp16", "fp32"], default="fp16")
     p.add_argument("--card", default=None, help="model card (markdown) to ship as README.md")
     p.add_argument("--guidance", type=float, default=None, help="the guidance scale to recommend in bundle.json")
+    p.add_argument("--vae", default=None, help="a decoder fine-tuning run whose decoder replaces the runs' own")
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_export_model)

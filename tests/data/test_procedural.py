@@ -81,3 +81,35 @@ def test_brick_ids_are_periodic(rows, offset):
     a = P.bricks(64, 64, rows, 5, offset, coords=(y, x))
     b = P.bricks(64, 64, rows, 5, offset, coords=(y + 1, x - 2))
     assert torch.equal(a["cell"], b["cell"])
+
+
+@pytest.mark.parametrize("ratio", [2, 3])
+def test_herringbone_is_periodic_and_made_of_1_by_ratio_bricks(ratio):
+    y, x = N.grid(96, 96)
+    a = P.herringbone(96, 96, 2, ratio, coords=(y, x))
+    b = P.herringbone(96, 96, 2, ratio, coords=(y - 1, x + 2))
+    assert torch.equal(a["cell"], b["cell"]) and torch.allclose(a["edge"], b["edge"], atol=1e-6)
+    n = 2 * ratio * 2  # cells per side
+    centres = ((torch.arange(n) + 0.5) / n).double()
+    cy, cx = torch.meshgrid(centres, centres, indexing="ij")
+    lay = P.herringbone(n, n, 2, ratio, coords=(cy, cx))
+    ids, counts = lay["cell"].unique(return_counts=True)
+    assert torch.all(counts == ratio)  # every brick covers `ratio` cells
+    for i in ids:
+        rows, cols = torch.nonzero(lay["cell"] == i, as_tuple=True)
+        horizontal = bool(lay["horizontal"][rows[0], cols[0]])
+        along = cols if horizontal else rows
+        assert len(set((rows if horizontal else cols).tolist())) == 1  # one row (or column)
+        cells = set(along.tolist())
+        assert any(cells == {(s + i) % n for i in range(ratio)} for s in range(n))  # contiguous (wrapping)
+
+
+@pytest.mark.parametrize(("category", "key"), [("tiles", "shape"), ("wood_planks", "layout")])
+def test_herringbone_recipes_are_periodic(category, key, monkeypatch):
+    seed = next(s for s in range(64) if make(category, 16, torch.Generator().manual_seed(s))[2][key] == "herringbone")
+    ref, _, _ = make(category, 64, torch.Generator().manual_seed(seed))
+    monkeypatch.setattr(N, "grid", shifted_grid(1.0, -2.0))
+    monkeypatch.setattr(P, "grid", shifted_grid(1.0, -2.0))
+    moved, _, _ = make(category, 64, torch.Generator().manual_seed(seed))
+    for name, value in ref.maps().items():
+        assert float(((value - getattr(moved, name)).abs() < 1e-3).float().mean()) > 0.999, name

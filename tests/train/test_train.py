@@ -233,3 +233,38 @@ def test_shard_stream_skips_exactly(shards):
     for a, b in zip(full[5:], rest, strict=True):
         assert a["key"] == b["key"]
         assert torch.equal(a["material"], b["material"]) and torch.equal(a["photo"], b["photo"])
+
+
+def test_decoder_fine_tuning_keeps_the_latent_space_and_exports_with_the_model(chain, shards, tmp_path):
+    from safetensors.torch import load_file
+
+    from controlmat.models.bundle import load_bundle
+
+    out = tmp_path / "vae-dec"
+    r = cli("train", "vae", "--data", str(shards), "--out", str(out), "--init", str(chain["vae"]), "--decoder-only",
+            "--max-steps", "2", "--save-every", "2", "--val-every", "2", "--lr", "1e-2", *TINY)
+    assert r.returncode == 0, r.stderr
+    old = load_file(str(chain["vae"] / "state" / "ema.safetensors"))  # --init starts from the EMA weights
+    new = load_file(str(out / "state" / "model.safetensors"))
+    enc = [k for k in old if k.startswith(("vae.encoder.", "vae.quant_conv."))]
+    dec = [k for k in old if k.startswith(("vae.decoder.", "vae.post_quant_conv."))]
+    assert enc and dec
+    assert all(torch.equal(old[k], new[k]) for k in enc)  # the latent space is untouched
+    assert not all(torch.equal(old[k], new[k]) for k in dec)
+    dst = tmp_path / "model"
+    r = cli("export-model", str(chain["controlnet"]), "--vae", str(out), "-o", str(dst), "--quiet")
+    assert r.returncode == 0, r.stderr
+    b = load_bundle(dst)
+    assert b.vae.config.scaling_factor == pytest.approx(
+        json.loads((chain["matgen"] / "run.json").read_text())["vae_scaling_factor"])
+    ref = {k[len("vae."):]: v for k, v in load_file(str(out / "state" / "ema.safetensors")).items()
+           if k.startswith("vae.decoder.")}
+    got = b.vae.decoder.state_dict()
+    assert all(torch.equal(got[k[len("decoder."):]].float(), v.half().float()) for k, v in ref.items())
+    # a full (encoder too) VAE run is refused: it would not fit MatGen's latents
+    r = cli("export-model", str(chain["controlnet"]), "--vae", str(chain["vae"]), "-o", str(tmp_path / "bad"))
+    assert r.returncode == 2 and "decoder fine-tuning" in r.stderr
+    assert not (tmp_path / "bad").exists()
+    # decoder-only needs a vae run to start from
+    r = cli("train", "vae", "--data", str(shards), "--out", str(tmp_path / "x"), "--decoder-only", *TINY)
+    assert r.returncode == 2 and "--init" in r.stderr

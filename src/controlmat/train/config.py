@@ -49,6 +49,8 @@ class TrainConfig:
     lpips: str | None = None  # LPIPS weights (safetensors)
     gan_weight: float = 0.05
     gan_start: int = 2000
+    train_encoder: bool = True  # False: fine-tune the decoder only (--init a vae run); the latent
+    #                             space, and so MatGen and the ControlNet trained on it, stay valid
     # MatGen / ControlNet (Sec. 4.3)
     cond_drop: float = 0.1  # classifier-free guidance: drop the global condition
     mask_max: float = 0.4  # random inpainting masks cover 0 .. mask_max of the photo
@@ -65,6 +67,9 @@ class TrainConfig:
         if self.stage != "vae" and not self.init:
             need = "a vae run" if self.stage == "matgen" else "a matgen run"
             raise InputError(f"the {self.stage} stage starts from {need}: pass --init RUN")
+        if self.stage == "vae" and not self.train_encoder and not self.init:
+            raise InputError("fine-tuning the decoder only (train_encoder = false) starts from a vae run: "
+                             "pass --init RUN")
         for name in ("max_steps", "batch_size", "grad_accum", "save_every", "val_every", "log_every"):
             if getattr(self, name) < 1:
                 raise InputError(f"{name.replace('_', '-')} must be at least 1")

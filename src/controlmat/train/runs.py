@@ -100,8 +100,11 @@ def load_components(run: str | os.PathLike, *, ema: bool = True) -> tuple[dict[s
 
 def export_model(runs: list[str], dst: str | os.PathLike, *, dtype: torch.dtype | None = torch.float16,
                  card: str | None = None, metrics: dict | None = None, overwrite: bool = False,
-                 sampling: dict | None = None) -> Path:
-    """Gather the components of ``runs`` (and their ancestors) into a model bundle."""
+                 sampling: dict | None = None, vae: str | None = None) -> Path:
+    """Gather the components of ``runs`` (and their ancestors) into a model bundle.
+
+    ``vae``: a decoder fine-tuning run (``train_encoder = false``) of the runs' own VAE,
+    whose decoder replaces theirs (the latent space is the same, so MatGen still fits)."""
     from controlmat.models.bundle import Bundle, save_bundle
 
     comps: dict[str, nn.Module] = {}
@@ -116,6 +119,17 @@ def export_model(runs: list[str], dst: str | os.PathLike, *, dtype: torch.dtype 
                                  "export runs that share their ancestors")
             comps.setdefault(name, module)
             origin.setdefault(name, src)
+        docs += [x for x in d if x["run"] not in {y["run"] for y in docs}]
+    if vae is not None and "vae" in comps:
+        chain = run_chain(vae)
+        path, doc = chain[-1]
+        if doc["stage"] != "vae" or doc.get("config", {}).get("train_encoder", True):
+            raise InputError(f"{vae}: --vae takes a decoder fine-tuning run (a vae run with train_encoder = false)")
+        if str(origin["vae"]) not in {str(p) for p, _ in chain[:-1]}:
+            raise InputError(f"{vae}: it fine-tunes another VAE than the runs' ({origin['vae']})")
+        c, d = load_components(vae)
+        c["vae"].register_to_config(scaling_factor=float(comps["vae"].config.scaling_factor))
+        comps["vae"] = c["vae"]
         docs += [x for x in d if x["run"] not in {y["run"] for y in docs}]
     for need in ("vae", "unet", "encoder"):
         if need not in comps:

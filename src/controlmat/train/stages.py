@@ -123,13 +123,16 @@ class VAEStage(nn.Module):
         from controlmat.models.vae import build_vae
 
         self.cfg = cfg
-        self.vae = build_vae(preset)
+        self.vae = parent["vae"] if "vae" in parent else build_vae(preset)
+        if not cfg.train_encoder:  # decoder fine-tuning: the latent space stays as it is
+            self.vae.encoder.requires_grad_(False).eval()
+            self.vae.quant_conv.requires_grad_(False).eval()
         self.perceptual = (LPIPSLoss(cfg.lpips) if cfg.perceptual_kind == "lpips" else None)
         self.disc = nn.ModuleDict({k: PatchDiscriminator(CHANNELS[k]) for k in GAN_MAPS}) if cfg.gan_weight > 0 else None
         self._fake: torch.Tensor | None = None
 
     def param_groups(self) -> dict[str, list[nn.Parameter]]:
-        groups = {"main": list(self.vae.parameters())}
+        groups = {"main": [p for p in self.vae.parameters() if p.requires_grad]}
         if self.disc is not None:
             groups["disc"] = list(self.disc.parameters())
         return groups
@@ -148,7 +151,8 @@ class VAEStage(nn.Module):
                 s = MAP_SLICES[k]
                 loss = loss + F.relu(1 - self.disc[k](x[:, s])).mean() + F.relu(1 + self.disc[k](fake[:, s])).mean()
             return loss, {"d_loss": float(loss.detach())}
-        post = self.vae.encode(x).latent_dist
+        with torch.set_grad_enabled(self.cfg.train_encoder and torch.is_grad_enabled()):
+            post = self.vae.encode(x).latent_dist
         z = post.mean + post.std * randn_like(post.mean, g)
         y = self.vae.decode(z).sample
         l2 = F.mse_loss(y, x)

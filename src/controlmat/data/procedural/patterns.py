@@ -1,4 +1,4 @@
-"""Periodic layouts: brick bonds, tiles (square, hexagonal), planks, weaves.
+"""Periodic layouts: brick bonds, tiles (square, hexagonal), herringbone, planks, weaves.
 
 Each returns fields over the texture (all (H, W), periodic): ``edge`` the distance from the
 element's border (in texture units, 0 on the joint), ``cell`` an integer id per element
@@ -68,6 +68,37 @@ def hex_tiles(h: int, w: int, n: int, coords=None) -> dict:
     cy = torch.stack([c[3] for c in cands]).gather(0, order[:1])[0]
     edge = (d2 - d1) / 2 / n
     return {"edge": edge.float(), "cell": ids, "u": (sx - cx + 0.5).float(), "v": ((sy - cy) / r3 + 0.5).float()}
+
+
+def herringbone(h: int, w: int, periods: int, ratio: int = 2, coords=None) -> dict:
+    """Herringbone of 1 x ``ratio`` bricks, ``periods`` repeats across the texture.
+
+    On a grid of square cells (one brick width each) with d = row - column, a "staircase"
+    of horizontal bricks (d in [1 - ratio, 0]) and vertical ones (d in [1, ratio]) covers
+    a band of 2 ratio diagonals; staircases repeat every 2 ratio diagonals. The pattern
+    repeats every 2 ratio cells in x and y, so ``2 ratio periods`` cells tile the texture.
+    ``horizontal`` is 1 on horizontal bricks; ``u`` runs along each brick.
+    """
+    y, x = coords if coords is not None else grid(h, w)
+    k = ratio
+    n = 2 * k * periods  # cells per side
+    px, py = x * n, y * n
+    cx, cy = torch.floor(px), torch.floor(py)
+    d = cy - cx
+    j = torch.floor((d + k - 1) / (2 * k))  # staircase
+    dd = d - 2 * k * j  # in [1 - k, k]
+    horiz = dd <= 0
+    # horizontal brick: row cy, x in [x0, x0 + k) with x0 = cy - 2kj; vertical: column cx,
+    # y in [y0, y0 + k) with y0 = cx + 1 + 2kj
+    x0 = cy - 2 * k * j
+    y0 = cx + 1 + 2 * k * j
+    along = torch.where(horiz, px - x0, py - y0)  # [0, k)
+    across = torch.where(horiz, py - cy, px - cx)  # [0, 1)
+    edge = torch.minimum(torch.minimum(along, k - along), torch.minimum(across, 1 - across)) / n
+    start = torch.where(horiz, x0, cx).long() % n  # the brick's own cell index along its staircase
+    cell = ((j.long() % periods) * n + start) * 2 + horiz.long()
+    return {"edge": edge.float(), "cell": cell, "u": (along / k).float(), "v": across.float(),
+            "horizontal": horiz.float()}
 
 
 def planks(h: int, w: int, rows: int, lengths: int, stagger: torch.Tensor, coords=None) -> dict:

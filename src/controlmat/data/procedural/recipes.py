@@ -175,7 +175,7 @@ def paving(s: int, d: Draw):
 
 def tiles(s: int, d: Draw):
     g = d.g
-    shape = d.choice("shape", ["square", "hexagonal", "subway"])
+    shape = d.choice("shape", ["square", "hexagonal", "subway", "herringbone"])
     n = d.integer("tiles_per_side", 3, 10)
     grout = d.uniform("grout_width", 0.03, 0.1)
     hue = d.uniform("hue", 0.0, 1.0)
@@ -187,6 +187,11 @@ def tiles(s: int, d: Draw):
         lay = P.square_tiles(s, s, n)
     elif shape == "hexagonal":
         lay = P.hex_tiles(s, s, n)
+    elif shape == "herringbone":
+        ratio = d.choice("brick_ratio", [2, 3])
+        periods = max(1, n // (2 * ratio))
+        lay = P.herringbone(s, s, periods, ratio)
+        n = 2 * ratio * periods  # cells (tile widths) per side
     else:
         lay = P.bricks(s, s, 2 * n, n, 0.5)
     body = N.remap(lay["edge"], grout / (2 * n), grout / n)
@@ -212,24 +217,35 @@ def wood_planks(s: int, d: Draw):
     varnish = d.uniform("varnish_roughness", 0.15, 0.7)
     gap = d.uniform("gap", 0.01, 0.05)
     figure = d.uniform("figure", 0.5, 2.5)  # how far the grain lines wander (cathedral arches)
-    stagger = torch.rand(rows, generator=g)
-    lay = P.planks(s, s, rows, lengths, stagger)
+    layout = d.choice("layout", ["boards", "boards", "herringbone"])
     y, x = N.grid(s, s)
-    board = per_cell(lay["cell"], None, g)
-    # flat-sawn grain: lines along the board (x), wandering slowly along it, with long
-    # pores; the noise is stretched along x by integer factors, so it still tiles
-    wander = N.fbm(s, 2, 4, generator=g, coords=(y * 4 * rows, x)).double() - 0.5
-    phase = round(ring) * rows * y + 7 * board.double() + figure * wander
+    if layout == "boards":
+        stagger = torch.rand(rows, generator=g)
+        lay = P.planks(s, s, rows, lengths, stagger)
+        board = per_cell(lay["cell"], None, g)
+        # flat-sawn grain: lines along the board (x), wandering slowly along it, with long
+        # pores; the noise is stretched along x by integer factors, so it still tiles
+        wander = N.fbm(s, 2, 4, generator=g, coords=(y * 4 * rows, x)).double() - 0.5
+        phase = round(ring) * rows * y + 7 * board.double() + figure * wander
+        pores = N.fbm(s, 8, 3, generator=g, coords=(y * 8, x)).float()
+    else:  # herringbone parquet: the grain follows each block's long side
+        ratio = d.choice("block_ratio", [3, 4])
+        lay = P.herringbone(s, s, max(1, rows // 4), ratio)
+        board = per_cell(lay["cell"], None, g)
+        wander = N.fbm(s, 4, 3, generator=g).double() - 0.5
+        phase = max(1, round(ring / 3)) * lay["v"].double() + 7 * board.double() + 0.3 * figure * wander
+        pores = N.fbm(s, 32, 2, generator=g).float()
+        lay = {**lay, "edge": lay["edge"] * 2 * ratio * max(1, rows // 4) / rows}  # joints as wide as the boards' (in board units)
     rings = torch.sin(2 * math.pi * phase)
     late = N.remap((0.5 + 0.5 * rings).float(), 0.55, 0.95)  # dark latewood lines
-    pores = N.fbm(s, 8, 3, generator=g, coords=(y * 8, x)).float()
     grain = 1 - 0.6 * late - 0.25 * N.remap(pores, 0.6, 0.9)
     body = N.remap(lay["edge"], gap / (2 * rows), gap / rows + 0.004)
     wood = colour(hsv(hue, sat, val), 0.7 + 0.35 * grain) * (0.85 + 0.3 * board)[None]
     base = mix(colour(hsv(hue, sat, val * 0.25), torch.ones(s, s)), wood, body)
     height = 0.2 + 0.7 * body + 0.04 * grain
     rough = varnish + 0.1 * (1 - grain) + 0.3 * (1 - body)
-    return height, base, rough, None, 0.008, f"{'varnished ' if varnish < 0.35 else ''}wood floor planks"
+    kind = "wood floor planks" if layout == "boards" else "herringbone parquet"
+    return height, base, rough, None, 0.008, f"{'varnished ' if varnish < 0.35 else ''}{kind}"
 
 
 def bark(s: int, d: Draw):
