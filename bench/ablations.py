@@ -10,7 +10,9 @@
    its spectral energy at wavelengths above a quarter of the image, which patches alone
    cannot coordinate), time.
 
-The input photo is a procedural brick material (the demo's) rendered under a sky.
+The input photo is a procedural stone wall (irregular, so that no joint lines up with the
+patch grids) rendered under a sky. Every seam score is given beside the same score on the
+grid shifted by half a patch ("off-grid"): what the image's content alone scores.
 Run: .venv/bin/python bench/ablations.py [--size 1024] [--steps 20] [--model DIR]
 """
 
@@ -31,7 +33,7 @@ def photo(size: int) -> torch.Tensor:
     from controlmat.data.procedural.recipes import make
     from controlmat.demo import _photo
 
-    maps, _, _ = make("brick", size, torch.Generator().manual_seed(17))
+    maps, _, _ = make("stone_wall", size, torch.Generator().manual_seed(17))
     return _photo(maps)
 
 
@@ -42,10 +44,50 @@ def load(model: str | None):
     return load_bundle(model or default_model_dir()).channels_last()
 
 
-def seams(m, grid: int) -> float:
+def seams(m, grid: int, shift: int = 0) -> float:
+    """Mean patch-seam score of basecolor and normal at a ``grid``-pixel grid (moved by
+    ``shift`` pixels: the image rolled so that grid lines fall elsewhere)."""
     from controlmat.eval.metrics import patch_seam_score
 
-    return 0.5 * (patch_seam_score(m.basecolor, grid) + patch_seam_score(m.unit_normal(), grid))
+    maps = [m.basecolor, m.unit_normal()]
+    if shift:
+        maps = [torch.roll(x, (shift, shift), dims=(-2, -1)) for x in maps]
+    return 0.5 * sum(patch_seam_score(x, grid) for x in maps)
+
+
+def seam_cell(m, grid: int) -> str:
+    return f"{seams(m, grid):.3f} | {seams(m, grid, grid // 2):.3f}"
+
+
+class PeakRSS:
+    """The highest resident memory above the starting point while the block runs
+    (sampled every 2 ms from /proc; ru_maxrss cannot see below an earlier peak)."""
+
+    def __enter__(self):
+        import threading
+
+        self.start = self.peak = self._rss()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._poll, daemon=True)
+        self._thread.start()
+        return self
+
+    def _rss(self) -> int:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+    def _poll(self):
+        while not self._stop.wait(0.002):
+            self.peak = max(self.peak, self._rss())
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+        self.peak = max(self.peak, self._rss())
+
+    @property
+    def extra_gb(self) -> float:
+        return (self.peak - self.start) / 1e9
 
 
 def patched_diffusion(bundle, size: int, steps: int) -> list[str]:
@@ -54,8 +96,8 @@ def patched_diffusion(bundle, size: int, steps: int) -> list[str]:
 
     p = photo(size)
     grid = bundle.preset.unet.sample_size * 8
-    rows = ["| patching | seam score at the patch grid | tiling seam score | patches denoised | time (s) |",
-            "|---|---|---|---|---|"]
+    rows = ["| patching | seam score at the patch grid | off-grid | tiling seam score | patches denoised | time (s) |",
+            "|---|---|---|---|---|---|"]
     for name, kw in (("naive (fixed grid)", {"patch_mode": "grid", "rolling": False}),
                      ("overlap (MultiDiffusion)", {"patch_mode": "overlap", "rolling": False}),
                      ("rolling (ours)", {"patch_mode": "grid", "rolling": True})):
@@ -63,15 +105,13 @@ def patched_diffusion(bundle, size: int, steps: int) -> list[str]:
         r = capture(p, bundle, SamplingOptions(size=(size, size), steps=steps, seed=0, multiscale=False,
                                                decode_mode="full" if size <= 1024 else "mean-match", **kw))[0]
         dt = time.perf_counter() - t
-        rows.append(f"| {name} | {seams(r.maps, grid):.3f} | {seam_score(r.maps.basecolor):.3f} | "
+        rows.append(f"| {name} | {seam_cell(r.maps, grid)} | {seam_score(r.maps.basecolor):.3f} | "
                     f"{r.meta['patches_denoised']} | {dt:.1f} |")
         print(rows[-1], file=sys.stderr, flush=True)
     return rows
 
 
 def _decode_one(latent_path: str, mode: str, out_path: str, model: str | None) -> None:
-    import resource
-
     from safetensors.torch import load_file, save_file
 
     from controlmat.diffusion.decode import patched_decode
@@ -81,13 +121,12 @@ def _decode_one(latent_path: str, mode: str, out_path: str, model: str | None) -
     torch.set_grad_enabled(False)
     bundle = load(model)
     z = load_file(latent_path)["z"]
-    base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     t = time.perf_counter()
-    x = patched_decode(lambda v: vae_decode(bundle.vae, v), z, mode=mode, patch=MIN_DECODE_PATCH)
+    with PeakRSS() as mem:
+        x = patched_decode(lambda v: vae_decode(bundle.vae, v), z, mode=mode, patch=MIN_DECODE_PATCH)
     dt = time.perf_counter() - t
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     save_file({"x": x.contiguous()}, out_path)
-    print(json.dumps({"seconds": dt, "extra_gb": (peak - base) / 1e9}))
+    print(json.dumps({"seconds": dt, "extra_gb": mem.extra_gb}))
 
 
 def patched_decoding(bundle, size: int, steps: int, model: str | None) -> list[str]:
@@ -110,8 +149,8 @@ def patched_decoding(bundle, size: int, steps: int, model: str | None) -> list[s
         pl.capture(photo(size), bundle, pl.SamplingOptions(size=(size, size), steps=steps, seed=0))
     finally:
         pl._decode = real_decode
-    rows = ["| decoding | seam score at the decode grid | RMSE against the full decode | extra peak memory (GB) | time (s) |",
-            "|---|---|---|---|---|"]
+    rows = ["| decoding | seam score at the decode grid | off-grid | RMSE against the full decode | "
+            "peak memory of the decode (GB) | time (s) |", "|---|---|---|---|---|---|"]
     grid = MIN_DECODE_PATCH * 8
     with tempfile.TemporaryDirectory() as d:
         save_file({"z": captured["z"].contiguous()}, f"{d}/z.safetensors")
@@ -122,13 +161,13 @@ def patched_decoding(bundle, size: int, steps: int, model: str | None) -> list[s
                 cmd += ["--model", model]
             proc = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "PYTHONWARNINGS": "ignore"})
             if proc.returncode != 0:
-                rows.append(f"| {mode} | failed: {(proc.stderr.strip().splitlines() or ['?'])[-1][:60]} | | | |")
+                rows.append(f"| {mode} | failed: {(proc.stderr.strip().splitlines() or ['?'])[-1][:60]} | | | | |")
                 continue
             stats = json.loads(proc.stdout.strip().splitlines()[-1])
             outs[mode] = load_file(f"{d}/{mode}.safetensors")["x"]
             m = MaterialMaps.from_tensor(outs[mode][0])
             rmse = float((outs[mode] - outs["full"]).pow(2).mean().sqrt() / 2) if "full" in outs else float("nan")
-            rows.append(f"| {mode} | {seams(m, grid):.3f} | {rmse:.4f} | {stats['extra_gb']:.2f} | {stats['seconds']:.1f} |")
+            rows.append(f"| {mode} | {seam_cell(m, grid)} | {rmse:.4f} | {stats['extra_gb']:.2f} | {stats['seconds']:.1f} |")
             print(rows[-1], file=sys.stderr, flush=True)
     return rows
 

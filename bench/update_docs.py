@@ -2,7 +2,9 @@
 
 Each script's output replaces the text between ``<!-- bench:NAME -->`` and
 ``<!-- /bench:NAME -->``; a section without markers is appended. The prose around the
-markers is kept. ``python bench/update_docs.py [NAME...]`` reruns only those.
+markers is kept. ``python bench/update_docs.py [NAME...]`` reruns only those;
+``NAME=FILE`` takes a saved run's output from FILE instead of running the script (for
+the long ones, run beside other work).
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ SECTIONS = {  # name: (title for a new section, command)
     "vae_recon": ("VAE reconstruction (`bench/vae_recon.py`)", ["bench/vae_recon.py"]),
     "quality": ("Quality on the real materials (`bench/quality.py`)", ["bench/quality.py"]),
     "ablations": ("Ablations of Sec. 6.4 (`bench/ablations.py`)", ["bench/ablations.py"]),
+    "tileability": ("Tileability of the outputs (`bench/tileability.py`)", ["bench/tileability.py"]),
+    "categories": ("Contact sheet of the training data (`bench/categories.py`)", ["bench/categories.py"]),
     "plots": ("Plots (`bench/plots.py`)", ["bench/plots.py"]),  # last: it reads the tables above
 }
 
@@ -38,6 +42,8 @@ def replace_section(text: str, name: str, body: str, title: str) -> str:
 
 
 def main(names: list[str]) -> int:
+    saved = dict(n.split("=", 1) for n in names if "=" in n)
+    names = [n.split("=", 1)[0] for n in names]
     unknown = [n for n in names if n not in SECTIONS]
     if unknown:
         print(f"unknown sections: {', '.join(unknown)}; choose from {', '.join(SECTIONS)}", file=sys.stderr)
@@ -45,6 +51,10 @@ def main(names: list[str]) -> int:
     failed = []
     for name in names or list(SECTIONS):
         title, cmd = SECTIONS[name]
+        if name in saved:
+            DOC.write_text(replace_section(DOC.read_text(), name, Path(saved[name]).read_text(), title))
+            print(f"== {name}: from {saved[name]}", flush=True)
+            continue
         print(f"== {name}: {' '.join(cmd)}", flush=True)
         proc = subprocess.run([sys.executable, *cmd], cwd=ROOT, capture_output=True, text=True)
         if proc.returncode != 0:

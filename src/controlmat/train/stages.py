@@ -288,8 +288,8 @@ class ControlNetStage(nn.Module):
         path, trunk = [], []
         for name, p in self.controlnet.named_parameters():
             (path if name.startswith(self.CONTROL_PATH) else trunk).append(p)
-        if self.cfg.control_lr_scale == 1.0:
-            return {"main": trunk + path}
+        if self.cfg.control_lr_scale == 1.0:  # one group in module order (as states saved before the factor)
+            return {"main": list(self.controlnet.parameters())}
         return {"main": [{"params": trunk},
                          {"params": path, "lr": self.cfg.learning_rate * self.cfg.control_lr_scale}]}
 
