@@ -201,7 +201,7 @@ def main() -> None:
     a = ap.parse_args()
     torch.set_grad_enabled(False)
     bundle = load(a.model)
-    print(f"Model: {a.model or 'shipped'} ({bundle.preset.name}); photo: procedural bricks, {a.size} px, "
+    print(f"Model: {a.model or 'shipped'} ({bundle.preset.name}); photo: procedural stone wall, {a.size} px, "
           f"{a.steps} DDIM steps.\n")
     print("### Patched diffusion (Sec. 5.1, Fig. 11)\n")
     print("\n".join(patched_diffusion(bundle, a.size, a.steps)))

@@ -3,7 +3,10 @@
 outputs (unconditional, and from a reference image) and of `capture --tileable`, beside a
 plain `capture` of the same (non-tileable) photos; means over basecolor, normal, height
 and roughness, and over the samples. Photos: procedural materials under a sky, each cut
-off-centre from a larger render so that the photo itself does not tile.
+off-centre from a larger render so that the photo itself does not tile. The VAE decoder
+(f = 8) draws a slightly larger step at every 8-pixel block boundary, and the tile border
+is always one, so the score is also given against the other block boundaries only
+(`seam_score(x, period=8)`): 1.0 there means the border is no worse than any block edge.
 Run: .venv/bin/python bench/tileability.py [--size 512] [--steps 20] [--samples 4] [--model DIR]
 """
 
@@ -25,10 +28,10 @@ def nontileable_photo(category: str, size: int, seed: int) -> torch.Tensor:
     return big[:, off : off + size, off : off + size].contiguous()
 
 
-def seams(m) -> float:
+def seams(m, period: int = 1) -> float:
     from controlmat.eval.metrics import seam_score
 
-    return statistics.mean(seam_score(x) for x in (m.basecolor, m.unit_normal(), m.height, m.roughness))
+    return statistics.mean(seam_score(x, period) for x in (m.basecolor, m.unit_normal(), m.height, m.roughness))
 
 
 def main() -> None:
@@ -59,13 +62,15 @@ def main() -> None:
 
     print(f"Model: {a.model or 'shipped'}; {a.size} px, {a.steps} DDIM steps, {a.samples} samples per row; "
           f"photos: {', '.join(cats)} (off-centre crops, not tileable).\n")
-    print("| output | tile-border seam score (mean of 4 maps) | worst sample | the photos themselves |")
-    print("|---|---|---|---|")
+    print("| output | tile-border seam score (mean of 4 maps) | worst sample | against the other 8-px block "
+          "boundaries | worst sample | the photos themselves |")
+    print("|---|---|---|---|---|---|")
     photo_seam = statistics.mean(seam_score(p) for p in photos)
     for name, results in rows.items():
         s = [seams(r.maps) for r in results]
+        s8 = [seams(r.maps, 8) for r in results]
         ref = f"{photo_seam:.2f}" if "capture" in name or "image" in name else ""
-        print(f"| {name} | {statistics.mean(s):.3f} | {max(s):.3f} | {ref} |")
+        print(f"| {name} | {statistics.mean(s):.3f} | {max(s):.3f} | {statistics.mean(s8):.3f} | {max(s8):.3f} | {ref} |")
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ import torch.nn.functional as F
 
 from controlmat.diffusion.decode import (
     DECODE_MODES,
+    decode_wrapped,
     patched_decode,
     patched_encode,
     upsample_latent,
@@ -269,9 +270,7 @@ def _decode(bundle: Bundle, z: torch.Tensor, options: SamplingOptions, progress:
 
     h, w = z.shape[-2:]
     if options.decode_mode != "full" and h <= p and w <= p:
-        m = min(WRAP_MARGIN, h, w)
-        x = dec(torch.nn.functional.pad(z.float(), (m, m, m, m), mode="circular"))
-        return x[..., m * DOWNSAMPLE : -m * DOWNSAMPLE, m * DOWNSAMPLE : -m * DOWNSAMPLE].contiguous()
+        return decode_wrapped(dec, z.float(), WRAP_MARGIN)
 
     return patched_decode(dec, z.float(), mode=options.decode_mode, patch=p, max_batch=max(1, options.max_batch // 2),
                           on_batch=(lambda: progress(1)) if progress else None)

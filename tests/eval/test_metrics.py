@@ -180,3 +180,20 @@ def test_low_frequency_share():
     assert low_frequency_share(fast) < 0.01
     mixed = 0.5 * (slow + fast)
     assert 0.3 < low_frequency_share(mixed) < 0.7
+
+
+def test_block_aligned_seam_score_sees_through_a_decoder_grid():
+    """A periodic image with a step at every 8-pixel block boundary (as an f = 8 decoder
+    draws) scores > 1 plainly, 1 against the other block boundaries; a real seam on top
+    scores high either way."""
+    g = torch.Generator().manual_seed(0)
+    blocks = torch.rand(1, 8, 8, generator=g).repeat_interleave(8, -1).repeat_interleave(8, -2)  # 64 x 64
+    smooth = 0.01 * torch.rand(1, 64, 64, generator=g)
+    x = blocks * 0.1 + smooth  # periodic: the blocks tile
+    assert seam_score(x) > 1.5
+    assert seam_score(x, period=8) == pytest.approx(1.0, abs=0.25)
+    seamed = x.clone()
+    seamed[..., :, :4] += 0.3  # a step between the last column and the first
+    assert seam_score(seamed, period=8) > 2.0
+    with pytest.raises(ValueError, match="no interior lines"):
+        seam_score(torch.rand(1, 6, 6), period=8)

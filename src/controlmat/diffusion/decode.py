@@ -62,15 +62,26 @@ def _accumulate(acc: torch.Tensor, weight_acc: torch.Tensor, patch: torch.Tensor
     weight_acc.view(-1).index_add_(0, idx, weight.reshape(-1))
 
 
+def decode_wrapped(decode: Coder, z: torch.Tensor, margin: int = 4) -> torch.Tensor:
+    """Decode ``z`` in one piece with ``margin`` latent pixels of wrap-around on every side,
+    cropped off again, so that the decoder's zero padding draws no seam at the tile border."""
+    m = min(margin, *z.shape[-2:])
+    if m == 0:
+        return decode(z)
+    x = decode(F.pad(z, (m, m, m, m), mode="circular"))
+    return x[..., m * DOWNSAMPLE : -m * DOWNSAMPLE, m * DOWNSAMPLE : -m * DOWNSAMPLE].contiguous()
+
+
 def lowres_decode(decode: Coder, z: torch.Tensor, max_latent: int) -> tuple[torch.Tensor, int]:
-    """Decode an area-downsampled copy of ``z`` whose longer side is at most ``max_latent``;
-    returns the decoded image and the downsampling factor (a power of 2)."""
+    """Decode an area-downsampled copy of ``z`` whose longer side is at most ``max_latent``
+    (wrapping around, as the patches do); returns the decoded image and the downsampling
+    factor (a power of 2)."""
     h, w = z.shape[-2:]
     k = 1
     while max(h, w) // k > max_latent and min(h, w) // (2 * k) >= 1:
         k *= 2
     small = z if k == 1 else F.avg_pool2d(z, k)
-    return decode(small), k
+    return decode_wrapped(decode, small), k
 
 
 def patched_decode(

@@ -18,19 +18,30 @@ import torch.nn.functional as F
 from controlmat.material.maps import MaterialMaps, renormalize
 
 
-def seam_score(image: torch.Tensor) -> float:
+def seam_score(image: torch.Tensor, period: int = 1) -> float:
     """How visible the tiling seam of a (C, H, W) or (B, C, H, W) image is; 1.0 = none.
 
     The mean absolute difference between neighbouring pixels across the tile borders
     (last column against first, last row against first), over the same quantity between
     neighbours everywhere else. A periodic 256² noise scores about 1.04; one image's score
     is noisy, so judge a mean over many images and maps.
+
+    ``period`` > 1 compares the border only with the interior lines at the same phase of a
+    ``period``-pixel grid (lines between pixel c - 1 and c with c a multiple of ``period``):
+    a decoder with an 8-pixel block structure (f = 8) draws a slightly larger step at every
+    block boundary, and the tile border is always one; ``period=8`` asks whether the border
+    is worse than the other block boundaries.
     """
     x = image.to(torch.float64)
     inner_x = (x[..., :, 1:] - x[..., :, :-1]).abs()
     inner_y = (x[..., 1:, :] - x[..., :-1, :]).abs()
+    if period > 1:
+        inner_x = inner_x[..., :, (torch.arange(1, x.shape[-1]) % period) == 0]
+        inner_y = inner_y[..., (torch.arange(1, x.shape[-2]) % period) == 0, :]
     border_x = (x[..., :, 0] - x[..., :, -1]).abs()
     border_y = (x[..., 0, :] - x[..., -1, :]).abs()
+    if inner_x.numel() + inner_y.numel() == 0:
+        raise ValueError(f"an image of {tuple(x.shape[-2:])} has no interior lines at period {period}")
     interior = (inner_x.sum() + inner_y.sum()) / (inner_x.numel() + inner_y.numel())
     border = (border_x.sum() + border_y.sum()) / (border_x.numel() + border_y.numel())
     if float(interior) < 1e-12:
