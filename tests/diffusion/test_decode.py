@@ -4,6 +4,7 @@ from torch import nn
 
 from controlmat.diffusion.decode import (
     border_mask,
+    decode_wrapped,
     patched_decode,
     patched_encode,
     truncated_gaussian,
@@ -61,12 +62,14 @@ def test_mean_matching_removes_patch_offsets():
     g = torch.Generator().manual_seed(0)
     z = torch.randn(1, 14, 32, 32, generator=g) + torch.linspace(-2, 2, 32)[None, None, None, :]
     with torch.no_grad():
-        full = dec(z)
+        # patched decoding works on the torus (patches wrap around), so its reference is a
+        # whole decode with wrap-around margins
+        full = decode_wrapped(dec, z, 8)
         err = {m: float((patched_decode(dec, z, mode=m, patch=8, lowres_max=32) - full).abs().mean()
                         / full.abs().mean()) for m in ("naive", "overlap", "mean-match")}
-    # Stated tolerance: within 7% mean relative error of the full decode (measured 5.7%;
-    # naive stitching 74%, overlap without mean matching 63%).
-    assert err["mean-match"] < 0.07, err
+    # Stated tolerance: within 5% mean relative error of the whole decode (measured 3.7%;
+    # naive stitching 75%, overlap without mean matching 62%).
+    assert err["mean-match"] < 0.05, err
     assert err["naive"] > 5 * err["mean-match"] and err["overlap"] > 5 * err["mean-match"], err
 
 
