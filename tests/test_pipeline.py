@@ -1,5 +1,6 @@
 import json
 import warnings
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -239,3 +240,32 @@ def test_guidance_defaults_to_the_models_recommendation(tmp_path):
     save_bundle(build_bundle("tiny", seed=0), tmp_path / "plain")
     r = capture(photo, load_bundle(tmp_path / "plain"), SamplingOptions(size=(64, 64), steps=1, seed=0))[0]
     assert r.meta["options"]["guidance"] == 3.0
+
+
+def test_the_start_latent_carries_the_models_latent_mean(tiny):
+    """With bundle.json's sampling.latent_mean, x_T is drawn from q(x_T) around the
+    channel means (not N(0, I)); without it, the start is the noise itself; and the option
+    switches it off."""
+    import copy
+
+    from controlmat.diffusion.schedule import NoiseSchedule
+    from controlmat.pipeline import initial_latent
+
+    sch = NoiseSchedule.scaled_linear()
+    noise = torch.randn(1, 14, 4, 4, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(initial_latent(tiny, noise, sch, 999), noise)
+    model = copy.copy(tiny)
+    model.info = {**tiny.info, "sampling": {"latent_mean": [float(c) for c in range(14)]}}
+    x = initial_latent(model, noise, sch, 999)
+    a = sch.alpha_bar(999)
+    expected = a**0.5 * torch.arange(14.0).view(1, 14, 1, 1) + (1 - a) ** 0.5 * noise
+    torch.testing.assert_close(x, expected)
+    model.info["sampling"]["latent_mean"] = [0.0] * 3
+    with pytest.raises(InputError, match="14"):
+        initial_latent(model, noise, sch, 999)
+    model.info["sampling"]["latent_mean"] = [5.0] * 14
+    opts = SamplingOptions(size=(64, 64), seed=0, **FAST)
+    a_ = capture(photo(64, 64), model, opts)[0].maps.basecolor
+    b_ = capture(photo(64, 64), model, replace(opts, mean_start=False))[0].maps.basecolor
+    c_ = capture(photo(64, 64), tiny, opts)[0].maps.basecolor
+    assert not torch.equal(a_, b_) and torch.equal(b_, c_)

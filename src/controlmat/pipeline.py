@@ -71,6 +71,7 @@ class SamplingOptions:
     upsample: str = "latent"  # latent | decode (decode, upsample the maps, re-encode)
     strength: float = 0.5  # re-noising strength of each doubling (fraction of T)
     refine_steps: int | None = None  # DDIM steps of a doubling at strength 1 (default: steps)
+    mean_start: bool = True  # start from q(x_T) around the latents' channel means (see initial_latent)
     decode_mode: str = "mean-match"  # full | naive | overlap | mean-match
     control_scale: float = 1.0
     square: bool = False  # centre-crop non-square photos instead of keeping the aspect
@@ -220,15 +221,34 @@ def _denoise_scales(
         if options.rolling:
             fn = rolled(fn, generator, max_roll=min(p, lh, lw) if not fits else min(lh, lw))
         noise = torch.randn((1, LATENT_CHANNELS, lh, lw), generator=generator).to(device)
-        if z is None:  # 4. the base scale, from pure noise
+        if z is None:  # 4. the base scale, from noise
             timesteps = schedule.timesteps(options.steps)
-            x = noise
+            x = initial_latent(bundle, noise, schedule, timesteps[0]) if options.mean_start else noise
         else:  # 5. a doubling: upsample, re-noise to an intermediate step, denoise
             up = _upsample(bundle, z, options, (lh, lw))
             timesteps = schedule.timesteps(options.refine_steps or options.steps, options.strength)
             x = schedule.add_noise(up, noise, timesteps[0])
         z = ddim_sample(bind(fn, cond), x, schedule, timesteps, eta=options.eta, generator=generator)
     return z
+
+
+def initial_latent(bundle: Bundle, noise: torch.Tensor, schedule: NoiseSchedule, t: int) -> torch.Tensor:
+    """The starting latent x_t: noise around sqrt(a_t) x the latents' per-channel mean.
+
+    The scaled-linear schedule keeps a_T = 0.0047 of the data at t = T, and our material
+    latents have per-channel means up to +-1.4 (the 14 channels are not centred): the forward
+    process leaves that mean in x_T, a model learns to read it there, and a start from
+    N(0, I) misleads it (the shipped small model then painted metal almost everywhere).
+    Drawing x_T from q(x_T) with the data's channel means (bundle.json "sampling",
+    "latent_mean", measured on the training data when the model was exported) fixes the
+    start; without them it is the usual N(0, I)."""
+    mean = (bundle.info.get("sampling") or {}).get("latent_mean")
+    if not mean:
+        return noise
+    mu = torch.tensor(mean, dtype=noise.dtype, device=noise.device).view(1, -1, 1, 1)
+    if mu.shape[1] != noise.shape[1]:
+        raise InputError(f"the model's latent_mean has {mu.shape[1]} channels, its latent {noise.shape[1]}")
+    return schedule.add_noise(mu.expand_as(noise), noise, t)
 
 
 def _upsample(bundle: Bundle, z: torch.Tensor, options: SamplingOptions, size: tuple[int, int]) -> torch.Tensor:

@@ -95,7 +95,11 @@ def test_export_model_gives_a_bundle_that_captures(chain, tmp_path):
     assert "rendering loss" in card and "matgen" in card
     b = load_bundle(dst)
     # the exported VAE carries the scale measured by the matgen run
-    assert b.vae.config.scaling_factor == pytest.approx(json.loads((chain["matgen"] / "run.json").read_text())["vae_scaling_factor"])
+    matgen_doc = json.loads((chain["matgen"] / "run.json").read_text())
+    assert b.vae.config.scaling_factor == pytest.approx(matgen_doc["vae_scaling_factor"])
+    # and the latents' channel means it measured, where sampling starts (pipeline.initial_latent)
+    assert len(matgen_doc["latent_mean"]) == 14
+    assert doc["sampling"]["latent_mean"] == pytest.approx(matgen_doc["latent_mean"])
     out = capture(torch.rand(3, 64, 64), b, SamplingOptions(size=(64, 64), steps=2, seed=0))
     assert out[0].maps.shape == (64, 64)
     # the exported weights are the runs' EMA weights

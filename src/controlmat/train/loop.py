@@ -204,6 +204,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
                    "data_info": _data_info(data_root), "val_data": cfg.val_data or f"{data_root} (first samples)"}
         if cfg.stage == "matgen":
             run_doc["vae_scaling_factor"] = _scaling_factor(stage.vae, val["material"])
+            run_doc["latent_mean"] = latent_mean(stage.vae, val_batch(cfg.val_data or data_root, size, 64)["material"],
+                                                 run_doc["vae_scaling_factor"])
     if cfg.stage == "matgen":
         stage.vae.register_to_config(scaling_factor=run_doc["vae_scaling_factor"])
     if main:
@@ -354,6 +356,14 @@ def _data_info(root: str) -> dict:
 
 
 @torch.no_grad()
+def latent_mean(vae, materials: torch.Tensor, scaling_factor: float) -> list[float]:
+    """Per-channel mean of the scaled latents (the sampler's starting point, see
+    pipeline.initial_latent)."""
+    with torch.no_grad():
+        z = vae.encode(materials.to(next(vae.parameters()).dtype)).latent_dist.mean.float() * scaling_factor
+    return [round(float(v), 5) for v in z.mean(dim=(0, 2, 3))]
+
+
 def _scaling_factor(vae, materials: torch.Tensor) -> float:
     """1 / std of the VAE's latents (latent diffusion's scale factor), on the validation set."""
     z = vae.encode(materials).latent_dist.mean

@@ -143,7 +143,37 @@ def export_model(runs: list[str], dst: str | os.PathLike, *, dtype: torch.dtype 
     if metrics:
         training["metrics"] = metrics
     bundle = Bundle(preset, comps["vae"], comps["unet"], comps["encoder"], comps.get("controlnet"), comps.get("prior"))
+    sampling = {**(sampling or {})}
+    if "latent_mean" not in sampling:
+        mean = _latent_mean(runs, comps["vae"])
+        if mean is not None:
+            sampling["latent_mean"] = mean
     return save_bundle(bundle, dst, dtype=dtype, training=training, card=card, overwrite=overwrite, sampling=sampling)
+
+
+def _latent_mean(runs: list[str], vae: nn.Module) -> list[float] | None:
+    """The latents' per-channel mean from the matgen run (measured when it started), or,
+    for runs made before it was recorded, measured now on that run's validation data."""
+    import warnings
+
+    from controlmat.train.loop import latent_mean, val_batch
+
+    for r in runs:
+        for path, doc in run_chain(r):
+            if doc["stage"] != "matgen":
+                continue
+            if doc.get("latent_mean"):
+                return [float(v) for v in doc["latent_mean"]]
+            cfg = doc.get("config", {})
+            root = cfg.get("val_data") or cfg.get("data")
+            try:
+                batch = val_batch(root, int(cfg.get("size") or 64), 64)
+            except Exception as e:  # data moved or deleted: sample from N(0, I) as before
+                warnings.warn(f"{path}: no latent_mean recorded and its data ({root}) is unreadable ({e}); "
+                              "the model will start sampling from N(0, I)", stacklevel=2)
+                return None
+            return latent_mean(vae, batch["material"], float(vae.config.scaling_factor))
+    return None
 
 
 def _trains(stage: str) -> tuple[str, ...]:
