@@ -135,7 +135,7 @@ def export_model(runs: list[str], dst: str | os.PathLike, *, dtype: torch.dtype 
         if need not in comps:
             raise InputError(f"the runs give no {need}: a model needs at least a vae and a matgen run")
     preset = get_preset(read_run(runs[0])["preset"])
-    training = {"stages": docs, "steps": {d["stage"]: d["steps"] for d in docs},
+    training = {"stages": docs, "steps": {_stage_label(d): d["steps"] for d in docs},
                 "wall_time": f"{sum(d['wall_time_s'] for d in docs) / 3600:.2f} h",
                 "perceptual_loss": next((("LPIPS" if d["config"].get("lpips") else "rendering loss")
                                          for d in docs if d["stage"] == "vae" and d["config"].get("perceptual") != "none"),
@@ -174,6 +174,11 @@ def _latent_mean(runs: list[str], vae: nn.Module) -> list[float] | None:
                 return None
             return latent_mean(vae, batch["material"], float(vae.config.scaling_factor))
     return None
+
+
+def _stage_label(doc: dict) -> str:
+    """A run's stage, told apart from its parent's when it fine-tuned the VAE's decoder."""
+    return doc["stage"] + ("_decoder" if doc["config"].get("train_encoder") is False else "")
 
 
 def _trains(stage: str) -> tuple[str, ...]:
