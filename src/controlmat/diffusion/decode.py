@@ -177,10 +177,14 @@ def upsample_latent(z: torch.Tensor, factor: int = 2) -> torch.Tensor:
     return _resize_wrap(z, h * factor, w * factor)
 
 
+def border_band(height: int, width: int, fraction: float = 1 / 16) -> tuple[int, int]:
+    """Rows and columns of the inpainting border band on each side (at least 1)."""
+    return max(1, round(height * fraction)), max(1, round(width * fraction))
+
+
 def border_mask(height: int, width: int, fraction: float = 1 / 16, dtype=torch.float32) -> torch.Tensor:
     """(1, H, W) mask that is 1 on a border band of ``fraction`` of each side (Sec. 5.2)."""
-    by = max(1, round(height * fraction))
-    bx = max(1, round(width * fraction))
+    by, bx = border_band(height, width, fraction)
     m = torch.ones(1, height, width, dtype=dtype)
     m[:, by : height - by, bx : width - bx] = 0
     return m

@@ -26,6 +26,7 @@ from dataclasses import dataclass, replace
 
 import torch
 
+from controlmat.diffusion.decode import border_band
 from controlmat.models.presets import DOWNSAMPLE
 
 PATCH_MODES = ("grid", "overlap", "full")
@@ -71,7 +72,7 @@ class PhotoCondition:
                  shift: tuple[int, int] = (0, 0)):
         self.photo, self.tileable, self.border, self.dtype, self.shift = photo, tileable, border, dtype, shift
         H, W = photo.shape[-2:]
-        self.band = (max(1, round(H * border)), max(1, round(W * border))) if tileable else (0, 0)
+        self.band = border_band(H, W, border) if tileable else (0, 0)
 
     @property
     def shape(self) -> tuple[int, int, int, int]:
