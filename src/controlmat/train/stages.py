@@ -285,11 +285,11 @@ class ControlNetStage(nn.Module):
     CONTROL_PATH = ("controlnet_cond_embedding.", "controlnet_down_blocks.", "controlnet_mid_block.")
 
     def param_groups(self):
+        if self.cfg.control_lr_scale == 1.0:  # one group in module order (as states saved before the factor)
+            return {"main": list(self.controlnet.parameters())}
         path, trunk = [], []
         for name, p in self.controlnet.named_parameters():
             (path if name.startswith(self.CONTROL_PATH) else trunk).append(p)
-        if self.cfg.control_lr_scale == 1.0:  # one group in module order (as states saved before the factor)
-            return {"main": list(self.controlnet.parameters())}
         return {"main": [{"params": trunk},
                          {"params": path, "lr": self.cfg.learning_rate * self.cfg.control_lr_scale}]}
 
