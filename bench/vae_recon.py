@@ -1,8 +1,10 @@
 """Reconstruction RMSE of the shipped model's VAE (or --model DIR), per map: on held-out
 procedural samples (a shard folder made with another seed than the training data) and on
 the real materials of ../shared/data/materials (resized to --size). Height is compared
-after normalising both to [0, 1]; normal is the cosine distance.
-Run: .venv/bin/python bench/vae_recon.py [--val DIR] [--size 256] [--model DIR]
+after normalising both to [0, 1]; normal is the cosine distance. "Chroma kept": the slope of
+the reconstructions' mean colour (away from grey) on the originals' (eval.metrics.chroma_kept;
+1 = colour kept, 0 = grey).
+Run: .venv/bin/python bench/vae_recon.py [--val DIR] [--size 256] [--model DIR | --run RUN]
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ def recon(bundle, x: torch.Tensor) -> torch.Tensor:
 
 def main() -> int:
     from controlmat.data.shards import decode_sample, iter_shard
-    from controlmat.eval.metrics import map_rmse
+    from controlmat.eval.metrics import chroma_kept, map_rmse
     from controlmat.eval.report import load_target
     from controlmat.material.maps import MaterialMaps
     from controlmat.models.bundle import load_bundle
@@ -38,8 +40,16 @@ def main() -> int:
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--count", type=int, default=64)
     ap.add_argument("--model", default=None)
+    ap.add_argument("--run", default=None, help="a VAE training run (its EMA weights) instead of a model")
     a = ap.parse_args()
-    bundle = load_bundle(a.model or default_model_dir())
+    if a.run:
+        from types import SimpleNamespace
+
+        from controlmat.train.runs import load_components
+
+        bundle = SimpleNamespace(vae=load_components(a.run)[0]["vae"])
+    else:
+        bundle = load_bundle(a.model or default_model_dir())
     rows = {}
     sets = []
     shards = sorted(Path(a.val).glob("shard-*.tar"))
@@ -60,16 +70,19 @@ def main() -> int:
         sets.append((f"real materials ({len(reals)}, {a.size} px)", reals))
     for name, mats in sets:
         acc = dict.fromkeys(MAPS, 0.0)
+        recons = []
         for m in mats:
             y = MaterialMaps.from_tensor(recon(bundle, m.to_tensor()))
+            recons.append(y.basecolor)
             for k, v in map_rmse(y, m).items():
                 if k in acc:
                     acc[k] += v / len(mats)
+        acc["chroma"] = chroma_kept(recons, [m.basecolor for m in mats])
         rows[name] = acc
-    print("| set | " + " | ".join(MAPS) + " |")
-    print("|---" * (len(MAPS) + 1) + "|")
+    print("| set | " + " | ".join(MAPS) + " | basecolor chroma kept |")
+    print("|---" * (len(MAPS) + 2) + "|")
     for name, acc in rows.items():
-        print(f"| {name} | " + " | ".join(f"{acc[k]:.3f}" for k in MAPS) + " |")
+        print(f"| {name} | " + " | ".join(f"{acc[k]:.3f}" for k in MAPS) + f" | {acc['chroma']:.2f} |")
     return 0
 
 

@@ -242,6 +242,29 @@ def test_guidance_defaults_to_the_models_recommendation(tmp_path):
     assert r.meta["options"]["guidance"] == 3.0
 
 
+def test_a_truncated_start_defaults_to_the_models_and_skips_the_top_steps(tmp_path):
+    from controlmat.errors import InputError
+    from controlmat.models.bundle import build_bundle, load_bundle, save_bundle
+
+    save_bundle(build_bundle("tiny", seed=0), tmp_path / "m", sampling={"start": 0.5})
+    b = load_bundle(tmp_path / "m")
+    photo = torch.rand(3, 64, 64, generator=torch.Generator().manual_seed(0))
+    calls = []
+    opts = SamplingOptions(size=(64, 64), steps=8, seed=0, multiscale=False, guidance=1.0)
+    r = capture(photo, b, opts, progress=calls.append)[0]
+    assert r.meta["options"]["start"] == 0.5
+    half = len(calls)
+    calls.clear()
+    r = capture(photo, b, replace(opts, start=1.0), progress=calls.append)[0]
+    assert r.meta["options"]["start"] == 1.0
+    assert half < len(calls)  # the steps above t = T / 2 were skipped (same decode units)
+    save_bundle(build_bundle("tiny", seed=0), tmp_path / "plain")
+    r = capture(photo, load_bundle(tmp_path / "plain"), opts)[0]
+    assert r.meta["options"]["start"] == 1.0
+    with pytest.raises(InputError, match="--start"):
+        SamplingOptions(start=0.0).check()
+
+
 def test_the_start_latent_carries_the_models_latent_mean(tiny):
     """With bundle.json's sampling.latent_mean, x_T is drawn from q(x_T) around the
     channel means (not N(0, I)); without it, the start is the noise itself; and the option

@@ -71,6 +71,7 @@ class SamplingOptions:
     upsample: str = "latent"  # latent | decode (decode, upsample the maps, re-encode)
     strength: float = 0.5  # re-noising strength of each doubling (fraction of T)
     refine_steps: int | None = None  # DDIM steps of a doubling at strength 1 (default: steps)
+    start: float | None = None  # the base scale starts at t = start x T; None: the model's recommended (1.0 if none)
     mean_start: bool = True  # start from q(x_T) around the latents' channel means (see initial_latent)
     decode_mode: str = "mean-match"  # full | naive | overlap | mean-match
     control_scale: float = 1.0
@@ -93,6 +94,8 @@ class SamplingOptions:
             raise InputError("max_batch must be at least 1")
         if not 0 < self.strength <= 1:
             raise InputError(f"strength must be in (0, 1], got {self.strength}")
+        if self.start is not None and not 0 < self.start <= 1:
+            raise InputError(f"--start must be in (0, 1], got {self.start}")
         if self.size is not None:
             for s in self.size:
                 if not MIN_SIZE <= s <= MAX_SIZE:
@@ -222,7 +225,7 @@ def _denoise_scales(
             fn = rolled(fn, generator, max_roll=min(p, lh, lw) if not fits else min(lh, lw))
         noise = torch.randn((1, LATENT_CHANNELS, lh, lw), generator=generator).to(device)
         if z is None:  # 4. the base scale, from noise
-            timesteps = schedule.timesteps(options.steps)
+            timesteps = schedule.timesteps(options.steps, options.start or 1.0)
             x = initial_latent(bundle, noise, schedule, timesteps[0]) if options.mean_start else noise
         else:  # 5. a doubling: upsample, re-noise to an intermediate step, denoise
             up = _upsample(bundle, z, options, (lh, lw))
@@ -241,7 +244,11 @@ def initial_latent(bundle: Bundle, noise: torch.Tensor, schedule: NoiseSchedule,
     N(0, I) misleads it (the shipped small model then painted metal almost everywhere).
     Drawing x_T from q(x_T) with the data's channel means (bundle.json "sampling",
     "latent_mean", measured on the training data when the model was exported) fixes the
-    start; without them it is the usual N(0, I)."""
+    start; without them it is the usual N(0, I).
+
+    With ``start`` s < 1 the base scale starts at t = s T from the same q(x_t | mean): the
+    steps above it, where an undertrained network predicts the noise worse than the channel
+    means alone do (bench/conditioning.py), are skipped; s = 1 is the paper's sampling."""
     mean = (bundle.info.get("sampling") or {}).get("latent_mean")
     if not mean:
         return noise
@@ -304,7 +311,7 @@ def total_units(bundle: Bundle, sizes: list[tuple[int, int]], options: SamplingO
     for k, (w, h) in enumerate(sizes):
         lh, lw = h // DOWNSAMPLE, w // DOWNSAMPLE
         mode = "full" if (lh <= p and lw <= p) else options.patch_mode
-        steps = len(schedule.timesteps(options.steps)) if k == 0 else len(
+        steps = len(schedule.timesteps(options.steps, options.start or 1.0)) if k == 0 else len(
             schedule.timesteps(options.refine_steps or options.steps, options.strength))
         units += steps * count_batches(lh, lw, p, mode, options.max_batch)
     w, h = sizes[-1]
@@ -344,11 +351,14 @@ DEFAULT_GUIDANCE = 3.0
 
 
 def model_defaults(options: SamplingOptions, bundle: Bundle) -> SamplingOptions:
-    """Fill what the caller left to the model: the guidance scale recommended in its
-    bundle.json ("sampling", chosen by measurement when it was exported), else 3.0."""
+    """Fill what the caller left to the model: the guidance scale and the start recommended
+    in its bundle.json ("sampling", chosen by measurement when it was exported), else 3.0
+    and 1.0 (from pure noise, as the paper)."""
+    rec = bundle.info.get("sampling") or {}
     if options.guidance is None:
-        rec = (bundle.info.get("sampling") or {}).get("guidance", DEFAULT_GUIDANCE)
-        options = replace(options, guidance=float(rec))
+        options = replace(options, guidance=float(rec.get("guidance", DEFAULT_GUIDANCE)))
+    if options.start is None:
+        options = replace(options, start=float(rec.get("start", 1.0)))
     return options
 
 

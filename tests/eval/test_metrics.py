@@ -6,6 +6,7 @@ import torch
 
 from controlmat.eval.baselines import heuristic, trivial
 from controlmat.eval.metrics import (
+    chroma_kept,
     map_rmse,
     mean_ci95,
     normal_cosine,
@@ -197,3 +198,17 @@ def test_block_aligned_seam_score_sees_through_a_decoder_grid():
     assert seam_score(seamed, period=8) > 2.0
     with pytest.raises(ValueError, match="no interior lines"):
         seam_score(torch.rand(1, 6, 6), period=8)
+
+
+def test_chroma_kept_identities():
+    g = torch.Generator().manual_seed(0)
+    targets = [torch.rand(3, 8, 8, generator=g) * torch.rand(3, 1, 1, generator=g) for _ in range(5)]
+    assert chroma_kept(targets, targets) == pytest.approx(1.0)
+    grey = [t.mean(0, keepdim=True).expand(3, -1, -1) for t in targets]
+    assert chroma_kept(grey, targets) == pytest.approx(0.0, abs=1e-9)
+    half = [(t + g_) / 2 for t, g_ in zip(targets, grey, strict=True)]  # half-way to grey
+    assert chroma_kept(half, targets) == pytest.approx(0.5)
+    # brightness alone does not count as chroma
+    assert chroma_kept([t + 0.2 for t in targets], targets) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="grey"):
+        chroma_kept(targets, grey)

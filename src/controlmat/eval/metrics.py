@@ -5,7 +5,8 @@
 - :func:`rerender_rmse`: RMSE of renders under several lights, mean and 95% confidence
   interval over the lights (Table 1's "Renderings" row);
 - :func:`ssim`: structural similarity (Wang et al. 2004; 11-tap Gaussian window, sigma 1.5);
-- :func:`seam_score`, :func:`patch_seam_score`: seams at tile borders and at patch borders.
+- :func:`seam_score`, :func:`patch_seam_score`: seams at tile borders and at patch borders;
+- :func:`chroma_kept`: how much of the basecolors' colour (away from grey) an estimate keeps.
 """
 
 from __future__ import annotations
@@ -73,6 +74,23 @@ def map_rmse(pred: MaterialMaps, target: MaterialMaps) -> dict[str, float]:
     out["height"] = float(((hp - ht) ** 2).mean().sqrt())
     out["normal"] = normal_cosine(pred, target)
     return out
+
+
+def chroma_kept(preds: list[torch.Tensor], targets: list[torch.Tensor]) -> float:
+    """The least-squares slope of the estimates' mean chroma on the targets': 1 = every
+    material's colour kept, 0 = all grey, 0.5 = half as saturated. The chroma of a (3, H, W)
+    basecolor is its mean colour less the mean of that colour's three channels. A method
+    that ignores the photo's colour scores about 0; one that only desaturates, below 1."""
+    def chroma(x: torch.Tensor) -> torch.Tensor:
+        c = x.double().mean(dim=(-2, -1))
+        return c - c.mean()
+
+    p = torch.stack([chroma(x) for x in preds])
+    t = torch.stack([chroma(x) for x in targets])
+    den = float((t * t).sum())
+    if den < 1e-12:
+        raise ValueError("the targets are all grey: no chroma to keep")
+    return float((p * t).sum()) / den
 
 
 def normal_cosine(pred: MaterialMaps, target: MaterialMaps) -> float:

@@ -21,7 +21,7 @@ from controlmat.errors import InputError
 from controlmat.models.presets import get_preset
 from controlmat.train import state as st
 from controlmat.train.config import TrainConfig, run_dir
-from controlmat.train.runs import RUN_JSON, load_components, read_run
+from controlmat.train.runs import RUN_JSON, load_components, read_run, run_chain
 
 #: Fault injection for the resume test: the process SIGKILLs itself after this step.
 FAULT_ENV = "CONTROLMAT_FAULT_AT_STEP"
@@ -208,6 +208,9 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
                                                  run_doc["vae_scaling_factor"])
     if cfg.stage == "matgen":
         stage.vae.register_to_config(scaling_factor=run_doc["vae_scaling_factor"])
+    # the validation samples start around the latents' channel means, as the pipeline does
+    stage.latent_mean = run_doc.get("latent_mean") or next(
+        (d["latent_mean"] for _, d in (run_chain(run_dir(cfg.init)) if cfg.init else []) if d.get("latent_mean")), None)
     if main:
         run.mkdir(parents=True, exist_ok=True)
         for sub in ("logs", "val"):

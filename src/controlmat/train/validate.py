@@ -2,9 +2,10 @@
 
 - vae: per row pair, the ground truth then its reconstruction (photo | maps | clay | renders);
   RMSE per map of the reconstruction.
-- matgen: the photo, then a material generated from its global condition alone.
+- matgen: the photo, then a material generated from its global condition alone; the gain
+  of the right condition (:func:`condition_errors`) at t = 300 and 700.
 - controlnet: the photo and ground truth, then the captured material (DDIM, guidance 3, at
-  the training size); RMSE per map and of renderings.
+  the training size); RMSE per map, and the gain of the right photo at t = 300 and 700.
 - prior: cosine similarity of the predicted image embedding to the photo's (no sheet).
 """
 
@@ -61,9 +62,70 @@ def _rmse(preds: torch.Tensor, targets: torch.Tensor) -> dict[str, float]:
     return out
 
 
+#: Timesteps of the conditioning gain logged at each validation.
+GAIN_TIMESTEPS = (300, 700)
+
+
+@torch.no_grad()
+def condition_errors(unet, controlnet, encoder, vae, materials: torch.Tensor, photos: torch.Tensor,
+                     timesteps=GAIN_TIMESTEPS, seed: int = 0, latent_mean: list[float] | None = None
+                     ) -> dict[str, dict[int, float]]:
+    """Mean epsilon MSE of the materials (B, 9, H, W) noised to each timestep, by condition:
+    "empty", "own tokens" / "other tokens" (MatGen with the global condition of the sample's
+    own photo or of another's: the batch shifted by one) and, with a ControlNet, "own photo" /
+    "other photo" (tokens and spatial condition of the own or another photo). The same noise
+    for every condition. A network that ignores its condition scores own = other.
+
+    ``latent_mean`` (the latents' channel means) adds "channel means (no network)": the
+    error of predicting x0 as those means everywhere, the floor any denoiser should beat."""
+    from controlmat.diffusion.schedule import NoiseSchedule
+    from controlmat.models.controlnet import predict_noise
+    from controlmat.models.vae import encode
+
+    b = materials.shape[0]
+    other = torch.roll(torch.arange(b), 1)
+    z0 = encode(vae, materials, sample=False)
+    emb = encoder.embed(photos)
+    own, oth = encoder.tokens(emb), encoder.tokens(emb[other])
+    runs = {"empty": (encoder.null_tokens(b), None), "own tokens": (own, None), "other tokens": (oth, None)}
+    if controlnet is not None:
+        spatial = torch.cat([photos * 2 - 1, torch.zeros_like(photos[:, :1])], 1)
+        runs |= {"own photo": (own, spatial), "other photo": (oth, spatial[other])}
+    schedule = NoiseSchedule.scaled_linear()
+    g = torch.Generator().manual_seed(seed)
+    out: dict[str, dict[int, float]] = {k: {} for k in runs}
+    for t in timesteps:
+        noise = torch.randn(z0.shape, generator=g).to(z0)
+        xt = schedule.add_noise(z0, noise, t)
+        tt = torch.full((b,), t, dtype=torch.long, device=z0.device)
+        for name, (tokens, sp) in runs.items():
+            eps = predict_noise(unet, controlnet if sp is not None else None, xt, tt, tokens, sp)
+            out[name][t] = float((eps.float() - noise.float()).pow(2).mean())
+        if latent_mean is not None:
+            a = schedule.alpha_bar(t)
+            mu = torch.tensor(latent_mean, dtype=xt.dtype, device=xt.device).view(1, -1, 1, 1)
+            eps = (xt - a**0.5 * mu) / (1 - a) ** 0.5
+            out.setdefault("channel means (no network)", {})[t] = float((eps.float() - noise.float()).pow(2).mean())
+    return out
+
+
+def condition_gain(errors: dict[str, dict[int, float]], kind: str) -> dict[int, float]:
+    """1 - MSE(own) / MSE(other) per timestep; ``kind`` "tokens" or "photo"."""
+    own, other = errors[f"own {kind}"], errors[f"other {kind}"]
+    return {t: 1 - own[t] / other[t] for t in own}
+
+
+def _gains(stage, batch: dict) -> dict[str, float]:
+    cn = getattr(stage, "controlnet", None)
+    errors = condition_errors(stage.unet, cn, stage.encoder, stage.vae, batch["material"], batch["photo"])
+    kind = "photo" if cn is not None else "tokens"
+    return {f"gain_{kind}_t{t}": round(v, 5) for t, v in condition_gain(errors, kind).items()}
+
+
 def sample_latents(stage, photo: torch.Tensor, spatial: bool, steps: int, seed: int = 0) -> torch.Tensor:
     """DDIM samples (B, 9, H, W) conditioned on the photos' global condition and, with
-    ``spatial``, on the photos through the ControlNet."""
+    ``spatial``, on the photos through the ControlNet; from the latents' channel means
+    (``stage.latent_mean``, see pipeline.initial_latent) when the stage knows them."""
     from controlmat.diffusion.patching import Condition, guided
     from controlmat.diffusion.sampler import ddim_sample
     from controlmat.models.controlnet import predict_noise
@@ -82,6 +144,11 @@ def sample_latents(stage, photo: torch.Tensor, spatial: bool, steps: int, seed: 
     den = guided(fn, VAL_GUIDANCE)
     g = torch.Generator().manual_seed(seed)
     x = torch.randn((b, stage.unet.config.in_channels, h // 8, w // 8), generator=g).to(photo)
+    mean = getattr(stage, "latent_mean", None)
+    if mean:
+        t0 = stage.schedule.timesteps(steps)[0]
+        mu = torch.tensor(mean, dtype=x.dtype, device=x.device).view(1, -1, 1, 1)
+        x = stage.schedule.add_noise(mu.expand_as(x), x, t0)
     z = ddim_sample(lambda x, t: den(x, t, cond), x, stage.schedule, stage.schedule.timesteps(steps), generator=g)
     return decode(stage.vae, z)
 
@@ -95,11 +162,11 @@ def validate(stage, batch: dict, path: Path, cfg) -> dict[str, float]:
     if stage.name == "matgen":
         y = sample_latents(stage, photo, False, cfg.val_steps)
         _sheet(path, photo, None, y)
-        return {}
+        return _gains(stage, batch)
     if stage.name == "controlnet":
         y = sample_latents(stage, photo, True, cfg.val_steps)
         _sheet(path, photo, x, y)
-        return _rmse(y, x)
+        return _rmse(y, x) | _gains(stage, batch)
     if stage.name == "prior":
         import torch.nn.functional as F
 

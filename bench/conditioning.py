@@ -1,0 +1,66 @@
+"""How much the networks use the photo: epsilon-prediction error on held-out procedural
+samples with the sample's own photo against another sample's photo, per timestep.
+
+A capture model must predict the noise better when it sees the right photo. For each
+timestep t the table gives the mean epsilon MSE of
+- MatGen with the empty condition, with the tokens of the sample's own photo, and with
+  the tokens of another sample's photo (the batch shifted by one);
+- MatGen + ControlNet with the sample's own photo (tokens and spatial condition), and with
+  another sample's photo;
+and the gain of the right photo: 1 - MSE(own) / MSE(other); with the model's latent_mean,
+the error of the channel means alone (x0 predicted as the latents' mean, no network). A gain near 0 means the
+network ignores its condition (the capture then returns the same material for any photo).
+Same noise and samples for every row; crops at the model's training size.
+Run: .venv/bin/python bench/conditioning.py [--model DIR] [--val DIR] [--count 32]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+TIMESTEPS = (100, 300, 500, 700, 900)
+
+
+def main() -> int:
+    from controlmat.models.bundle import load_bundle
+    from controlmat.models.shipped import default_model_dir
+    from controlmat.train.loop import val_batch
+    from controlmat.train.validate import condition_errors, condition_gain
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--model", default=None)
+    ap.add_argument("--val", default=str(Path.home() / ".cache" / "controlmat" / "data" / "val256-s1"))
+    ap.add_argument("--count", type=int, default=32)
+    ap.add_argument("--batch", type=int, default=16)
+    a = ap.parse_args()
+    bundle = load_bundle(a.model or default_model_dir())
+    size = bundle.preset.unet.sample_size * 8
+    batch = val_batch(a.val, size, a.count)
+    mats, photos = batch["material"], batch["photo"]
+    rows: dict[str, dict[int, float]] = {}
+    n = len(mats)
+    for i in range(0, n, a.batch):
+        part = condition_errors(bundle.unet, bundle.controlnet, bundle.encoder, bundle.vae, mats[i : i + a.batch],
+                                photos[i : i + a.batch], TIMESTEPS, seed=i,
+                                latent_mean=(bundle.info.get("sampling") or {}).get("latent_mean"))
+        w = len(mats[i : i + a.batch]) / n
+        for name, r in part.items():
+            for t, v in r.items():
+                rows.setdefault(name, {}).setdefault(t, 0.0)
+                rows[name][t] += v * w
+    print(f"{n} held-out samples ({Path(a.val).name}), {size}-px crops; epsilon MSE per timestep (lower is better)\n")
+    print("| condition | " + " | ".join(f"t={t}" for t in TIMESTEPS) + " |")
+    print("|---" * (len(TIMESTEPS) + 1) + "|")
+    for name, r in rows.items():
+        print(f"| {name} | " + " | ".join(f"{r[t]:.4f}" for t in TIMESTEPS) + " |")
+    kinds = [("tokens", "tokens (MatGen)")] + ([("photo", "photo (MatGen + ControlNet)")] if "own photo" in rows else [])
+    for kind, label in kinds:
+        gain = condition_gain(rows, kind)
+        print(f"| gain of the right {label} | " + " | ".join(f"{gain[t]:+.1%}" for t in TIMESTEPS) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,77 @@
+"""Capture error of sampling settings on held-out procedural samples (a shard folder made
+with another seed than the training data): the place to choose sampling defaults, so that
+the real materials of bench/quality.py stay a test set nobody tuned on.
+
+Each variant is a set of SamplingOptions fields; the table gives the mean RMSE per map
+(normal: cosine distance) and of re-renderings under the evaluation lights, beside the
+trivial baseline (basecolor = photo, flat, roughness 0.5, no metal) on the same photos, and
+how much of the basecolors' colour the estimates keep (eval.metrics.chroma_kept).
+Run: .venv/bin/python bench/sampling.py [--model DIR] [--count 24] [--size 128] [--steps 25]
+     [--variants '{"name": {"start": 0.7}, ...}']
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+KEYS = ("renderings", "basecolor", "normal", "height", "roughness", "metallic")
+DEFAULT_VARIANTS = {"from noise (start 1.0)": {}, "start 0.8": {"start": 0.8}, "start 0.6": {"start": 0.6}}
+
+
+def main() -> int:
+    import torch
+
+    from controlmat.eval.baselines import trivial
+    from controlmat.eval.metrics import chroma_kept, map_rmse, rerender_rmse
+    from controlmat.eval.report import eval_lights
+    from controlmat.material.maps import MaterialMaps
+    from controlmat.models.bundle import load_bundle
+    from controlmat.models.shipped import default_model_dir
+    from controlmat.pipeline import SamplingOptions, capture
+    from controlmat.train.loop import val_batch
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--model", default=None)
+    ap.add_argument("--val", default=str(Path.home() / ".cache" / "controlmat" / "data" / "val256-s1"))
+    ap.add_argument("--count", type=int, default=24)
+    ap.add_argument("--size", type=int, default=128)
+    ap.add_argument("--steps", type=int, default=25)
+    ap.add_argument("--variants", default=None, help="JSON: name -> SamplingOptions fields")
+    a = ap.parse_args()
+    variants = json.loads(a.variants) if a.variants else DEFAULT_VARIANTS
+    bundle = load_bundle(a.model or default_model_dir()).channels_last()
+    batch = val_batch(a.val, a.size, a.count)
+    _, setups, _ = eval_lights(None)
+    targets = [MaterialMaps.from_tensor(x) for x in batch["material"]]
+    methods = {"trivial": None, **variants}
+    print(f"{len(targets)} held-out procedural samples ({Path(a.val).name}), {a.size} px, {a.steps} DDIM steps, seed 0\n")
+    print("| sampling | " + " | ".join(KEYS) + " | basecolor chroma kept | time (s) |")
+    print("|---" * (len(KEYS) + 3) + "|")
+    for name, kw in methods.items():
+        t0 = time.perf_counter()
+        acc = dict.fromkeys(KEYS, 0.0)
+        colours = []
+        for target, photo in zip(targets, batch["photo"], strict=True):
+            with torch.no_grad():
+                if kw is None:
+                    pred = trivial(photo)
+                else:
+                    options = SamplingOptions(size=(a.size, a.size), steps=a.steps, seed=0, **kw)
+                    pred = capture(photo, bundle, options)[0].maps
+            colours.append(pred.basecolor)
+            scores = map_rmse(pred, target)
+            scores["renderings"] = rerender_rmse(pred, target, setups)["mean"]
+            for k in KEYS:
+                acc[k] += scores[k] / len(targets)
+        chroma = chroma_kept(colours, [t.basecolor for t in targets])
+        print(f"| {name} | " + " | ".join(f"{acc[k]:.3f}" for k in KEYS)
+              + f" | {chroma:.2f} | {time.perf_counter() - t0:.0f} |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
