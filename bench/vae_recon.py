@@ -1,6 +1,7 @@
 """Reconstruction RMSE of the shipped model's VAE (or --model DIR), per map: on held-out
 procedural samples (a shard folder made with another seed than the training data) and on
-the real materials of ../shared/data/materials (resized to --size). Height is compared
+the real materials of ../shared/data/materials (resized to --size); and on flat materials of
+12 saturated hues. Height is compared
 after normalising both to [0, 1]; normal is the cosine distance. "Chroma kept": the slope of
 the reconstructions' mean colour (away from grey) on the originals' (eval.metrics.chroma_kept;
 1 = colour kept, 0 = grey).
@@ -25,6 +26,21 @@ def recon(bundle, x: torch.Tensor) -> torch.Tensor:
 
     with torch.no_grad():
         return decode(bundle.vae, encode(bundle.vae, x[None], sample=False))[0]
+
+
+def flat_colours(n: int = 12, size: int = 64):
+    """Uniform materials of ``n`` saturated hues (the plainest test of keeping colour)."""
+    import colorsys
+
+    from controlmat.material.maps import MaterialMaps
+
+    out = []
+    for k in range(n):
+        rgb = torch.tensor(colorsys.hsv_to_rgb(k / n, 0.7, 0.4 + 0.4 * (k % 2)), dtype=torch.float32)
+        full = lambda v: torch.full((1, size, size), v)  # noqa: E731
+        out.append(MaterialMaps.from_maps(rgb.view(3, 1, 1).expand(3, size, size).contiguous(), height=full(0.5),
+                                          roughness=full(0.5), metallic=full(0.0)))
+    return out
 
 
 def main() -> int:
@@ -65,6 +81,7 @@ def main() -> int:
         sets.append((f"held-out procedural ({len(mats)} samples, {mats[0].shape[0]} px)", mats))
     else:
         print(f"({a.val}: no shards; make them with `controlmat dataset synth --seed 1`)", file=sys.stderr)
+    sets.append(("flat colours (12 hues, 64 px)", flat_colours()))
     if MATERIALS.is_dir():
         reals = [load_target(p, a.size) for p in sorted(MATERIALS.iterdir()) if p.is_dir()]
         sets.append((f"real materials ({len(reals)}, {a.size} px)", reals))

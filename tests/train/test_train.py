@@ -111,6 +111,21 @@ def test_export_model_gives_a_bundle_that_captures(chain, tmp_path):
     assert torch.allclose(got.float(), ema[k].half().float())
 
 
+def test_runs_record_their_architecture_and_are_rebuilt_from_it(chain, tmp_path):
+    """A preset changed in the code later must not silently change what an old run loads as."""
+    from controlmat.models.presets import Preset, get_preset
+    from controlmat.train.runs import load_components
+
+    doc = json.loads((chain["vae"] / "run.json").read_text())
+    assert Preset.from_dict(doc["preset_config"]) == get_preset("tiny")
+    assert load_components(chain["vae"])[0]["vae"].config.norm_num_groups == get_preset("tiny").vae.norm_num_groups
+    other = tmp_path / "vae"
+    shutil.copytree(chain["vae"], other)
+    doc["preset_config"]["vae"]["norm_num_groups"] = 2
+    (other / "run.json").write_text(json.dumps(doc))
+    assert load_components(other)[0]["vae"].config.norm_num_groups == 2
+
+
 def test_resume_after_sigkill_follows_the_same_loss_curve(shards, tmp_path):
     common = ["train", "vae", "--data", str(shards), "--max-steps", "6", "--save-every", "2", "--val-every", "100",
               "--gan-start", "3", "--deterministic", *TINY]

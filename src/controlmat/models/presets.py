@@ -116,6 +116,16 @@ class Preset:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    @classmethod
+    def from_dict(cls, d: dict) -> Preset:
+        """The inverse of :meth:`to_dict` (JSON lists back to tuples)."""
+        def make(kind, sub: dict):
+            return kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in sub.items()})
+
+        return cls(name=d["name"], vae=make(VAEConfig, d["vae"]), unet=make(UNetConfig, d["unet"]),
+                   controlnet=make(ControlNetConfig, d["controlnet"]), encoder=make(EncoderConfig, d["encoder"]),
+                   prior=make(PriorConfig, d["prior"]), notes=d.get("notes", ""), extra=dict(d.get("extra", {})))
+
 
 PRESETS: dict[str, Preset] = {
     "tiny": Preset(
@@ -134,7 +144,12 @@ PRESETS: dict[str, Preset] = {
         # Measured (docs/benchmarks.md, "Training cost"): a VAE step at 128 px costs 2.4 s with
         # 32 full-resolution channels and 0.95 s with 16; the U-Net and ControlNet cost less
         # per pixel at 128 px than at 256, so the CPU model trains on 128-px crops (p = 16).
-        vae=VAEConfig(block_out_channels=(16, 32, 64, 128), layers_per_block=1, norm_num_groups=8),
+        # Two normalisation groups, not eight: with 16 channels at full resolution, groups of 2
+        # leave a flat colour one sign per group after GroupNorm (the decoder's last norm), and
+        # the session-3 VAE turned flat red, green and blue into greys (docs/benchmarks.md,
+        # "VAE reconstruction"). Groups of 8 keep 7 degrees of freedom each. The shipped
+        # bundle carries its own configs, so this changes only what is trained from now on.
+        vae=VAEConfig(block_out_channels=(16, 32, 64, 128), layers_per_block=1, norm_num_groups=2),
         unet=UNetConfig(block_out_channels=(48, 96, 192), layers_per_block=1, cross_attention_dim=192,
                         attention_head_dim=32, norm_num_groups=16, attention=(False, True, True),
                         sample_size=16),

@@ -21,7 +21,7 @@ from controlmat.errors import InputError
 from controlmat.models.presets import get_preset
 from controlmat.train import state as st
 from controlmat.train.config import TrainConfig, run_dir
-from controlmat.train.runs import RUN_JSON, load_components, read_run, run_chain
+from controlmat.train.runs import RUN_JSON, load_components, read_run, run_chain, run_preset
 
 #: Fault injection for the resume test: the process SIGKILLs itself after this step.
 FAULT_ENV = "CONTROLMAT_FAULT_AT_STEP"
@@ -166,6 +166,9 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
 
     cfg = cfg.check()
     preset = get_preset(cfg.preset)
+    existing = run_dir(cfg.out) / RUN_JSON
+    if resume and existing.is_file():  # the architecture the run was made with
+        preset = run_preset(read_run(run_dir(cfg.out)))
     size = cfg.size or preset.patch_pixels
     if size % 8:
         raise InputError(f"--size must be a multiple of 8, got {size}")
@@ -199,13 +202,14 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
     val = val_batch(cfg.val_data or data_root, size, cfg.num_val)
     run_doc = read_run(run) if (run / RUN_JSON).is_file() else None
     if run_doc is None:
-        run_doc = {"stage": cfg.stage, "preset": cfg.preset, "parent": str(run_dir(cfg.init).resolve()) if cfg.init else None,
+        run_doc = {"stage": cfg.stage, "preset": cfg.preset, "preset_config": preset.to_dict(), "parent": str(run_dir(cfg.init).resolve()) if cfg.init else None,
                    "config": cfg.to_dict(), "created": time.strftime("%Y-%m-%d %H:%M:%S"),
                    "data_info": _data_info(data_root), "val_data": cfg.val_data or f"{data_root} (first samples)"}
         if cfg.stage == "matgen":
             run_doc["vae_scaling_factor"] = _scaling_factor(stage.vae, val["material"])
             run_doc["latent_mean"] = latent_mean(stage.vae, val_batch(cfg.val_data or data_root, size, 64)["material"],
                                                  run_doc["vae_scaling_factor"])
+    run_doc.setdefault("preset_config", preset.to_dict())  # runs made before it was recorded
     if cfg.stage == "matgen":
         stage.vae.register_to_config(scaling_factor=run_doc["vae_scaling_factor"])
     # the validation samples start around the latents' channel means, as the pipeline does

@@ -45,6 +45,12 @@ def run_chain(run: str | os.PathLike) -> list[tuple[Path, dict]]:
     return chain[::-1]
 
 
+def run_preset(doc: dict) -> Preset:
+    """The architecture a run was trained with: the preset recorded in its run.json (runs
+    made since session 4), else the named preset as the code defines it now."""
+    return Preset.from_dict(doc["preset_config"]) if doc.get("preset_config") else get_preset(doc["preset"])
+
+
 def build_component(name: str, preset: Preset, have: dict[str, nn.Module]) -> nn.Module:
     from controlmat.models.controlnet import build_controlnet
     from controlmat.models.encoders import GlobalCondition, TextPrior
@@ -82,7 +88,7 @@ def load_components(run: str | os.PathLike, *, ema: bool = True) -> tuple[dict[s
         if state is None:
             raise InputError(f"{path}: the run has no saved state yet (train it for at least save_every steps)")
         weights = load_file(str(state / ("ema.safetensors" if ema else "model.safetensors")))
-        preset = get_preset(doc["preset"])
+        preset = run_preset(doc)
         for name in TRAINS[doc["stage"]]:
             module = build_component(name, preset, comps)
             prefix = name + "."
@@ -134,7 +140,7 @@ def export_model(runs: list[str], dst: str | os.PathLike, *, dtype: torch.dtype 
     for need in ("vae", "unet", "encoder"):
         if need not in comps:
             raise InputError(f"the runs give no {need}: a model needs at least a vae and a matgen run")
-    preset = get_preset(read_run(runs[0])["preset"])
+    preset = run_preset(read_run(runs[0]))
     training = {"stages": docs, "steps": {_stage_label(d): d["steps"] for d in docs},
                 "wall_time": f"{sum(d['wall_time_s'] for d in docs) / 3600:.2f} h",
                 "perceptual_loss": next((("LPIPS" if d["config"].get("lpips") else "rendering loss")
