@@ -59,6 +59,7 @@ def test_the_vae_decoder_can_output_a_flat_colour(name):
 
     preset = PRESETS[name]
     assert preset.vae.block_out_channels[0] // preset.vae.norm_num_groups >= 4
+    assert preset.unet.block_out_channels[0] // preset.unet.norm_num_groups >= 4  # eps carries offsets too
     norm = build_vae(preset).decoder.conv_norm_out
     a = torch.randn(norm.num_channels, generator=torch.Generator().manual_seed(0))
     b = torch.randn(norm.num_channels, generator=torch.Generator().manual_seed(1))

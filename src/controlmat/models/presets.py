@@ -151,7 +151,10 @@ PRESETS: dict[str, Preset] = {
         # bundle carries its own configs, so this changes only what is trained from now on.
         vae=VAEConfig(block_out_channels=(16, 32, 64, 128), layers_per_block=1, norm_num_groups=2),
         unet=UNetConfig(block_out_channels=(48, 96, 192), layers_per_block=1, cross_attention_dim=192,
-                        attention_head_dim=32, norm_num_groups=16, attention=(False, True, True),
+                        # 4 groups (12 channels each at full resolution), for the reason above: the
+                        # noise prediction must carry each sample's channel offsets through the
+                        # last norm (session 3 trained with 16 groups of 3)
+                        attention_head_dim=32, norm_num_groups=4, attention=(False, True, True),
                         sample_size=16),
         controlnet=ControlNetConfig(conditioning_channels=(16, 32, 64, 96)),
         encoder=EncoderConfig(kind="small", embed_dim=192, num_tokens=4, widths=(32, 64, 128, 192),
