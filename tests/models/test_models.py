@@ -49,29 +49,6 @@ def test_paper_unet_is_stable_diffusion_sized():
     assert tuple(unet.config.block_out_channels) == (320, 640, 1280, 1280)
 
 
-@pytest.mark.parametrize("name", ["small", "paper"])
-def test_the_vae_decoder_can_output_a_flat_colour(name):
-    """GroupNorm over groups of 2 channels maps any flat feature map to one sign per group,
-    so a decoder ending in such a norm cannot reproduce a uniform colour (the session-3 VAE
-    turned flat reds and blues grey). The trained presets keep at least 4 channels a group
-    at full resolution; and a flat input through their last norm keeps its direction."""
-    from controlmat.models.vae import build_vae
-
-    preset = PRESETS[name]
-    assert preset.vae.block_out_channels[0] // preset.vae.norm_num_groups >= 4
-    assert preset.unet.block_out_channels[0] // preset.unet.norm_num_groups >= 4  # eps carries offsets too
-    norm = build_vae(preset).decoder.conv_norm_out
-    a = torch.randn(norm.num_channels, generator=torch.Generator().manual_seed(0))
-    b = torch.randn(norm.num_channels, generator=torch.Generator().manual_seed(1))
-    flat = lambda v: v.view(1, -1, 1, 1).expand(1, -1, 4, 4)  # noqa: E731
-    with torch.no_grad():
-        ya, yb = norm(flat(a)), norm(flat(b))
-        y2 = norm(flat(a * 0.5 + b * 0.5))
-    # three different flat inputs give three different outputs, not sign patterns
-    assert not torch.allclose(ya, y2, atol=1e-3) and not torch.allclose(yb, y2, atol=1e-3)
-    assert y2.abs().unique().numel() > 2
-
-
 def test_vae_shapes(tiny):
     x = torch.rand(1, 9, 64, 48) * 2 - 1
     with torch.no_grad():

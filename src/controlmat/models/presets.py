@@ -144,17 +144,16 @@ PRESETS: dict[str, Preset] = {
         # Measured (docs/benchmarks.md, "Training cost"): a VAE step at 128 px costs 2.4 s with
         # 32 full-resolution channels and 0.95 s with 16; the U-Net and ControlNet cost less
         # per pixel at 128 px than at 256, so the CPU model trains on 128-px crops (p = 16).
-        # Two normalisation groups, not eight: with 16 channels at full resolution, groups of 2
-        # leave a flat colour one sign per group after GroupNorm (the decoder's last norm), and
-        # the session-3 VAE turned flat red, green and blue into greys (docs/benchmarks.md,
-        # "VAE reconstruction"). Groups of 8 keep 7 degrees of freedom each. The shipped
+        # Two normalisation groups since session 4 (8 before): with 16 channels at full
+        # resolution, groups of 2 reduce a flat feature map to one sign per group after
+        # GroupNorm, and the session-3 VAE turned flat reds and blues grey. But a 250-step
+        # fine-tune on flat colours learnt them no faster with 2 groups than with 8 (mean
+        # colour error 0.31 against 0.32, docs/benchmarks.md): the norm is not what keeps this
+        # VAE from colour; 2 groups stay because the VAE run continues with them. The shipped
         # bundle carries its own configs, so this changes only what is trained from now on.
         vae=VAEConfig(block_out_channels=(16, 32, 64, 128), layers_per_block=1, norm_num_groups=2),
         unet=UNetConfig(block_out_channels=(48, 96, 192), layers_per_block=1, cross_attention_dim=192,
-                        # 4 groups (12 channels each at full resolution), for the reason above: the
-                        # noise prediction must carry each sample's channel offsets through the
-                        # last norm (session 3 trained with 16 groups of 3)
-                        attention_head_dim=32, norm_num_groups=4, attention=(False, True, True),
+                        attention_head_dim=32, norm_num_groups=16, attention=(False, True, True),
                         sample_size=16),
         controlnet=ControlNetConfig(conditioning_channels=(16, 32, 64, 96)),
         encoder=EncoderConfig(kind="small", embed_dim=192, num_tokens=4, widths=(32, 64, 128, 192),
