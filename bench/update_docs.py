@@ -28,6 +28,7 @@ SECTIONS = {  # name: (title for a new section, command)
     "ablations": ("Ablations of Sec. 6.4 (`bench/ablations.py`)", ["bench/ablations.py"]),
     "tileability": ("Tileability of the outputs (`bench/tileability.py`)", ["bench/tileability.py"]),
     "categories": ("Contact sheet of the training data (`bench/categories.py`)", ["bench/categories.py"]),
+    "vae_norm": ("Can the small VAE learn a flat colour? (`bench/vae_norm.py`)", ["bench/vae_norm.py"]),
     "conditioning": ("Does the model use the photo? (`bench/conditioning.py`)", ["bench/conditioning.py"]),
     "sampling": ("Sampling settings on held-out procedural samples (`bench/sampling.py`)", ["bench/sampling.py"]),
     "plots": ("Plots (`bench/plots.py`)", ["bench/plots.py"]),  # last: it reads the tables above

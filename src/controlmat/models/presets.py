@@ -145,12 +145,12 @@ PRESETS: dict[str, Preset] = {
         # 32 full-resolution channels and 0.95 s with 16; the U-Net and ControlNet cost less
         # per pixel at 128 px than at 256, so the CPU model trains on 128-px crops (p = 16).
         # Two normalisation groups since session 4 (8 before): with 16 channels at full
-        # resolution, groups of 2 reduce a flat feature map to one sign per group after
-        # GroupNorm, and the session-3 VAE turned flat reds and blues grey. But a 250-step
-        # fine-tune on flat colours learnt them no faster with 2 groups than with 8 (mean
-        # colour error 0.31 against 0.32, docs/benchmarks.md): the norm is not what keeps this
-        # VAE from colour; 2 groups stay because the VAE run continues with them. The shipped
-        # bundle carries its own configs, so this changes only what is trained from now on.
+        # resolution, 8 groups are pairs of channels, which GroupNorm reduces to one sign per
+        # group on a flat feature map. Fresh VAEs trained 250 steps on flat colours
+        # (bench/vae_norm.py): mean colour error 0.56 with 8 groups (no colour at all), 0.43
+        # with 2, 0.30 with 1; the session-3 VAE turned flat reds and blues grey. (From the
+        # session-3 weights, which found ways round it, 2 and 8 learnt alike: 0.31, 0.32.)
+        # The shipped bundle carries its own configs, so this changes only new training.
         vae=VAEConfig(block_out_channels=(16, 32, 64, 128), layers_per_block=1, norm_num_groups=2),
         unet=UNetConfig(block_out_channels=(48, 96, 192), layers_per_block=1, cross_attention_dim=192,
                         attention_head_dim=32, norm_num_groups=16, attention=(False, True, True),
