@@ -99,7 +99,9 @@ def main() -> int:
     print("| set | " + " | ".join(MAPS) + " | basecolor chroma kept |")
     print("|---" * (len(MAPS) + 2) + "|")
     for name, acc in rows.items():
-        print(f"| {name} | " + " | ".join(f"{acc[k]:.3f}" for k in MAPS) + f" | {acc['chroma']:.2f} |")
+        # a flat height map has no relief to normalise: its height error means nothing
+        cells = ["—" if (k == "height" and name.startswith("flat")) else f"{acc[k]:.3f}" for k in MAPS]
+        print(f"| {name} | " + " | ".join(cells) + f" | {acc['chroma']:.2f} |")
     return 0
 
 
