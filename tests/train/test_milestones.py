@@ -1,0 +1,43 @@
+"""The training milestones committed under weights/ (not shipped: a new VAE means a new
+latent space, so MatGen and the ControlNet must be retrained on it first). Each is a run
+folder with EMA weights only, for other runs' --init; here it must load as recorded and do
+what it was kept for."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+ROOT = Path(__file__).resolve().parents[2]
+VAE = ROOT / "weights" / "small-vae-session4"
+
+
+@pytest.mark.skipif(not VAE.is_dir(), reason="no VAE milestone in this checkout")
+def test_the_vae_milestone_keeps_colour_the_shipped_vae_loses():
+    from controlmat.eval.metrics import chroma_kept
+    from controlmat.material.maps import MaterialMaps
+    from controlmat.models.bundle import load_bundle
+    from controlmat.models.shipped import SHIPPED
+    from controlmat.train.runs import load_components, read_run
+
+    comps, docs = load_components(VAE)
+    assert set(comps) == {"vae"} and read_run(VAE)["preset_config"]["vae"]["norm_num_groups"] == 2
+    assert not (VAE / "state" / "model.safetensors").exists()  # weights only, no training state
+    g = torch.Generator().manual_seed(0)
+    # blotchy colour fields (a flat colour per 8x8 block, smoothed): texture the VAE can see
+    colours = torch.rand(6, 3, 4, 4, generator=g) * 0.8 + 0.1
+    base = torch.nn.functional.interpolate(colours, size=(64, 64), mode="bilinear", align_corners=False)
+    full = lambda v: torch.full((1, 64, 64), v)  # noqa: E731
+    mats = [MaterialMaps.from_maps(b, height=full(0.5), roughness=full(0.5), metallic=full(0.0)) for b in base]
+    x = torch.stack([m.to_tensor() for m in mats])
+
+    def kept(vae) -> float:
+        with torch.no_grad():
+            y = vae.decode(vae.encode(x.to(next(vae.parameters()).dtype)).latent_dist.mode()).sample.float()
+        return chroma_kept([MaterialMaps.from_tensor(t).basecolor for t in y], [m.basecolor for m in mats])
+
+    new = kept(comps["vae"])
+    old = kept(load_bundle(SHIPPED).vae) if (SHIPPED / "bundle.json").is_file() else 0.0
+    assert new > max(0.4, old + 0.2), (new, old)  # measured: 0.54 against 0.04 (session 4)
