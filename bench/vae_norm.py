@@ -21,9 +21,8 @@ def flat(rgb, size: int = 32):
 
     from controlmat.material.maps import MaterialMaps
 
-    full = lambda v: torch.full((1, size, size), v)  # noqa: E731
     colour = torch.tensor(rgb, dtype=torch.float32).view(3, 1, 1).expand(3, size, size).contiguous()
-    return MaterialMaps.from_maps(colour, height=full(0.5), roughness=full(0.5), metallic=full(0.0)).to_tensor()
+    return MaterialMaps.from_maps(colour).to_tensor()  # flat, roughness 0.5, no metal
 
 
 def colour_error(vae, test) -> float:

@@ -37,9 +37,7 @@ def flat_colours(n: int = 12, size: int = 64):
     out = []
     for k in range(n):
         rgb = torch.tensor(colorsys.hsv_to_rgb(k / n, 0.7, 0.4 + 0.4 * (k % 2)), dtype=torch.float32)
-        full = lambda v: torch.full((1, size, size), v)  # noqa: E731
-        out.append(MaterialMaps.from_maps(rgb.view(3, 1, 1).expand(3, size, size).contiguous(), height=full(0.5),
-                                          roughness=full(0.5), metallic=full(0.0)))
+        out.append(MaterialMaps.from_maps(rgb.view(3, 1, 1).expand(3, size, size).contiguous()))  # flat, no metal
     return out
 
 

@@ -252,10 +252,15 @@ def initial_latent(bundle: Bundle, noise: torch.Tensor, schedule: NoiseSchedule,
     mean = (bundle.info.get("sampling") or {}).get("latent_mean")
     if not mean:
         return noise
-    mu = torch.tensor(mean, dtype=noise.dtype, device=noise.device).view(1, -1, 1, 1)
-    if mu.shape[1] != noise.shape[1]:
-        raise InputError(f"the model's latent_mean has {mu.shape[1]} channels, its latent {noise.shape[1]}")
-    return schedule.add_noise(mu.expand_as(noise), noise, t)
+    return schedule.add_noise(mean_latent(mean, noise).expand_as(noise), noise, t)
+
+
+def mean_latent(mean: list[float], like: torch.Tensor) -> torch.Tensor:
+    """(1, C, 1, 1): the latents' channel means as a tensor of ``like``'s dtype and device."""
+    mu = torch.tensor(mean, dtype=like.dtype, device=like.device).view(1, -1, 1, 1)
+    if mu.shape[1] != like.shape[1]:
+        raise InputError(f"the model's latent_mean has {mu.shape[1]} channels, its latent {like.shape[1]}")
+    return mu
 
 
 def _upsample(bundle: Bundle, z: torch.Tensor, options: SamplingOptions, size: tuple[int, int]) -> torch.Tensor:

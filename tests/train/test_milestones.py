@@ -29,8 +29,7 @@ def test_the_vae_milestone_keeps_colour_the_shipped_vae_loses():
     # blotchy colour fields (a flat colour per 8x8 block, smoothed): texture the VAE can see
     colours = torch.rand(6, 3, 4, 4, generator=g) * 0.8 + 0.1
     base = torch.nn.functional.interpolate(colours, size=(64, 64), mode="bilinear", align_corners=False)
-    full = lambda v: torch.full((1, 64, 64), v)  # noqa: E731
-    mats = [MaterialMaps.from_maps(b, height=full(0.5), roughness=full(0.5), metallic=full(0.0)) for b in base]
+    mats = [MaterialMaps.from_maps(b) for b in base]  # flat, roughness 0.5, no metal
     x = torch.stack([m.to_tensor() for m in mats])
 
     def kept(vae) -> float:

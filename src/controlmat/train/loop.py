@@ -165,14 +165,12 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
     from controlmat.train.validate import validate
 
     cfg = cfg.check()
-    preset = get_preset(cfg.preset)
-    existing = run_dir(cfg.out) / RUN_JSON
-    if resume and existing.is_file():  # the architecture the run was made with
-        preset = run_preset(read_run(run_dir(cfg.out)))
+    run = run_dir(cfg.out)
+    # resuming: the architecture the run was made with
+    preset = run_preset(read_run(run)) if resume and (run / RUN_JSON).is_file() else get_preset(cfg.preset)
     size = cfg.size or preset.patch_pixels
     if size % 8:
         raise InputError(f"--size must be a multiple of 8, got {size}")
-    run = run_dir(cfg.out)
     if cfg.deterministic:
         torch.use_deterministic_algorithms(True)
     ddp = DistributedDataParallelKwargs(find_unused_parameters=False)
@@ -366,8 +364,7 @@ def _data_info(root: str) -> dict:
 def latent_mean(vae, materials: torch.Tensor, scaling_factor: float) -> list[float]:
     """Per-channel mean of the scaled latents (the sampler's starting point, see
     pipeline.initial_latent)."""
-    with torch.no_grad():
-        z = vae.encode(materials.to(next(vae.parameters()).dtype)).latent_dist.mean.float() * scaling_factor
+    z = vae.encode(materials.to(next(vae.parameters()).dtype)).latent_dist.mean.float() * scaling_factor
     return [round(float(v), 5) for v in z.mean(dim=(0, 2, 3))]
 
 

@@ -62,6 +62,12 @@ def _rmse(preds: torch.Tensor, targets: torch.Tensor) -> dict[str, float]:
     return out
 
 
+def unmasked_condition(photo: torch.Tensor) -> torch.Tensor:
+    """(B, 4, H, W) ControlNet condition of whole photos (B, 3, H, W): RGB in [-1, 1] and an
+    empty inpainting mask."""
+    return torch.cat([photo * 2 - 1, torch.zeros_like(photo[:, :1])], 1)
+
+
 #: Timesteps of the conditioning gain logged at each validation.
 GAIN_TIMESTEPS = (300, 700)
 
@@ -81,6 +87,7 @@ def condition_errors(unet, controlnet, encoder, vae, materials: torch.Tensor, ph
     from controlmat.diffusion.schedule import NoiseSchedule
     from controlmat.models.controlnet import predict_noise
     from controlmat.models.vae import encode
+    from controlmat.pipeline import mean_latent
 
     b = materials.shape[0]
     other = torch.roll(torch.arange(b), 1)
@@ -89,7 +96,7 @@ def condition_errors(unet, controlnet, encoder, vae, materials: torch.Tensor, ph
     own, oth = encoder.tokens(emb), encoder.tokens(emb[other])
     runs = {"empty": (encoder.null_tokens(b), None), "own tokens": (own, None), "other tokens": (oth, None)}
     if controlnet is not None:
-        spatial = torch.cat([photos * 2 - 1, torch.zeros_like(photos[:, :1])], 1)
+        spatial = unmasked_condition(photos)
         runs |= {"own photo": (own, spatial), "other photo": (oth, spatial[other])}
     schedule = NoiseSchedule.scaled_linear()
     g = torch.Generator().manual_seed(seed)
@@ -103,8 +110,7 @@ def condition_errors(unet, controlnet, encoder, vae, materials: torch.Tensor, ph
             out[name][t] = float((eps.float() - noise.float()).pow(2).mean())
         if latent_mean is not None:
             a = schedule.alpha_bar(t)
-            mu = torch.tensor(latent_mean, dtype=xt.dtype, device=xt.device).view(1, -1, 1, 1)
-            eps = (xt - a**0.5 * mu) / (1 - a) ** 0.5
+            eps = (xt - a**0.5 * mean_latent(latent_mean, xt)) / (1 - a) ** 0.5
             out.setdefault("channel means (no network)", {})[t] = float((eps.float() - noise.float()).pow(2).mean())
     return out
 
@@ -130,11 +136,11 @@ def sample_latents(stage, photo: torch.Tensor, spatial: bool, steps: int, seed: 
     from controlmat.diffusion.sampler import ddim_sample
     from controlmat.models.controlnet import predict_noise
     from controlmat.models.vae import decode
+    from controlmat.pipeline import mean_latent
 
     b, _, h, w = photo.shape
     tokens = stage.encoder(photo)
-    cond = Condition(tokens, stage.encoder.null_tokens(b),
-                     torch.cat([photo * 2 - 1, torch.zeros_like(photo[:, :1])], 1) if spatial else None)
+    cond = Condition(tokens, stage.encoder.null_tokens(b), unmasked_condition(photo) if spatial else None)
     cn = stage.controlnet if spatial else None
 
     def fn(x, t, c):
@@ -146,9 +152,7 @@ def sample_latents(stage, photo: torch.Tensor, spatial: bool, steps: int, seed: 
     x = torch.randn((b, stage.unet.config.in_channels, h // 8, w // 8), generator=g).to(photo)
     mean = getattr(stage, "latent_mean", None)
     if mean:
-        t0 = stage.schedule.timesteps(steps)[0]
-        mu = torch.tensor(mean, dtype=x.dtype, device=x.device).view(1, -1, 1, 1)
-        x = stage.schedule.add_noise(mu.expand_as(x), x, t0)
+        x = stage.schedule.add_noise(mean_latent(mean, x).expand_as(x), x, stage.schedule.timesteps(steps)[0])
     z = ddim_sample(lambda x, t: den(x, t, cond), x, stage.schedule, stage.schedule.timesteps(steps), generator=g)
     return decode(stage.vae, z)
 
