@@ -4,7 +4,8 @@ the real materials of bench/quality.py stay a test set nobody tuned on.
 
 Each variant is a set of SamplingOptions fields; the table gives the mean RMSE per map
 (normal: cosine distance) and of re-renderings under the evaluation lights, beside the
-trivial baseline (basecolor = photo, flat, roughness 0.5, no metal) on the same photos, and
+trivial baseline (basecolor = photo, flat, roughness 0.5, no metal) and the heuristic one on
+the same photos, and
 how much of the basecolors' colour the estimates keep (eval.metrics.chroma_kept).
 Run: .venv/bin/python bench/sampling.py [--model DIR] [--count 24] [--size 128] [--steps 25]
      [--variants '{"name": {"start": 0.7}, ...}']
@@ -19,13 +20,19 @@ import time
 from pathlib import Path
 
 KEYS = ("renderings", "basecolor", "normal", "height", "roughness", "metallic")
-DEFAULT_VARIANTS = {"from noise (start 1.0)": {}, "start 0.8": {"start": 0.8}, "start 0.6": {"start": 0.6}}
+DEFAULT_VARIANTS = {
+    "from noise (start 1.0)": {}, "start 0.8": {"start": 0.8}, "start 0.6": {"start": 0.6},
+    "photo init, start 0.6": {"init": "photo", "start": 0.6}, "photo init, start 0.4": {"init": "photo", "start": 0.4},
+    "photo init, start 0.25": {"init": "photo", "start": 0.25},
+    "heuristic init, start 0.4": {"init": "heuristic", "start": 0.4},
+}
+BASELINES = ("trivial", "heuristic")
 
 
 def main() -> int:
     import torch
 
-    from controlmat.eval.baselines import trivial
+    from controlmat.eval.baselines import heuristic, trivial
     from controlmat.eval.metrics import chroma_kept, map_rmse, rerender_rmse
     from controlmat.eval.report import eval_lights
     from controlmat.material.maps import MaterialMaps
@@ -47,7 +54,7 @@ def main() -> int:
     batch = val_batch(a.val, a.size, a.count)
     _, setups, _ = eval_lights(None)
     targets = [MaterialMaps.from_tensor(x) for x in batch["material"]]
-    methods = {"trivial": None, **variants}
+    methods = {**dict.fromkeys(BASELINES), **variants}
     print(f"{len(targets)} held-out procedural samples ({Path(a.val).name}), {a.size} px, {a.steps} DDIM steps, seed 0\n")
     print("| sampling | " + " | ".join(KEYS) + " | basecolor chroma kept | time (s) |")
     print("|---" * (len(KEYS) + 3) + "|")
@@ -58,7 +65,7 @@ def main() -> int:
         for target, photo in zip(targets, batch["photo"], strict=True):
             with torch.no_grad():
                 if kw is None:
-                    pred = trivial(photo)
+                    pred = (trivial if name == "trivial" else heuristic)(photo)
                 else:
                     options = SamplingOptions(size=(a.size, a.size), steps=a.steps, seed=0, **kw)
                     pred = capture(photo, bundle, options)[0].maps

@@ -1,3 +1,4 @@
+import copy
 import json
 import warnings
 from dataclasses import replace
@@ -10,6 +11,7 @@ from PIL import Image
 from controlmat.cli import main
 from controlmat.diffusion.decode import border_mask
 from controlmat.errors import ControlmatError, InputError
+from controlmat.material.maps import MaterialMaps
 from controlmat.models.bundle import build_bundle, save_bundle
 from controlmat.pipeline import (
     Result,
@@ -289,6 +291,51 @@ def test_the_start_latent_carries_the_models_latent_mean(tiny):
     model.info["sampling"]["latent_mean"] = [5.0] * 14
     opts = SamplingOptions(size=(64, 64), seed=0, **FAST)
     a_ = capture(photo(64, 64), model, opts)[0].maps.basecolor
-    b_ = capture(photo(64, 64), model, replace(opts, mean_start=False))[0].maps.basecolor
+    b_ = capture(photo(64, 64), model, replace(opts, init="noise", start=1.0))[0].maps.basecolor
     c_ = capture(photo(64, 64), tiny, opts)[0].maps.basecolor
     assert not torch.equal(a_, b_) and torch.equal(b_, c_)
+
+
+def test_a_photo_init_starts_from_the_encoded_first_guess(tiny):
+    from controlmat.eval.baselines import heuristic, trivial
+    from controlmat.pipeline import _decode, _encode, guess_latent
+
+    p = photo(64, 64)
+    opts = SamplingOptions(size=(64, 64), seed=0, steps=2, guidance=1.0, multiscale=False, init="photo").check()
+    # the guess is the trivial material's latent; the heuristic's is another
+    g = guess_latent(tiny, p, 64, 64, opts)
+    torch.testing.assert_close(g, _encode(tiny, trivial(p).to_tensor()[None], opts))
+    h = guess_latent(tiny, p, 64, 64, replace(opts, init="heuristic"))
+    torch.testing.assert_close(h, _encode(tiny, heuristic(p).to_tensor()[None], opts))
+    # tileable: the border band (inpainted by the model) holds the channel means, not the photo's borders
+    model = copy.copy(tiny)
+    model.info = {**tiny.info, "sampling": {"latent_mean": [float(c) for c in range(14)]}}
+    gt = guess_latent(model, p, 64, 64, replace(opts, tileable=True))
+    band = border_mask(8, 8, opts.border).bool()[0]
+    assert torch.equal(gt[0][:, band], torch.arange(14.0)[:, None].expand(14, int(band.sum())))
+    torch.testing.assert_close(gt[0][:, ~band], g[0][:, ~band])
+    # from a low start the output stays near the decoded guess; from the means it does not
+    ref = MaterialMaps.from_tensor(_decode(tiny, g, opts)[0]).basecolor
+    near = capture(p, tiny, replace(opts, start=0.001))[0].maps.basecolor
+    far = capture(p, tiny, replace(opts, init="mean", start=0.001))[0].maps.basecolor
+    assert (near - ref).abs().mean() < 0.5 * (far - ref).abs().mean()
+
+
+def test_init_modes_are_checked_and_generation_has_no_photo_init(tiny, tmp_path):
+    from controlmat.models.bundle import load_bundle
+
+    with pytest.raises(InputError, match="--init"):
+        SamplingOptions(init="photograph").check()
+    with pytest.raises(InputError, match="noise"):
+        SamplingOptions(init="noise", start=0.5).check()
+    with pytest.raises(InputError, match="capture only"):
+        generate(tiny, SamplingOptions(size=(64, 64), init="photo", **FAST))
+    # a model that recommends a photo init: capture takes it with its start, generate does not
+    save_bundle(build_bundle("tiny", seed=0), tmp_path / "m", sampling={"init": "photo", "start": 0.4})
+    b = load_bundle(tmp_path / "m")
+    r = capture(photo(64, 64), b, SamplingOptions(size=(64, 64), seed=0, **FAST))[0]
+    assert (r.meta["options"]["init"], r.meta["options"]["start"]) == ("photo", 0.4)
+    r = generate(b, SamplingOptions(size=(64, 64), seed=0, **FAST))[0]
+    assert (r.meta["options"]["init"], r.meta["options"]["start"]) == ("mean", 1.0)
+    r = capture(photo(64, 64), b, SamplingOptions(size=(64, 64), seed=0, init="noise", **FAST))[0]
+    assert r.meta["options"]["start"] == 1.0

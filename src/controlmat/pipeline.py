@@ -21,6 +21,7 @@ import torch.nn.functional as F
 
 from controlmat.diffusion.decode import (
     DECODE_MODES,
+    border_mask,
     decode_wrapped,
     patched_decode,
     patched_encode,
@@ -49,6 +50,16 @@ from controlmat.models.vae import encode as vae_encode
 
 MIN_SIZE, MAX_SIZE = 64, 8192
 UPSAMPLE_MODES = ("latent", "decode")
+#: Where the base scale starts, at t = start x T:
+#: - mean: q(x_t) around the latents' channel means (see initial_latent);
+#: - noise: N(0, I) at t = T (the textbook start; start must be 1);
+#: - photo, heuristic (capture only): q(x_t) around the latent of a first guess made from
+#:   the photo alone (eval.baselines: the photo as basecolor with flat constant maps, or
+#:   the classical heuristic), as SDEdit starts from a guide image. The guess keeps the
+#:   photo's layout and colour at every pixel, which an undertrained model loses from noise;
+#:   the diffusion then only has to correct it, from t = start x T down.
+INIT_MODES = ("mean", "noise", "photo", "heuristic")
+GUESS_INITS = ("photo", "heuristic")
 
 
 @dataclass(frozen=True)
@@ -72,7 +83,7 @@ class SamplingOptions:
     strength: float = 0.5  # re-noising strength of each doubling (fraction of T)
     refine_steps: int | None = None  # DDIM steps of a doubling at strength 1 (default: steps)
     start: float | None = None  # the base scale starts at t = start x T; None: the model's recommended (1.0 if none)
-    mean_start: bool = True  # start from q(x_T) around the latents' channel means (see initial_latent)
+    init: str | None = None  # the base scale's start: mean | noise | photo | heuristic (INIT_MODES); None: the model's recommended (mean if none)
     decode_mode: str = "mean-match"  # full | naive | overlap | mean-match
     control_scale: float = 1.0
     square: bool = False  # centre-crop non-square photos instead of keeping the aspect
@@ -96,6 +107,10 @@ class SamplingOptions:
             raise InputError(f"strength must be in (0, 1], got {self.strength}")
         if self.start is not None and not 0 < self.start <= 1:
             raise InputError(f"--start must be in (0, 1], got {self.start}")
+        if self.init is not None and self.init not in INIT_MODES:
+            raise InputError(f"--init must be one of {', '.join(INIT_MODES)}, got {self.init!r}")
+        if self.init == "noise" and self.start not in (None, 1.0):
+            raise InputError("--init noise starts at t = T: it takes no --start below 1")
         if self.size is not None:
             for s in self.size:
                 if not MIN_SIZE <= s <= MAX_SIZE:
@@ -207,8 +222,10 @@ def _denoise_scales(
     use_control: bool,
     progress: Progress | None,
     stats: PatchStats,
+    guess_at: Callable[[int, int], torch.Tensor] | None = None,
 ) -> torch.Tensor:
-    """Steps 4-5: the base denoise and the multiscale doublings; returns the final latent."""
+    """Steps 4-5: the base denoise and the multiscale doublings; returns the final latent.
+    ``guess_at(w, h)`` gives the latent of a first guess at (w, h) for the photo inits."""
     device = next(bundle.unet.parameters()).device
     schedule = NoiseSchedule.scaled_linear()
     p = options.patch or bundle.preset.unet.sample_size
@@ -226,7 +243,14 @@ def _denoise_scales(
         noise = torch.randn((1, LATENT_CHANNELS, lh, lw), generator=generator).to(device)
         if z is None:  # 4. the base scale, from noise
             timesteps = schedule.timesteps(options.steps, options.start or 1.0)
-            x = initial_latent(bundle, noise, schedule, timesteps[0]) if options.mean_start else noise
+            if options.init in GUESS_INITS:
+                if guess_at is None:
+                    raise InputError(f"--init {options.init} starts from the photo: it is for capture only")
+                x = schedule.add_noise(guess_at(w, h).to(noise.dtype), noise, timesteps[0])
+            elif options.init == "mean":
+                x = initial_latent(bundle, noise, schedule, timesteps[0])
+            else:
+                x = noise
         else:  # 5. a doubling: upsample, re-noise to an intermediate step, denoise
             up = _upsample(bundle, z, options, (lh, lw))
             timesteps = schedule.timesteps(options.refine_steps or options.steps, options.strength)
@@ -269,13 +293,37 @@ def _upsample(bundle: Bundle, z: torch.Tensor, options: SamplingOptions, size: t
     else:
         x = _decode(bundle, z, options)
         x2 = MaterialMaps.from_tensor(x[0]).resize(size[0] * DOWNSAMPLE, size[1] * DOWNSAMPLE).to_tensor()[None]
-        dtype = next(bundle.vae.parameters()).dtype
-        with torch.no_grad():
-            up = patched_encode(lambda t: vae_encode(bundle.vae, t.to(dtype), sample=False).to(t.dtype), x2,
-                                patch_px=(options.patch or bundle.preset.unet.sample_size) * DOWNSAMPLE)
+        up = _encode(bundle, x2, options)
     if up.shape[-2:] != size:
         up = up[..., : size[0], : size[1]]
     return up
+
+
+def _encode(bundle: Bundle, x: torch.Tensor, options: SamplingOptions) -> torch.Tensor:
+    """(1, 14, H, W) maps -> their latent (the posterior mean), encoded by patches."""
+    dtype = next(bundle.vae.parameters()).dtype
+    with torch.no_grad():
+        return patched_encode(lambda t: vae_encode(bundle.vae, t.to(dtype), sample=False).to(t.dtype), x,
+                              patch_px=(options.patch or bundle.preset.unet.sample_size) * DOWNSAMPLE)
+
+
+def guess_latent(bundle: Bundle, photo: torch.Tensor, w: int, h: int, options: SamplingOptions) -> torch.Tensor:
+    """(1, C, h/8, w/8): the latent of the first guess that ``options.init`` names, made
+    from the photo at (w, h). For a tileable capture the border band, which the model
+    inpaints, is set to the latents' channel means (or 0) so that the photo's own borders,
+    which do not tile, are not planted there."""
+    from controlmat.eval.baselines import heuristic, trivial
+
+    device = next(bundle.unet.parameters()).device
+    small = _resize(photo, w, h).float().cpu()
+    maps = trivial(small) if options.init == "photo" else heuristic(small)
+    z = _encode(bundle, maps.to_tensor()[None].to(device), options)
+    if options.tileable:
+        mean = (bundle.info.get("sampling") or {}).get("latent_mean")
+        fill = mean_latent(mean, z) if mean else torch.zeros_like(z[:, :, :1, :1])
+        keep = 1 - border_mask(*z.shape[-2:], options.border, dtype=z.dtype).to(z.device)
+        z = z * keep + fill * (1 - keep)
+    return z
 
 
 #: Smallest latent patch of patched decoding: the decoder is convolutional, so its patches
@@ -355,15 +403,21 @@ def _with_oom_retry(run: Callable[[SamplingOptions], Result], options: SamplingO
 DEFAULT_GUIDANCE = 3.0
 
 
-def model_defaults(options: SamplingOptions, bundle: Bundle) -> SamplingOptions:
-    """Fill what the caller left to the model: the guidance scale and the start recommended
-    in its bundle.json ("sampling", chosen by measurement when it was exported), else 3.0
-    and 1.0 (from pure noise, as the paper)."""
+def model_defaults(options: SamplingOptions, bundle: Bundle, *, photo: bool = True) -> SamplingOptions:
+    """Fill what the caller left to the model: the guidance scale, the init and the start
+    recommended in its bundle.json ("sampling", chosen by measurement when it was exported),
+    else 3.0, "mean" and 1.0 (from noise, as the paper). A generation has no photo to start
+    from: a recommended photo init falls back to "mean" there, with its start."""
     rec = bundle.info.get("sampling") or {}
     if options.guidance is None:
         options = replace(options, guidance=float(rec.get("guidance", DEFAULT_GUIDANCE)))
+    if options.init is None:
+        init = str(rec.get("init", "mean"))
+        options = replace(options, init="mean" if (init in GUESS_INITS and not photo) else init)
+        if options.start is None and init != options.init:  # the recommended start was for the photo init
+            options = replace(options, start=1.0)
     if options.start is None:
-        options = replace(options, start=float(rec.get("start", 1.0)))
+        options = replace(options, start=1.0 if options.init == "noise" else float(rec.get("start", 1.0)))
     return options
 
 
@@ -399,14 +453,19 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
     def cond_at(w: int, h: int) -> Condition:
         return Condition(tokens, null, spatial_condition(photo, w, h, options.tileable, options.border))
 
-    return [_sample(bundle, sizes, cond_at, options, k, True, progress, {"task": "capture"})
+    def guess_at(w: int, h: int) -> torch.Tensor:
+        return guess_latent(bundle, photo, w, h, options)
+
+    return [_sample(bundle, sizes, cond_at, options, k, True, progress, {"task": "capture"}, guess_at)
             for k in range(options.samples)]
 
 
 def generate(bundle: Bundle, options: SamplingOptions | None = None, *, prompt: str | None = None,
              image: torch.Tensor | None = None, text_encoder=None, progress: Progress | None = None) -> list[Result]:
     """A new tileable material from a text prompt, a reference image, or nothing."""
-    options = model_defaults((options or SamplingOptions()).check(), bundle)
+    options = model_defaults((options or SamplingOptions()).check(), bundle, photo=False)
+    if options.init in GUESS_INITS:
+        raise InputError(f"--init {options.init} starts from the photo: it is for capture only")
     if prompt is not None and image is not None:
         raise InputError("give a prompt or an image, not both")
     device = next(bundle.unet.parameters()).device
@@ -436,12 +495,12 @@ def generate(bundle: Bundle, options: SamplingOptions | None = None, *, prompt: 
     return [_sample(bundle, sizes, cond_at, options, k, False, progress, meta) for k in range(options.samples)]
 
 
-def _sample(bundle, sizes, cond_at, options, k, use_control, progress, meta) -> Result:
+def _sample(bundle, sizes, cond_at, options, k, use_control, progress, meta, guess_at=None) -> Result:
     def run(opts: SamplingOptions) -> Result:
         generator, seed = _generator(opts.seed, k)
         stats = PatchStats()
         t0 = time.perf_counter()
-        z = _denoise_scales(bundle, sizes, cond_at, opts, generator, use_control, progress, stats)
+        z = _denoise_scales(bundle, sizes, cond_at, opts, generator, use_control, progress, stats, guess_at)
         # 6. decode by patches, mean-matched to a low-resolution decode
         x = _decode(bundle, z, opts, progress)
         # 7. maps and metadata
