@@ -38,5 +38,12 @@ def test_the_vae_milestone_keeps_colour_the_shipped_vae_loses():
         return chroma_kept([MaterialMaps.from_tensor(t).basecolor for t in y], [m.basecolor for m in mats])
 
     new = kept(comps["vae"])
-    old = kept(load_bundle(SHIPPED).vae) if (SHIPPED / "bundle.json").is_file() else 0.0
-    assert new > max(0.4, old + 0.2), (new, old)  # measured: 0.54 against 0.04 (session 4)
+    assert new > 0.4, new  # measured: 0.54 (session 4)
+    if not (SHIPPED / "bundle.json").is_file():
+        return
+    shipped = load_bundle(SHIPPED).vae
+    mine, theirs = comps["vae"].state_dict(), shipped.state_dict()
+    if mine.keys() == theirs.keys() and all(torch.equal(mine[k].half(), theirs[k].half()) for k in mine):
+        return  # the shipped model is built on this VAE (session 5 on)
+    old = kept(shipped)
+    assert new > old + 0.2, (new, old)  # the session-3 VAE: 0.04
