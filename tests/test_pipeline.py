@@ -331,10 +331,16 @@ def test_init_modes_are_checked_and_generation_has_no_photo_init(tiny, tmp_path)
     with pytest.raises(InputError, match="capture only"):
         generate(tiny, SamplingOptions(size=(64, 64), init="photo", **FAST))
     # a model that recommends a photo init: capture takes it with its start, generate does not
-    save_bundle(build_bundle("tiny", seed=0), tmp_path / "m", sampling={"init": "photo", "start": 0.4})
+    save_bundle(build_bundle("tiny", seed=0), tmp_path / "m",
+                sampling={"init": "photo", "start": 0.4, "control_scale": 2.0})
     b = load_bundle(tmp_path / "m")
     r = capture(photo(64, 64), b, SamplingOptions(size=(64, 64), seed=0, **FAST))[0]
     assert (r.meta["options"]["init"], r.meta["options"]["start"]) == ("photo", 0.4)
+    assert r.meta["options"]["control_scale"] == 2.0
+    r2 = capture(photo(64, 64), b, SamplingOptions(size=(64, 64), seed=0, control_scale=1.0, **FAST))[0]
+    assert r2.meta["options"]["control_scale"] == 1.0
+    with pytest.raises(InputError, match="--control-scale"):
+        SamplingOptions(control_scale=-1.0).check()
     r = generate(b, SamplingOptions(size=(64, 64), seed=0, **FAST))[0]
     assert (r.meta["options"]["init"], r.meta["options"]["start"]) == ("mean", 1.0)
     r = capture(photo(64, 64), b, SamplingOptions(size=(64, 64), seed=0, init="noise", **FAST))[0]

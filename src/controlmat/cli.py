@@ -120,7 +120,7 @@ def _options(args: argparse.Namespace):
         samples=args.samples, tileable=getattr(args, "tileable", False), patch_mode=args.patch_mode,
         rolling=not args.no_rolling, max_batch=args.max_batch, multiscale=not args.no_multiscale,
         upsample=args.upsample, decode_mode=args.decode_mode, square=getattr(args, "square", False),
-        start=args.start, init=args.init,
+        start=args.start, init=args.init, control_scale=getattr(args, "control_scale", None),
     ).check()
 
 
@@ -244,6 +244,9 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
                    help="what the denoising starts from, noised to t = START x T: the latents' channel means, "
                         "pure noise, or (capture) a first guess from the photo: the photo as basecolor with "
                         "flat maps, or the classical heuristic (default: the model's recommended, else mean)")
+    p.add_argument("--control-scale", type=float, default=None,
+                   help="capture: scale of the ControlNet's residuals, how strongly the photo steers "
+                        "(default: the model's recommended, else 1)")
     p.add_argument("--seed", type=int, default=None, help="random seed (same seed, same result)")
     p.add_argument("--samples", type=int, default=1, help="number of variations")
     p.add_argument("--model", default=None, help="model folder (default: the shipped model)")
@@ -299,8 +302,8 @@ def cmd_export_model(args: argparse.Namespace) -> int:
 
     card = Path(args.card).read_text(encoding="utf-8") if args.card else None
     dtype = {"fp16": torch.float16, "fp32": None}[args.dtype]
-    sampling = {k: v for k, v in (("guidance", args.guidance), ("start", args.start), ("init", args.init))
-                if v is not None} or None
+    sampling = {k: v for k, v in (("guidance", args.guidance), ("start", args.start), ("init", args.init),
+                                  ("control_scale", args.control_scale)) if v is not None} or None
     if args.start is not None and not 0 < args.start <= 1:
         raise InputError(f"--start must be in (0, 1], got {args.start}")
     dst = export_model([str(run_dir(r)) for r in args.runs], args.output, dtype=dtype, card=card,
@@ -540,6 +543,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the start (fraction of T) to recommend in bundle.json (bench/sampling.py measures it)")
     p.add_argument("--init", choices=["mean", "noise", "photo", "heuristic"], default=None,
                    help="the capture init to recommend in bundle.json (bench/sampling.py measures it)")
+    p.add_argument("--control-scale", type=float, default=None,
+                   help="the ControlNet scale to recommend in bundle.json (bench/sampling.py measures it)")
     p.add_argument("--vae", default=None, help="a decoder fine-tuning run whose decoder replaces the runs' own")
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--quiet", action="store_true")

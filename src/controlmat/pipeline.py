@@ -85,7 +85,7 @@ class SamplingOptions:
     start: float | None = None  # the base scale starts at t = start x T; None: the model's recommended (1.0 if none)
     init: str | None = None  # the base scale's start: mean | noise | photo | heuristic (INIT_MODES); None: the model's recommended (mean if none)
     decode_mode: str = "mean-match"  # full | naive | overlap | mean-match
-    control_scale: float = 1.0
+    control_scale: float | None = None  # ControlNet residual scale; None: the model's recommended (1.0 if none)
     square: bool = False  # centre-crop non-square photos instead of keeping the aspect
 
     def check(self) -> SamplingOptions:
@@ -107,6 +107,8 @@ class SamplingOptions:
             raise InputError(f"strength must be in (0, 1], got {self.strength}")
         if self.start is not None and not 0 < self.start <= 1:
             raise InputError(f"--start must be in (0, 1], got {self.start}")
+        if self.control_scale is not None and not 0 <= self.control_scale <= 10:
+            raise InputError(f"--control-scale must be between 0 and 10, got {self.control_scale}")
         if self.init is not None and self.init not in INIT_MODES:
             raise InputError(f"--init must be one of {', '.join(INIT_MODES)}, got {self.init!r}")
         if self.init == "noise" and self.start not in (None, 1.0):
@@ -404,13 +406,15 @@ DEFAULT_GUIDANCE = 3.0
 
 
 def model_defaults(options: SamplingOptions, bundle: Bundle, *, photo: bool = True) -> SamplingOptions:
-    """Fill what the caller left to the model: the guidance scale, the init and the start
-    recommended in its bundle.json ("sampling", chosen by measurement when it was exported),
-    else 3.0, "mean" and 1.0 (from noise, as the paper). A generation has no photo to start
+    """Fill what the caller left to the model: the guidance scale, the ControlNet scale, the
+    init and the start recommended in its bundle.json ("sampling", chosen by measurement when it was exported),
+    else 3.0, 1.0, "mean" and 1.0 (from noise, as the paper). A generation has no photo to start
     from: a recommended photo init falls back to "mean" there, with its start."""
     rec = bundle.info.get("sampling") or {}
     if options.guidance is None:
         options = replace(options, guidance=float(rec.get("guidance", DEFAULT_GUIDANCE)))
+    if options.control_scale is None:
+        options = replace(options, control_scale=float(rec.get("control_scale", 1.0)))
     if options.init is None:
         init = str(rec.get("init", "mean"))
         options = replace(options, init="mean" if (init in GUESS_INITS and not photo) else init)
