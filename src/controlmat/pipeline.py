@@ -245,9 +245,7 @@ def _denoise_scales(
         noise = torch.randn((1, LATENT_CHANNELS, lh, lw), generator=generator).to(device)
         if z is None:  # 4. the base scale, from noise
             timesteps = schedule.timesteps(options.steps, options.start or 1.0)
-            if options.init in GUESS_INITS:
-                if guess_at is None:
-                    raise InputError(f"--init {options.init} starts from the photo: it is for capture only")
+            if options.init in GUESS_INITS:  # capture only (generate refuses these inits)
                 x = schedule.add_noise(guess_at(w, h).to(noise.dtype), noise, timesteps[0])
             elif options.init == "mean":
                 x = initial_latent(bundle, noise, schedule, timesteps[0])
@@ -275,10 +273,15 @@ def initial_latent(bundle: Bundle, noise: torch.Tensor, schedule: NoiseSchedule,
     With ``start`` s < 1 the base scale starts at t = s T from the same q(x_t | mean): the
     steps above it, where an undertrained network predicts the noise worse than the channel
     means alone do (bench/conditioning.py), are skipped; s = 1 is the paper's sampling."""
-    mean = (bundle.info.get("sampling") or {}).get("latent_mean")
+    mean = recommended(bundle).get("latent_mean")
     if not mean:
         return noise
     return schedule.add_noise(mean_latent(mean, noise).expand_as(noise), noise, t)
+
+
+def recommended(bundle: Bundle) -> dict:
+    """The model's bundle.json "sampling": recommended settings and the latents' channel means."""
+    return bundle.info.get("sampling") or {}
 
 
 def mean_latent(mean: list[float], like: torch.Tensor) -> torch.Tensor:
@@ -321,7 +324,7 @@ def guess_latent(bundle: Bundle, photo: torch.Tensor, w: int, h: int, options: S
     maps = trivial(small) if options.init == "photo" else heuristic(small)
     z = _encode(bundle, maps.to_tensor()[None].to(device), options)
     if options.tileable:
-        mean = (bundle.info.get("sampling") or {}).get("latent_mean")
+        mean = recommended(bundle).get("latent_mean")
         fill = mean_latent(mean, z) if mean else torch.zeros_like(z[:, :, :1, :1])
         keep = 1 - border_mask(*z.shape[-2:], options.border, dtype=z.dtype).to(z.device)
         z = z * keep + fill * (1 - keep)
@@ -410,7 +413,7 @@ def model_defaults(options: SamplingOptions, bundle: Bundle, *, photo: bool = Tr
     init and the start recommended in its bundle.json ("sampling", chosen by measurement when it was exported),
     else 3.0, 1.0, "mean" and 1.0 (from noise, as the paper). A generation has no photo to start
     from: a recommended photo init falls back to "mean" there, with its start."""
-    rec = bundle.info.get("sampling") or {}
+    rec = recommended(bundle)
     if options.guidance is None:
         options = replace(options, guidance=float(rec.get("guidance", DEFAULT_GUIDANCE)))
     if options.control_scale is None:
@@ -457,8 +460,12 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
     def cond_at(w: int, h: int) -> Condition:
         return Condition(tokens, null, spatial_condition(photo, w, h, options.tileable, options.border))
 
+    guesses: dict[tuple[int, int], torch.Tensor] = {}  # one guess for all samples
+
     def guess_at(w: int, h: int) -> torch.Tensor:
-        return guess_latent(bundle, photo, w, h, options)
+        if (w, h) not in guesses:
+            guesses[(w, h)] = guess_latent(bundle, photo, w, h, options)
+        return guesses[(w, h)]
 
     return [_sample(bundle, sizes, cond_at, options, k, True, progress, {"task": "capture"}, guess_at)
             for k in range(options.samples)]
