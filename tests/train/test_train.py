@@ -287,3 +287,86 @@ def test_decoder_fine_tuning_keeps_the_latent_space_and_exports_with_the_model(c
     # decoder-only needs a vae run to start from
     r = cli("train", "vae", "--data", str(shards), "--out", str(tmp_path / "x"), "--decoder-only", *TINY)
     assert r.returncode == 2 and "--init" in r.stderr
+
+
+def test_warm_start_begins_from_the_given_runs_weights(chain, shards, tmp_path):
+    from safetensors.torch import load_file
+
+    out = tmp_path / "mg-warm"
+    r = cli("train", "matgen", "--data", str(shards), "--out", str(out), "--init", str(chain["vae"]),
+            "--warm-start", str(chain["matgen"]), "--lr", "0", "--max-steps", "1", "--save-every", "1",
+            "--val-every", "100", *TINY)
+    assert r.returncode == 0, r.stderr
+    src = load_file(str(chain["matgen"] / "state" / "ema.safetensors"))
+    got = load_file(str(out / "state" / "model.safetensors"))
+    assert src.keys() == got.keys()
+    assert all(torch.equal(src[k], got[k]) for k in src)  # lr 0: still the warm start's weights
+    # a run of another stage is refused before anything is written
+    bad = tmp_path / "mg-bad"
+    r = cli("train", "matgen", "--data", str(shards), "--out", str(bad), "--init", str(chain["vae"]),
+            "--warm-start", str(chain["vae"]), *TINY)
+    assert r.returncode == 2 and "--warm-start needs a matgen run" in r.stderr
+    assert not bad.exists()
+    r = cli("train", "vae", "--data", str(shards), "--out", str(bad), "--hue-aug", "1.5", *TINY)
+    assert r.returncode == 2 and "hue_aug" in r.stderr
+
+
+def test_hue_turn_keeps_greys_and_inverts():
+    from controlmat.data.augment import rotate_hue
+
+    g = torch.Generator().manual_seed(0)
+    x = 0.25 + 0.5 * torch.rand(3, 8, 8, generator=g)  # well inside [0, 1]: no clamping
+    assert torch.allclose(rotate_hue(rotate_hue(x, 0.9), -0.9), x, atol=1e-6)
+    assert torch.allclose(rotate_hue(x, 0.9).sum(0), x.sum(0), atol=1e-5)  # the grey axis is kept
+    grey = torch.full((3, 4, 4), 0.3)
+    assert torch.allclose(rotate_hue(grey, 2.0), grey, atol=1e-6)
+    red = torch.tensor([0.8, 0.2, 0.2]).view(3, 1, 1)
+    assert torch.allclose(rotate_hue(red, 2 * torch.pi / 3), torch.tensor([0.2, 0.8, 0.2]).view(3, 1, 1), atol=1e-5)
+
+
+def test_hue_augmentation_turns_only_basecolor_and_photo(shards):
+    plain = iter(ShardDataset(shards, size=32, shuffle_buffer=3, seed=1))
+    same = iter(ShardDataset(shards, size=32, shuffle_buffer=3, seed=1, hue=0.0))
+    turned = iter(ShardDataset(shards, size=32, shuffle_buffer=3, seed=1, hue=1.0))
+    changed = 0
+    for _ in range(4):
+        a, b, c = next(plain), next(same), next(turned)
+        assert torch.equal(a["material"], b["material"]) and torch.equal(a["photo"], b["photo"])
+        assert torch.equal(a["material"][3:], c["material"][3:])  # every map but basecolor is kept
+        changed += int(not torch.allclose(a["material"][:3], c["material"][:3], atol=1e-3))
+        # the photo turns with its basecolor: their mean colours move the same way
+        da = (c["material"][:3] - a["material"][:3]).mean((1, 2))
+        dp = (c["photo"] - a["photo"]).mean((1, 2))
+        if da.norm() > 0.05:
+            assert torch.nn.functional.cosine_similarity(da, dp, dim=0) > 0.5
+    assert changed >= 3
+
+
+def test_warm_start_from_an_exported_model(chain, shards, tmp_path):
+    """The networks of a model folder (fp16) start a new run: how the shipped model is carried
+    on over a new VAE when the runs that made it are gone."""
+    from safetensors.torch import load_file
+
+    from controlmat.cli import main
+
+    model = tmp_path / "model"
+    assert main(["export-model", str(chain["controlnet"]), str(chain["prior"]), "-o", str(model), "--quiet"]) == 0
+    out = tmp_path / "cn-warm"
+    r = cli("train", "controlnet", "--data", str(shards), "--out", str(out), "--init", str(chain["matgen"]),
+            "--warm-start", str(model), "--lr", "0", "--max-steps", "1", "--save-every", "1",
+            "--val-every", "100", *TINY)
+    assert r.returncode == 0, r.stderr
+    shipped = load_file(str(model / "controlnet" / "diffusion_pytorch_model.safetensors"))
+    got = load_file(str(out / "state" / "model.safetensors"))
+    assert {k[len("controlnet."):] for k in got} == set(shipped)
+    assert all(torch.equal(shipped[k].float(), got["controlnet." + k]) for k in shipped)
+    # a model without the stage's networks is refused before anything is written
+    (model / "prior").rename(tmp_path / "prior-aside")
+    doc = json.loads((model / "bundle.json").read_text())
+    doc["files"] = {k: v for k, v in doc["files"].items() if not k.startswith("prior/")}
+    (model / "bundle.json").write_text(json.dumps(doc))
+    bad = tmp_path / "prior-bad"
+    r = cli("train", "prior", "--data", str(shards), "--out", str(bad), "--init", str(chain["matgen"]),
+            "--warm-start", str(model), *TINY)
+    assert r.returncode == 2 and "has no prior" in r.stderr, r.stderr
+    assert not bad.exists()

@@ -58,3 +58,20 @@ def random_augment(m: MaterialMaps, generator: torch.Generator, *, size: int | N
         left = int(torch.randint(0, w, (), generator=generator))
         m = m.crop(top, left, size, size)
     return m
+
+
+def rotate_hue(rgb: torch.Tensor, angle: float | torch.Tensor) -> torch.Tensor:
+    """Rotate colours ``rgb`` (..., 3, H, W) in [0, 1] by ``angle`` radians about the grey
+    axis (1, 1, 1): greys stay, the channel sum stays, hues turn; clamped back to [0, 1].
+
+    The training materials' palette is narrow (procedural wood, stone, metal: browns and
+    greys). Turning a basecolor and its photo by the same angle shows the networks colours
+    the generators never make; under a grey light the photo of the turned material is
+    (before clamping) the turned photo, so the pair stays consistent.
+    """
+    a = torch.as_tensor(angle, dtype=rgb.dtype)
+    c, s = torch.cos(a), torch.sin(a)
+    k = torch.full((3,), 3 ** -0.5, dtype=rgb.dtype)
+    cross = torch.tensor([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]], dtype=rgb.dtype)
+    rot = c * torch.eye(3, dtype=rgb.dtype) + s * cross + (1 - c) * torch.outer(k, k)
+    return torch.einsum("ij,...jhw->...ihw", rot, rgb).clamp(0.0, 1.0)

@@ -9,6 +9,8 @@ the material is augmented first and the photo rendered from it.
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import random
 from collections.abc import Iterator
 from pathlib import Path
@@ -16,7 +18,7 @@ from pathlib import Path
 import torch
 from torch.utils.data import IterableDataset, get_worker_info
 
-from controlmat.data.augment import flip_horizontal, rot90
+from controlmat.data.augment import flip_horizontal, rot90, rotate_hue
 from controlmat.data.photos import PhotoConfig, synthesize
 from controlmat.data.shards import decode_sample, iter_shard
 from controlmat.errors import InputError
@@ -29,9 +31,10 @@ def _rank() -> tuple[int, int]:
     return 0, 1
 
 
-def augment_pair(m: MaterialMaps, photo: torch.Tensor, g: torch.Generator, size: int | None
-                 ) -> tuple[MaterialMaps, torch.Tensor]:
-    """The same random crop, rotation and flip for the material and its photo."""
+def augment_pair(m: MaterialMaps, photo: torch.Tensor, g: torch.Generator, size: int | None,
+                 hue: float = 0.0) -> tuple[MaterialMaps, torch.Tensor]:
+    """The same random crop, rotation and flip for the material and its photo; with
+    probability ``hue``, the same random hue turn of its basecolor and photo (rotate_hue)."""
     k = int(torch.randint(0, 4, (), generator=g))
     flip = bool(torch.randint(0, 2, (), generator=g))
     m = rot90(m, k)
@@ -44,13 +47,18 @@ def augment_pair(m: MaterialMaps, photo: torch.Tensor, g: torch.Generator, size:
         left = int(torch.randint(0, w - size + 1, (), generator=g))
         m = m.crop(top, left, size, size, wrap=False)
         photo = photo[:, top : top + size, left : left + size]
+    if hue > 0 and float(torch.rand((), generator=g)) < hue:
+        angle = (2 * float(torch.rand((), generator=g)) - 1) * math.pi
+        m = dataclasses.replace(m, basecolor=rotate_hue(m.basecolor, angle))
+        photo = rotate_hue(photo, angle)
     return m, photo
 
 
 class ShardDataset(IterableDataset):
     """Iterate over shard files: split across distributed ranks and DataLoader workers
     (shard j goes to the worker j mod (ranks x workers)), shuffled through a buffer of
-    undecoded samples, then decoded and augmented; ``epoch`` reseeds the shard order.
+    undecoded samples, then decoded and augmented (``hue``: the share of samples whose
+    basecolor and photo are hue-turned); ``epoch`` reseeds the shard order.
 
     The stream is a pure function of (seed, epoch, rank, worker): the augmentation of the
     i-th item is seeded from i, so ``start`` (items to skip, a resumed training run's data
@@ -59,13 +67,13 @@ class ShardDataset(IterableDataset):
 
     def __init__(self, root: str | Path, *, size: int | None = None, shuffle_buffer: int = 256,
                  seed: int = 0, augment: bool = True, loop: bool = False, start: int = 0,
-                 start_batches: tuple[int, int] | None = None):
+                 start_batches: tuple[int, int] | None = None, hue: float = 0.0):
         self.root = Path(root)
         self.shards = sorted(self.root.glob("shard-*.tar")) if self.root.is_dir() else []
         if not self.shards:
             raise InputError(f"{root}: no shard-*.tar files (make them with `controlmat dataset synth`)")
         self.size, self.buffer, self.seed, self.augment, self.loop = size, shuffle_buffer, seed, augment, loop
-        self.epoch, self.start = 0, start
+        self.epoch, self.start, self.hue = 0, start, hue
         #: (batches already consumed, batch size): with DataLoader workers the batches come
         #: from the workers in turn, so worker w skips its own share.
         self.start_batches = start_batches
@@ -124,7 +132,7 @@ class ShardDataset(IterableDataset):
             m, photo, meta = decode_sample(files)
             if self.augment:
                 g = torch.Generator().manual_seed((self.seed * 1_000_003 + slot * 7_919 + i) & 0x7FFFFFFFFFFFFFFF)
-                m, photo = augment_pair(m, photo, g, self.size)
+                m, photo = augment_pair(m, photo, g, self.size, self.hue)
             yield {"material": m.to_tensor(), "photo": photo, "caption": meta.get("caption", ""),
                    "category": meta.get("category", ""), "key": meta.get("key", "")}
 

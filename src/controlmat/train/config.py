@@ -42,6 +42,8 @@ class TrainConfig:
     num_val: int = 4
     shuffle_buffer: int = 256
     num_workers: int = 0
+    hue_aug: float = 0.0  # share of training samples whose basecolor and photo are hue-turned
+    warm_start: str | None = None  # a run of this stage whose trained weights this one starts from
     # VAE (Sec. 4.2): L2 + perceptual + per-map patch GAN after a warm-up + KL
     kl_weight: float = 1e-6
     perceptual: str = "auto"  # auto (LPIPS if --lpips is given, else render) | lpips | render | none
@@ -81,6 +83,8 @@ class TrainConfig:
             raise InputError("perceptual = lpips needs --lpips WEIGHTS.safetensors")
         if not 0 <= self.mask_max <= 1 or not 0 <= self.cond_drop <= 1:
             raise InputError("mask_max and cond_drop must be in [0, 1]")
+        if not 0 <= self.hue_aug <= 1:
+            raise InputError("hue_aug must be in [0, 1]")
         if self.control_lr_scale <= 0:
             raise InputError("control_lr_scale must be positive")
         return self

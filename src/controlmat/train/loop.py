@@ -153,6 +153,39 @@ def _prepare_run(run: Path, cfg: TrainConfig, resume: bool) -> Path | None:
     return state
 
 
+def warm_start(stage: nn.Module, src: Path, stage_name: str) -> None:
+    """Start ``stage``'s trained networks from ``src``: the EMA weights of a run of the same
+    stage and preset, or the networks of an exported model bundle (e.g. a MatGen trained on
+    an earlier VAE, carried on over a new one)."""
+    from safetensors.torch import load_file
+
+    if (src / "bundle.json").is_file():
+        from controlmat.models.bundle import load_bundle
+
+        bundle = load_bundle(src)
+        sources = {name: getattr(bundle, name, None) for name in stage.components()}
+        missing = [name for name, m in sources.items() if m is None]
+        if missing:
+            raise InputError(f"{src}: the model has no {', '.join(missing)}; --warm-start needs one "
+                             f"with what a {stage_name} run trains")
+        states = {name: m.state_dict() for name, m in sources.items()}
+    else:
+        doc = read_run(src)
+        if doc["stage"] != stage_name:
+            raise InputError(f"{src}: a {doc['stage']} run; --warm-start needs a {stage_name} run")
+        state = st.find_state(src)
+        if state is None:
+            raise InputError(f"{src}: the run has no saved state to start from")
+        weights = load_file(str(state / "ema.safetensors"))
+        states = {name: {k[len(name) + 1:]: v for k, v in weights.items() if k.startswith(name + ".")}
+                  for name in stage.components()}
+    for name, module in stage.components().items():
+        try:
+            module.load_state_dict(states[name], strict=True)
+        except RuntimeError as e:
+            raise InputError(f"{src}: its {name} does not fit this run's ({str(e).splitlines()[0]})") from None
+
+
 def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=print) -> Path:
     """Train one stage; returns the run folder. See the module docstring."""
     from accelerate import Accelerator
@@ -192,6 +225,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
         parent, parent_docs = load_components(init)
     torch.manual_seed(cfg.seed)
     stage = STAGE_CLASSES[cfg.stage](cfg, preset, parent)
+    if cfg.warm_start and resume_from is None:
+        warm_start(stage, run_dir(cfg.warm_start), cfg.stage)
     if cfg.gradient_checkpointing:
         for m in stage.components().values():
             if hasattr(m, "enable_gradient_checkpointing"):
@@ -253,7 +288,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
 
     # 3. data: this rank's shards, skipping what the resumed run had consumed
     ds = ShardDataset(data_root, size=size, shuffle_buffer=cfg.shuffle_buffer, seed=cfg.seed, loop=True,
-                      start_batches=(position // cfg.batch_size, cfg.batch_size))
+                      start_batches=(position // cfg.batch_size, cfg.batch_size), hue=cfg.hue_aug)
     loader = DataLoader(ds, batch_size=cfg.batch_size, num_workers=cfg.num_workers, drop_last=True)
     batches = iter(loader)
     csv_log = CSVLog(run / "logs" / "train.csv", step) if main else None
