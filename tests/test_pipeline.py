@@ -345,3 +345,30 @@ def test_init_modes_are_checked_and_generation_has_no_photo_init(tiny, tmp_path)
     assert (r.meta["options"]["init"], r.meta["options"]["start"]) == ("mean", 1.0)
     r = capture(photo(64, 64), b, SamplingOptions(size=(64, 64), seed=0, init="noise", **FAST))[0]
     assert r.meta["options"]["start"] == 1.0
+
+
+def test_colour_anchoring_is_off_unless_asked_or_recommended(tmp_path):
+    from controlmat.material.colour import match_photo_colour
+    from controlmat.material.maps import srgb_to_linear
+    from controlmat.models.bundle import load_bundle
+
+    save_bundle(build_bundle("tiny", seed=0), tmp_path / "m", sampling={"colour": "mean"})
+    rec = load_bundle(tmp_path / "m")
+    p = 0.2 + 0.3 * torch.rand(3, 64, 64, generator=torch.Generator().manual_seed(0)) * torch.tensor([0.8, 1.0, 0.7]).view(3, 1, 1)
+    opts = SamplingOptions(size=(64, 64), steps=1, seed=0)
+    r = capture(p, rec, opts)[0]
+    assert r.meta["options"]["colour"] == "mean"
+    off = capture(p, rec, replace(opts, colour="off"))[0]
+    assert off.meta["options"]["colour"] == "off" and not torch.equal(off.maps.basecolor, r.maps.basecolor)
+    # the anchoring is a post-process of the same capture, with the photo's mean chromaticity
+    assert torch.equal(r.maps.basecolor, match_photo_colour(off.maps.basecolor, p, "mean"))
+    lin = lambda x: srgb_to_linear(x).mean((1, 2))  # noqa: E731
+    assert torch.allclose(lin(r.maps.basecolor) / lin(r.maps.basecolor).mean(), lin(p) / lin(p).mean(), atol=0.01)
+    # the other maps are the same capture's
+    assert torch.equal(off.maps.normal, r.maps.normal) and torch.equal(off.maps.roughness, r.maps.roughness)
+    save_bundle(build_bundle("tiny", seed=0), tmp_path / "plain")
+    assert capture(p, load_bundle(tmp_path / "plain"), opts)[0].meta["options"]["colour"] == "off"
+    with pytest.raises(InputError, match="--colour"):
+        capture(p, rec, replace(opts, colour="auto"))
+    # generation has no photo: never anchored
+    assert generate(rec, opts)[0].meta["options"]["colour"] == "off"

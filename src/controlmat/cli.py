@@ -121,6 +121,7 @@ def _options(args: argparse.Namespace):
         rolling=not args.no_rolling, max_batch=args.max_batch, multiscale=not args.no_multiscale,
         upsample=args.upsample, decode_mode=args.decode_mode, square=getattr(args, "square", False),
         start=args.start, init=args.init, control_scale=getattr(args, "control_scale", None),
+        colour=getattr(args, "colour", None),
     ).check()
 
 
@@ -303,7 +304,8 @@ def cmd_export_model(args: argparse.Namespace) -> int:
     card = Path(args.card).read_text(encoding="utf-8") if args.card else None
     dtype = {"fp16": torch.float16, "fp32": None}[args.dtype]
     sampling = {k: v for k, v in (("guidance", args.guidance), ("start", args.start), ("init", args.init),
-                                  ("control_scale", args.control_scale)) if v is not None} or None
+                                  ("control_scale", args.control_scale), ("colour", args.colour))
+                if v is not None} or None
     if args.start is not None and not 0 < args.start <= 1:
         raise InputError(f"--start must be in (0, 1], got {args.start}")
     dst = export_model([str(run_dir(r)) for r in args.runs], args.output, dtype=dtype, card=card,
@@ -482,6 +484,10 @@ def build_parser() -> argparse.ArgumentParser:
     _sampling_args(p)
     p.add_argument("--tileable", action="store_true", help="border inpainting + rolling: a material that tiles")
     p.add_argument("--square", action="store_true", help="centre-crop non-square photos")
+    p.add_argument("--colour", choices=["off", "mean", "local"], default=None,
+                   help="anchor the basecolor to the photo's colour (a post-process, not in the paper): one "
+                        "gain per channel (mean) or a smooth gain field (local); for evenly lit photos "
+                        "(default: the model's recommended, else off)")
     p.set_defaults(func=cmd_capture)
 
     p = sub.add_parser("generate", help="generate a tileable material from text, an image, or nothing")
@@ -549,6 +555,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the capture init to recommend in bundle.json (bench/sampling.py measures it)")
     p.add_argument("--control-scale", type=float, default=None,
                    help="the ControlNet scale to recommend in bundle.json (bench/sampling.py measures it)")
+    p.add_argument("--colour", choices=["off", "mean", "local"], default=None,
+                   help="the capture colour anchoring to recommend in bundle.json (bench/sampling.py measures it)")
     p.add_argument("--vae", default=None, help="a decoder fine-tuning run whose decoder replaces the runs' own")
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--quiet", action="store_true")
@@ -586,7 +594,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("eval", help="evaluate a method on real materials (the paper's metrics)")
     p.add_argument("--materials", required=True, help="folder of material folders (ground truth)")
     p.add_argument("--method", default="default",
-                   help="default | trivial | heuristic | MODEL_DIR, or several separated by commas (a comparison)")
+                   help="default | trivial | heuristic | MODEL_DIR, a model optionally with @off, @mean or "
+                        "@local (capture colour anchoring); several separated by commas (a comparison)")
     p.add_argument("--lpips", default=None, help="LPIPS (AlexNet) weights, .safetensors, for Table 2's LPIPS")
     p.add_argument("--envmaps", default=None,
                    help="folder with the two environment maps to render photos and re-renders under "

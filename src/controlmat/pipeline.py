@@ -41,6 +41,7 @@ from controlmat.diffusion.patching import (
 from controlmat.diffusion.sampler import ddim_sample
 from controlmat.diffusion.schedule import NoiseSchedule
 from controlmat.errors import ControlmatError, InputError
+from controlmat.material.colour import COLOUR_MODES, match_photo_colour
 from controlmat.material.maps import MaterialMaps
 from controlmat.models.bundle import Bundle
 from controlmat.models.controlnet import predict_noise
@@ -87,6 +88,7 @@ class SamplingOptions:
     decode_mode: str = "mean-match"  # full | naive | overlap | mean-match
     control_scale: float | None = None  # ControlNet residual scale; None: the model's recommended (1.0 if none)
     square: bool = False  # centre-crop non-square photos instead of keeping the aspect
+    colour: str | None = None  # capture: anchor the basecolor to the photo's colour, off | mean | local (material.colour); None: the model's recommended (off if none)
 
     def check(self) -> SamplingOptions:
         if self.guidance is not None and not 0 <= self.guidance <= 50:
@@ -111,6 +113,8 @@ class SamplingOptions:
             raise InputError(f"--control-scale must be between 0 and 10, got {self.control_scale}")
         if self.init is not None and self.init not in INIT_MODES:
             raise InputError(f"--init must be one of {', '.join(INIT_MODES)}, got {self.init!r}")
+        if self.colour is not None and self.colour not in COLOUR_MODES:
+            raise InputError(f"--colour must be one of {', '.join(COLOUR_MODES)}, got {self.colour!r}")
         if self.init == "noise" and self.start not in (None, 1.0):
             raise InputError("--init noise starts at t = T: it takes no --start below 1")
         if self.size is not None:
@@ -425,6 +429,8 @@ def model_defaults(options: SamplingOptions, bundle: Bundle, *, photo: bool = Tr
             options = replace(options, start=1.0)
     if options.start is None:
         options = replace(options, start=1.0 if options.init == "noise" else float(rec.get("start", 1.0)))
+    if options.colour is None:
+        options = replace(options, colour=str(rec.get("colour", "off")) if photo else "off")
     return options
 
 
@@ -467,8 +473,12 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
             guesses[(w, h)] = guess_latent(bundle, photo, w, h, options)
         return guesses[(w, h)]
 
-    return [_sample(bundle, sizes, cond_at, options, k, True, progress, {"task": "capture"}, guess_at)
-            for k in range(options.samples)]
+    results = [_sample(bundle, sizes, cond_at, options, k, True, progress, {"task": "capture"}, guess_at)
+               for k in range(options.samples)]
+    for r in results:  # the optional colour anchoring (off by default; recorded in the options)
+        r.maps = replace(r.maps, basecolor=match_photo_colour(r.maps.basecolor, photo.cpu(), options.colour,
+                                                              tileable=options.tileable))
+    return results
 
 
 def generate(bundle: Bundle, options: SamplingOptions | None = None, *, prompt: str | None = None,

@@ -212,3 +212,30 @@ def test_chroma_kept_identities():
     assert chroma_kept([t + 0.2 for t in targets], targets) == pytest.approx(1.0)
     with pytest.raises(ValueError, match="grey"):
         chroma_kept(targets, grey)
+
+
+def test_eval_colour_variants_of_a_model_share_its_captures(tmp_path, monkeypatch):
+    import json
+
+    import controlmat.pipeline as pipeline
+    from controlmat.cli import main
+    from controlmat.material.io import write_material
+    from controlmat.models.bundle import build_bundle, save_bundle
+
+    for k in range(2):
+        write_material(random_material(size=(72, 72), seed=k), tmp_path / "mats" / f"m{k}")
+    model = tmp_path / "tiny"
+    save_bundle(build_bundle("tiny", seed=0), model)
+    calls = []
+    real = pipeline.capture
+    monkeypatch.setattr(pipeline, "capture", lambda *a, **kw: calls.append(1) or real(*a, **kw))
+    methods = f"{model}@off,{model}@mean,{model}@local"
+    assert main(["eval", "--materials", str(tmp_path / "mats"), "--method", methods, "--size", "64",
+                 "--steps", "2", "-o", str(tmp_path / "cmp"), "--quiet"]) == 0
+    assert len(calls) == 2  # one capture per material, for three variants
+    doc = json.loads((tmp_path / "cmp" / "comparison.json").read_text())
+    assert set(doc) == {"tiny_off", "tiny_mean", "tiny_local"}
+    assert doc["tiny_off"]["normal"] == doc["tiny_mean"]["normal"]  # only the basecolor differs
+    assert doc["tiny_off"]["basecolor"] != doc["tiny_mean"]["basecolor"]
+    assert main(["eval", "--materials", str(tmp_path / "mats"), "--method", f"{model}@warm", "--size", "64",
+                 "-o", str(tmp_path / "bad"), "--quiet"]) == 2

@@ -69,22 +69,46 @@ def load_target(folder: Path, size: int) -> MaterialMaps:
     return m.resize(size) if s != size else m
 
 
+_CAPTURES: dict[tuple, MaterialMaps] = {}  # (model, steps, seed, guidance, photo digest) -> capture, colour off
+
+
 def method_fn(method: str, steps: int, seed: int, guidance: float | None = None) -> Callable[[torch.Tensor], MaterialMaps]:
+    """``trivial``, ``heuristic``, ``default`` (the shipped model) or a model folder, each
+    model optionally with ``@off``, ``@mean`` or ``@local``: the capture colour anchoring
+    (material.colour; default: the model's recommended). The variants of one model share
+    its captures: the anchoring is applied to one capture per photo."""
     from controlmat.eval.baselines import heuristic, trivial
 
     if method == "trivial":
         return trivial
     if method == "heuristic":
         return heuristic
+    from dataclasses import replace
+
+    from controlmat.material.colour import COLOUR_MODES, match_photo_colour
     from controlmat.models.bundle import load_bundle
     from controlmat.models.shipped import default_model_dir
-    from controlmat.pipeline import SamplingOptions, capture
+    from controlmat.pipeline import SamplingOptions, capture, model_defaults
 
-    bundle = load_bundle(default_model_dir() if method == "default" else Path(method)).channels_last()
+    model, _, colour = method.partition("@")
+    if colour and colour not in COLOUR_MODES:
+        raise InputError(f"{method}: the colour mode after @ must be one of {', '.join(COLOUR_MODES)}")
+    bundle = load_bundle(default_model_dir() if model == "default" else Path(model)).channels_last()
+    colour = colour or model_defaults(SamplingOptions(), bundle).colour
 
     def run(photo: torch.Tensor) -> MaterialMaps:
+        import hashlib
+
         s = photo.shape[-1]
-        return capture(photo, bundle, SamplingOptions(size=(s, s), steps=steps, seed=seed, guidance=guidance))[0].maps
+        key = (str(Path(model).resolve()) if model != "default" else model, steps, seed, guidance,
+               hashlib.sha256(photo.float().numpy().tobytes()).hexdigest())
+        if key not in _CAPTURES:
+            opts = SamplingOptions(size=(s, s), steps=steps, seed=seed, guidance=guidance, colour="off")
+            while len(_CAPTURES) >= 64:  # the oldest go first (a capture at 512 px is 15 MB)
+                del _CAPTURES[next(iter(_CAPTURES))]
+            _CAPTURES[key] = capture(photo, bundle, opts)[0].maps
+        maps = _CAPTURES[key]
+        return replace(maps, basecolor=match_photo_colour(maps.basecolor, photo, colour))
 
     return run
 
