@@ -3,7 +3,9 @@ baselines on the real materials of ../shared/data/materials, with `controlmat ev
 photos rendered under an environment map held out from training, re-renders under four
 lights training never saw, at --size (512 by default, the paper's). Prints the table of
 means with the paper's Table 1 beside it, and the per-material renderings RMSE.
-Run: .venv/bin/python bench/quality.py [--size 512] [--steps 50] [--model DIR] [--out DIR]
+With --colours off,mean the model is scored with each capture colour anchoring (from the
+same captures; material.colour), the first one also in the ratios to the trivial baseline.
+Run: .venv/bin/python bench/quality.py [--size 512] [--steps 50] [--model DIR] [--colours off,mean] [--out DIR]
 """
 
 from __future__ import annotations
@@ -27,30 +29,37 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=50)
     ap.add_argument("--model", default=None)
     ap.add_argument("--out", default=None, help="keep the reports here (default: a temporary folder)")
+    ap.add_argument("--colours", default=None,
+                    help="capture colour anchorings to score, e.g. off,mean,local (default: the model's recommended)")
     a = ap.parse_args()
     if not MATERIALS.is_dir():
         print(f"{MATERIALS} is absent: no quality table (the real materials are not in this checkout)")
         return 0
     model = a.model or str(SHIPPED)
-    methods = [model, "trivial", "heuristic"]
+    variants = [f"{model}@{c.strip()}" for c in a.colours.split(",")] if a.colours else [model]
+    methods = [*variants, "trivial", "heuristic"]
     with tempfile.TemporaryDirectory() as d:
         out = Path(a.out) if a.out else Path(d) / "cmp"
         rs = compare(MATERIALS, methods, out, size=a.size, steps=a.steps, seed=0, overwrite=True,
                      progress=lambda name, s: print(f"  {name}: renderings {s['renderings']:.3f}", file=sys.stderr, flush=True))
-    label = method_label(model)
+    label = method_label(variants[0])
     print(f"{len(rs[label]['materials'])} materials at {a.size} px, {a.steps} DDIM steps, seed 0; lights: "
           + ", ".join(rs[label]["lights"]) + ".\n")
     print("| method | " + " | ".join(KEYS) + " |")
     print("|---" * (len(KEYS) + 1) + "|")
-    names = {label: f"controlmat ({'shipped' if a.model is None else label})", "trivial": "trivial", "heuristic": "heuristic"}
+    who = "shipped" if a.model is None else method_label(model)
+    names = {method_label(v): f"controlmat ({who}{', colour ' + v.rpartition('@')[2] if '@' in v else ''})"
+             for v in variants}
+    names.update(trivial="trivial", heuristic="heuristic")
     for k, r in rs.items():
         print(f"| {names.get(k, k)} | " + " | ".join(f"{r['mean'][key]:.3f}" for key in KEYS) + " |")
     print("| paper (Table 1, its synthetic test set; scale only) | "
           + " | ".join(f"{PAPER_TABLE1[k]:.3f}" if k in PAPER_TABLE1 else "" for k in KEYS) + " |")
     t = rs["trivial"]["mean"]
-    m = rs[label]["mean"]
-    print("\nAgainst the trivial baseline (ratio, lower is better): " + ", ".join(
-        f"{k} {m[k] / t[k]:.2f}" for k in ("renderings", "basecolor", "normal", "height", "roughness", "metallic")))
+    for v in variants:
+        m = rs[method_label(v)]["mean"]
+        print(f"\n{names[method_label(v)]} against the trivial baseline (ratio, lower is better): " + ", ".join(
+            f"{k} {m[k] / t[k]:.2f}" for k in ("renderings", "basecolor", "normal", "height", "roughness", "metallic")))
     print("\n| material | " + " | ".join(names.get(k, k) for k in rs) + " |  (renderings RMSE)")
     print("|---" * (len(rs) + 1) + "|")
     for mat in rs[label]["materials"]:
