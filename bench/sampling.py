@@ -20,11 +20,15 @@ import time
 from pathlib import Path
 
 KEYS = ("renderings", "basecolor", "normal", "height", "roughness", "metallic")
-DEFAULT_VARIANTS = {
-    "from noise (start 1.0)": {}, "start 0.8": {"start": 0.8}, "start 0.6": {"start": 0.6},
-    "photo init, start 0.6": {"init": "photo", "start": 0.6}, "photo init, start 0.4": {"init": "photo", "start": 0.4},
-    "photo init, start 0.25": {"init": "photo", "start": 0.25},
-    "heuristic init, start 0.4": {"init": "heuristic", "start": 0.4},
+DEFAULT_VARIANTS = {  # explicit: a field left out takes the model's recommended value
+    "from noise, control x1, colour off (the paper's)": {"init": "noise", "start": 1.0, "control_scale": 1.0, "colour": "off"},
+    "start 0.6, control x3, colour off": {"init": "mean", "start": 0.6, "control_scale": 3.0, "colour": "off"},
+    "start 0.6, control x3, colour mean": {"init": "mean", "start": 0.6, "control_scale": 3.0, "colour": "mean"},
+    "start 0.6, control x3, colour local": {"init": "mean", "start": 0.6, "control_scale": 3.0, "colour": "local"},
+    "start 0.6, control x2, colour local": {"init": "mean", "start": 0.6, "control_scale": 2.0, "colour": "local"},
+    "start 0.8, control x3, colour local": {"init": "mean", "start": 0.8, "control_scale": 3.0, "colour": "local"},
+    "start 0.4, control x3, colour local": {"init": "mean", "start": 0.4, "control_scale": 3.0, "colour": "local"},
+    "photo init, start 0.3, control x3, colour off": {"init": "photo", "start": 0.3, "control_scale": 3.0, "colour": "off"},
 }
 BASELINES = ("trivial", "heuristic")
 
