@@ -45,7 +45,7 @@ def wait(client, job_id, timeout=120):
     raise AssertionError(f"job {job_id} did not finish: {j}")
 
 
-FORM = {"task": "capture", "size": "64", "steps": "2", "seed": "3", "tileable": "true"}
+FORM = {"task": "capture", "size": "64", "steps": "2", "seed": "3", "tileable": "true", "colour": "local"}
 
 
 def test_capture_job_end_to_end(tiny_model, tmp_path):
@@ -56,6 +56,7 @@ def test_capture_job_end_to_end(tiny_model, tmp_path):
     assert r.status_code == 201, r.text
     job = wait(client, r.json()["id"])
     assert job["state"] == "done", job
+    assert job["options"]["colour"] == "local"
     res = job["results"][0]
     assert set(res["maps"]) >= {"basecolor", "normal", "height", "roughness", "metallic"}
     base = f"/api/jobs/{job['id']}/files/{res['name']}"
@@ -92,6 +93,7 @@ def test_bad_requests_are_json_errors(tiny_model, tmp_path):
         ({"task": "capture", "size": "100"}, {"photo": ("a.png", png(), "image/png")}, "multiple of 64"),
         ({"task": "capture", "samples": "99"}, {"photo": ("a.png", png(), "image/png")}, "samples"),
         ({"task": "capture", "steps": "x"}, {"photo": ("a.png", png(), "image/png")}, "whole number"),
+        ({"task": "capture", "colour": "sepia"}, {"photo": ("a.png", png(), "image/png")}, "colour must be one of"),
         ({"task": "explode"}, None, "task"),
     ]
     for data, files, words in cases:

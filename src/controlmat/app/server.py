@@ -5,7 +5,8 @@ Endpoints (JSON unless said; errors are ``{"error": message}`` with a 4xx/5xx st
 - ``GET /``: the page; ``/static/...`` its scripts; ``/vendor/three/...`` three.js (npm).
 - ``POST /api/jobs``: multipart form: ``task`` (capture | generate), ``photo`` (file, for
   capture or as generate's reference image), ``prompt``, ``size``, ``tileable``, ``seed``,
-  ``samples``, ``steps``, ``guidance``. Returns the job with its queue position.
+  ``samples``, ``steps``, ``guidance``, ``colour`` (capture colour anchoring: off | mean |
+  local, empty for the model's choice). Returns the job with its queue position.
 - ``GET /api/jobs``: every job, newest first (the history, finished ones kept on disk).
 - ``GET /api/jobs/{id}``, ``POST /api/jobs/{id}/cancel``, ``DELETE /api/jobs/{id}``.
 - ``GET /api/jobs/{id}/events``: server-sent events, one JSON job per change, until done.
@@ -27,6 +28,7 @@ from pathlib import Path
 
 from controlmat.app.jobs import Job, JobStore, valid_id
 from controlmat.errors import InputError
+from controlmat.material.colour import COLOUR_MODES
 
 STATIC = Path(__file__).resolve().parent / "static"
 REPO_NODE_MODULES = Path(__file__).resolve().parents[3] / "node_modules"
@@ -70,6 +72,9 @@ def parse_options(form: dict) -> dict:
         raise InputError(f"guidance must be a number, got {guidance!r}") from None
     if guidance is not None and not 0 <= guidance <= 20:
         raise InputError("guidance must be between 0 and 20")
+    colour = form.get("colour") or None  # None: the model's recommended
+    if colour is not None and colour not in COLOUR_MODES:
+        raise InputError(f"colour must be one of {', '.join(COLOUR_MODES)}, or empty for the model's choice")
     return {
         "size": size,
         "tileable": str(form.get("tileable", "false")).lower() in ("1", "true", "on", "yes"),
@@ -77,6 +82,7 @@ def parse_options(form: dict) -> dict:
         "samples": _int(form.get("samples"), "samples", 1, MAX_SAMPLES, 1),
         "steps": _int(form.get("steps"), "steps", 1, 200, 50),
         "guidance": guidance,
+        "colour": colour,
     }
 
 
@@ -132,7 +138,7 @@ class Runner:
 
         o = job.options
         opts = SamplingOptions(size=(o["size"], o["size"]), steps=o["steps"], guidance=o["guidance"], seed=o["seed"],
-                               samples=o["samples"], tileable=o["tileable"]).check()
+                               samples=o["samples"], tileable=o["tileable"], colour=o.get("colour")).check()
         bundle = self.bundle
         photo = load_photo(folder / job.photo) if job.photo else None
         base = bundle.preset.unet.sample_size * 8
@@ -233,14 +239,14 @@ def create_app(data_dir: str | os.PathLike, *, model_dir: str | os.PathLike | No
     async def submit(request: Request, task: str = Form("capture"), photo: UploadFile | None = File(None),  # noqa: B008
                      prompt: str | None = Form(None), size: str | None = Form(None), tileable: str | None = Form(None),
                      seed: str | None = Form(None), samples: str | None = Form(None), steps: str | None = Form(None),
-                     guidance: str | None = Form(None)):
+                     guidance: str | None = Form(None), colour: str | None = Form(None)):
         length = request.headers.get("content-length")
         if length and length.isdigit() and int(length) > MAX_UPLOAD + 1024 * 1024:
             return JSONResponse({"error": f"the upload is larger than {MAX_UPLOAD // (1024 * 1024)} MB"}, status_code=413)
         if task not in ("capture", "generate"):
             raise InputError("task must be capture or generate")
         options = parse_options({"size": size, "tileable": tileable, "seed": seed, "samples": samples,
-                                 "steps": steps, "guidance": guidance})
+                                 "steps": steps, "guidance": guidance, "colour": colour})
         upload = None
         if photo is not None and photo.filename:
             data = await photo.read(MAX_UPLOAD + 1)
