@@ -33,22 +33,20 @@ def _chromaticity(x: torch.Tensor) -> torch.Tensor:
     return x / x.mean(0, keepdim=True).clamp_min(EPS)
 
 
-def colour_gain(basecolor: torch.Tensor, photo: torch.Tensor, mode: str = "mean", *, grid: int = 8,
-                tileable: bool = False, max_gain: float = 4.0) -> torch.Tensor:
-    """The per-channel linear gain (3, 1, 1) or gain field (3, H, W) of :func:`match_photo_colour`."""
-    if mode not in COLOUR_MODES:
-        raise InputError(f"colour mode must be one of {', '.join(COLOUR_MODES)}, got {mode!r}")
-    h, w = basecolor.shape[-2:]
-    if mode == "off":
-        return torch.ones(3, 1, 1, dtype=basecolor.dtype, device=basecolor.device)
-    bc, ph = srgb_to_linear(basecolor.float()), srgb_to_linear(photo.float())
-    if mode == "mean":
-        gain = _chromaticity(ph.mean((1, 2)) + EPS) / _chromaticity(bc.mean((1, 2)) + EPS)
-        return gain.clamp(1 / max_gain, max_gain).view(3, 1, 1).to(basecolor.dtype)
-    cells = (max(1, round(grid * h / max(h, w))), max(1, round(grid * w / max(h, w))))
+def _cell_gains(bc: torch.Tensor, ph: torch.Tensor, cells: tuple[int, int], max_gain: float) -> torch.Tensor:
+    """(3, *cells) gains from the mean linear colours of each cell of basecolor and photo."""
     cb = F.adaptive_avg_pool2d(bc[None], cells)[0] + EPS
     cp = F.adaptive_avg_pool2d(ph[None], cells)[0] + EPS
-    g = (_chromaticity(cp) / _chromaticity(cb)).clamp(1 / max_gain, max_gain)
+    return (_chromaticity(cp) / _chromaticity(cb)).clamp(1 / max_gain, max_gain)
+
+
+def _gain(bc: torch.Tensor, ph: torch.Tensor, mode: str, grid: int, tileable: bool, max_gain: float) -> torch.Tensor:
+    """The gain of linear basecolor ``bc`` towards linear photo ``ph`` ("mean" or "local")."""
+    if mode == "mean":
+        return _cell_gains(bc, ph, (1, 1), max_gain)
+    h, w = bc.shape[-2:]
+    cells = (max(1, round(grid * h / max(h, w))), max(1, round(grid * w / max(h, w))))
+    g = _cell_gains(bc, ph, cells, max_gain)
     # one cell of padding (the opposite edge's cells when tileable), then bilinear
     # interpolation at the pixel centres: a smooth field, periodic when tileable
     g = F.pad(g[None], (1, 1, 1, 1), mode="circular" if tileable else "replicate")[0]
@@ -58,19 +56,36 @@ def colour_gain(basecolor: torch.Tensor, photo: torch.Tensor, mode: str = "mean"
     gy = (2 * iy + 1) / (cells[0] + 2) - 1
     gx = (2 * ix + 1) / (cells[1] + 2) - 1
     coords = torch.stack(torch.meshgrid(gx, gy, indexing="xy"), -1)[None]  # (1, H, W, 2) as (x, y)
-    field = F.grid_sample(g[None], coords.to(g), mode="bilinear", align_corners=False)[0]
-    return field.to(basecolor.dtype)
+    return F.grid_sample(g[None], coords.to(g), mode="bilinear", align_corners=False)[0]
 
 
-def match_photo_colour(basecolor: torch.Tensor, photo: torch.Tensor, mode: str = "mean", **kw) -> torch.Tensor:
+def _check_mode(mode: str) -> None:
+    if mode not in COLOUR_MODES:
+        raise InputError(f"colour mode must be one of {', '.join(COLOUR_MODES)}, got {mode!r}")
+
+
+def colour_gain(basecolor: torch.Tensor, photo: torch.Tensor, mode: str = "mean", *, grid: int = 8,
+                tileable: bool = False, max_gain: float = 4.0) -> torch.Tensor:
+    """The per-channel linear gain (3, 1, 1) or gain field (3, H, W) of :func:`match_photo_colour`."""
+    _check_mode(mode)
+    if mode == "off":
+        return torch.ones(3, 1, 1, dtype=basecolor.dtype, device=basecolor.device)
+    bc, ph = srgb_to_linear(basecolor.float()), srgb_to_linear(photo.float())
+    return _gain(bc, ph, mode, grid, tileable, max_gain).to(basecolor.dtype)
+
+
+def match_photo_colour(basecolor: torch.Tensor, photo: torch.Tensor, mode: str = "mean", *, grid: int = 8,
+                       tileable: bool = False, max_gain: float = 4.0) -> torch.Tensor:
     """(3, H, W) sRGB basecolor -> the same with the chromaticity of ``photo`` ((3, h, w) sRGB,
     any size of the same aspect): see the module. ``mode`` "off" returns ``basecolor``."""
     if mode == "off":
         return basecolor
+    _check_mode(mode)
     if photo.dim() != 3 or photo.shape[0] != 3:
         raise InputError(f"a photo must be (3, H, W), got {tuple(photo.shape)}")
-    gain = colour_gain(basecolor, photo, mode, **kw)
-    return linear_to_srgb(srgb_to_linear(basecolor) * gain).to(basecolor.dtype)
+    bc = srgb_to_linear(basecolor.float())  # once, for the gain and for its product
+    gain = _gain(bc, srgb_to_linear(photo.float()), mode, grid, tileable, max_gain)
+    return linear_to_srgb(bc * gain).to(basecolor.dtype)
 
 
 __all__ = ["COLOUR_MODES", "colour_gain", "match_photo_colour"]

@@ -21,7 +21,14 @@ from controlmat.errors import InputError
 from controlmat.models.presets import get_preset
 from controlmat.train import state as st
 from controlmat.train.config import TrainConfig, run_dir
-from controlmat.train.runs import RUN_JSON, load_components, read_run, run_chain, run_preset
+from controlmat.train.runs import (
+    RUN_JSON,
+    component_state,
+    load_components,
+    read_run,
+    run_chain,
+    run_preset,
+)
 
 #: Fault injection for the resume test: the process SIGKILLs itself after this step.
 FAULT_ENV = "CONTROLMAT_FAULT_AT_STEP"
@@ -177,8 +184,7 @@ def warm_start(stage: nn.Module, src: Path, stage_name: str) -> None:
         if state is None:
             raise InputError(f"{src}: the run has no saved state to start from")
         weights = load_file(str(state / "ema.safetensors"))
-        states = {name: {k[len(name) + 1:]: v for k, v in weights.items() if k.startswith(name + ".")}
-                  for name in stage.components()}
+        states = {name: component_state(weights, name) for name in stage.components()}
     for name, module in stage.components().items():
         try:
             module.load_state_dict(states[name], strict=True)

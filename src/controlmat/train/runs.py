@@ -70,6 +70,12 @@ def build_component(name: str, preset: Preset, have: dict[str, nn.Module]) -> nn
     raise ValueError(name)
 
 
+def component_state(weights: dict, name: str) -> dict:
+    """The state dict of component ``name`` in a training state's flat ``name.key`` weights."""
+    prefix = name + "."
+    return {k[len(prefix):]: v for k, v in weights.items() if k.startswith(prefix)}
+
+
 def load_components(run: str | os.PathLike, *, ema: bool = True) -> tuple[dict[str, nn.Module], list[dict]]:
     """Every component a run (with its ancestors) has trained, with EMA weights (or the raw
     weights with ``ema=False``), and the run documents (for the model card)."""
@@ -91,9 +97,7 @@ def load_components(run: str | os.PathLike, *, ema: bool = True) -> tuple[dict[s
         preset = run_preset(doc)
         for name in TRAINS[doc["stage"]]:
             module = build_component(name, preset, comps)
-            prefix = name + "."
-            sd = {k[len(prefix):]: v for k, v in weights.items() if k.startswith(prefix)}
-            module.load_state_dict(sd, strict=True)
+            module.load_state_dict(component_state(weights, name), strict=True)
             comps[name] = module.eval()
         if doc.get("vae_scaling_factor") and "vae" in comps:
             comps["vae"].register_to_config(scaling_factor=float(doc["vae_scaling_factor"]))
