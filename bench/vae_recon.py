@@ -4,7 +4,9 @@ the real materials of ../shared/data/materials (resized to --size); and on flat 
 12 saturated hues. Height is compared
 after normalising both to [0, 1]; normal is the cosine distance. "Chroma kept": the slope of
 the reconstructions' mean colour (away from grey) on the originals' (eval.metrics.chroma_kept;
-1 = colour kept, 0 = grey).
+1 = colour kept, 0 = grey). "Block steps": the decoder's 8-px block structure, the mean
+over materials of eval.metrics.patch_seam_score(map, 8) on basecolor, height and roughness
+(1 = block boundaries no sharper than the rest; the originals' in brackets).
 Run: .venv/bin/python bench/vae_recon.py [--val DIR] [--size 256] [--model DIR | --run RUN]
 """
 
@@ -19,6 +21,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 MATERIALS = ROOT.parent / "shared" / "data" / "materials"
 MAPS = ("basecolor", "normal", "height", "roughness", "metallic")
+BLOCK_MAPS = ("basecolor", "height", "roughness")
 
 
 def recon(bundle, x: torch.Tensor) -> torch.Tensor:
@@ -43,7 +46,7 @@ def flat_colours(n: int = 12, size: int = 64):
 
 def main() -> int:
     from controlmat.data.shards import decode_sample, iter_shard
-    from controlmat.eval.metrics import chroma_kept, map_rmse
+    from controlmat.eval.metrics import chroma_kept, map_rmse, patch_seam_score
     from controlmat.eval.report import load_target
     from controlmat.material.maps import MaterialMaps
     from controlmat.models.bundle import load_bundle
@@ -86,20 +89,25 @@ def main() -> int:
     for name, mats in sets:
         acc = dict.fromkeys(MAPS, 0.0)
         recons = []
+        blocks = [0.0, 0.0]
         for m in mats:
             y = MaterialMaps.from_tensor(recon(bundle, m.to_tensor()))
             recons.append(y.basecolor)
+            for j, x in enumerate((y, m)):
+                blocks[j] += sum(patch_seam_score(getattr(x, k), 8) for k in BLOCK_MAPS) / len(BLOCK_MAPS) / len(mats)
             for k, v in map_rmse(y, m).items():
                 if k in acc:
                     acc[k] += v / len(mats)
         acc["chroma"] = chroma_kept(recons, [m.basecolor for m in mats])
+        acc["blocks"] = blocks
         rows[name] = acc
-    print("| set | " + " | ".join(MAPS) + " | basecolor chroma kept |")
-    print("|---" * (len(MAPS) + 2) + "|")
+    print("| set | " + " | ".join(MAPS) + " | basecolor chroma kept | block steps (originals) |")
+    print("|---" * (len(MAPS) + 3) + "|")
     for name, acc in rows.items():
         # a flat height map has no relief to normalise: its height error means nothing
         cells = ["—" if (k == "height" and name.startswith("flat")) else f"{acc[k]:.3f}" for k in MAPS]
-        print(f"| {name} | " + " | ".join(cells) + f" | {acc['chroma']:.2f} |")
+        b = "—" if name.startswith("flat") else f"{acc['blocks'][0]:.2f} ({acc['blocks'][1]:.2f})"
+        print(f"| {name} | " + " | ".join(cells) + f" | {acc['chroma']:.2f} | {b} |")
     return 0
 
 

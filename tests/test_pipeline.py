@@ -60,6 +60,39 @@ def test_samples_are_distinct_variations(tiny):
     assert not torch.equal(results[0].maps.basecolor, results[1].maps.basecolor)
 
 
+def test_average_is_the_mean_of_the_draws_that_samples_would_make(tiny):
+    """--average n: result k is the per-pixel mean of the draws with seeds seed + k + j x samples;
+    with samples 2 and average 2, those are the four results of samples 4."""
+    base = dict(size=(64, 64), seed=3, colour="off", **FAST)
+    singles = capture(photo(), tiny, SamplingOptions(samples=4, **base))
+    means = capture(photo(), tiny, SamplingOptions(samples=2, average=2, **base))
+    assert len(means) == 2
+    for k, r in enumerate(means):
+        pair = [singles[k].maps, singles[k + 2].maps]
+        assert r.meta["draws"] == [k, k + 2] and r.meta["seed"] == 3
+        assert r.maps.meta["average"] == 2
+        for name in ("basecolor", "height", "roughness", "metallic"):
+            want = (getattr(pair[0], name) + getattr(pair[1], name)) / 2
+            assert torch.allclose(getattr(r.maps, name), want, atol=1e-6)
+        n = (pair[0].unit_normal() + pair[1].unit_normal())
+        assert torch.allclose(r.maps.normal, n / n.norm(dim=0, keepdim=True), atol=1e-5)
+        diff = (pair[0].roughness - pair[1].roughness).abs()  # sd of two values = |a - b| / sqrt 2
+        assert r.meta["spread"]["roughness"] == pytest.approx(float(diff.mean()) / 2**0.5, abs=1e-4)
+        assert r.meta["spread"]["opacity"] >= 0
+    # average 1 is the plain draw, with no averaging meta
+    one = capture(photo(), tiny, SamplingOptions(samples=1, **base))[0]
+    assert torch.equal(one.maps.basecolor, singles[0].maps.basecolor) and "spread" not in one.meta
+    with pytest.raises(InputError, match="--average"):
+        capture(photo(), tiny, SamplingOptions(average=0, **base))
+
+
+def test_average_without_a_seed_records_seeds_that_reproduce_it(tiny):
+    base = dict(size=(64, 64), colour="off", average=2, **FAST)
+    a = capture(photo(), tiny, SamplingOptions(**base))[0]
+    b = capture(photo(), tiny, SamplingOptions(seed=a.meta["seed"], **base))[0]
+    assert torch.equal(a.maps.basecolor, b.maps.basecolor)
+
+
 def test_multiscale_ladder_and_sizes(tiny):
     assert plan_sizes((512, 512), 64, True) == [(64, 64), (128, 128), (256, 256), (512, 512)]
     assert plan_sizes((512, 384), 256, True) == [(256, 192), (512, 384)]
@@ -181,6 +214,19 @@ def test_capture_cli_output_layout_and_bad_photos(tmp_path, model_dir, capsys):
     rc = main(["capture", str(good), "-o", str(out), "--model", str(model_dir), "--steps", "2", "--size", "128",
                "--quiet", "--samples", "2"])
     assert rc == 2 and "--overwrite" in capsys.readouterr().err
+
+
+def test_capture_cli_average_records_its_draws_and_spread(tmp_path, model_dir, capsys):
+    good = write_photo(tmp_path / "p.png")
+    out = tmp_path / "out"
+    rc = main(["capture", str(good), "-o", str(out), "--model", str(model_dir), "--steps", "2", "--size", "64",
+               "--seed", "5", "--average", "3", "--quiet", "--no-preview"])
+    assert rc == 0
+    doc = json.loads((out / "p" / "material.json").read_text())
+    assert doc["options"]["average"] == 3 and doc["generation"]["draws"] == [0, 1, 2]
+    assert set(doc["generation"]["spread"]) >= {"basecolor", "normal", "height", "roughness", "metallic"}
+    assert main(["capture", str(good), "-o", str(tmp_path / "o2"), "--model", str(model_dir), "--average", "0"]) == 2
+    assert "--average" in capsys.readouterr().err and not (tmp_path / "o2").exists()
 
 
 def test_capture_cli_refuses_bad_models_and_sizes(tmp_path, model_dir, capsys):

@@ -117,7 +117,7 @@ def _options(args: argparse.Namespace):
 
     return SamplingOptions(
         size=_size(args.size), steps=args.steps, guidance=args.guidance, seed=args.seed,
-        samples=args.samples, tileable=getattr(args, "tileable", False), patch_mode=args.patch_mode,
+        samples=args.samples, average=args.average, tileable=getattr(args, "tileable", False), patch_mode=args.patch_mode,
         rolling=not args.no_rolling, max_batch=args.max_batch, multiscale=not args.no_multiscale,
         upsample=args.upsample, decode_mode=args.decode_mode, square=getattr(args, "square", False),
         start=args.start, init=args.init, control_scale=getattr(args, "control_scale", None),
@@ -250,6 +250,9 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
                         "(default: the model's recommended, else 1)")
     p.add_argument("--seed", type=int, default=None, help="random seed (same seed, same result)")
     p.add_argument("--samples", type=int, default=1, help="number of variations")
+    p.add_argument("--average", type=int, default=1, metavar="N",
+                   help="make each result the per-pixel mean of N draws: an estimate of the posterior mean, "
+                        "with lower expected error and less detail, N times the time (default: 1)")
     p.add_argument("--model", default=None, help="model folder (default: the shipped model)")
     p.add_argument("--device", choices=["cpu", "cuda", "mps"], default="cpu")
     p.add_argument("--export", default=None, metavar="FORMATS", help="glb,mtlx,usda,zip")
@@ -299,7 +302,7 @@ def cmd_export_model(args: argparse.Namespace) -> int:
     import torch
 
     from controlmat.train.config import run_dir
-    from controlmat.train.runs import export_model
+    from controlmat.train.runs import export_model, replace_decoder
 
     card = Path(args.card).read_text(encoding="utf-8") if args.card else None
     dtype = {"fp16": torch.float16, "fp32": None}[args.dtype]
@@ -308,9 +311,16 @@ def cmd_export_model(args: argparse.Namespace) -> int:
                 if v is not None} or None
     if args.start is not None and not 0 < args.start <= 1:
         raise InputError(f"--start must be in (0, 1], got {args.start}")
-    dst = export_model([str(run_dir(r)) for r in args.runs], args.output, dtype=dtype, card=card,
-                       overwrite=args.overwrite, sampling=sampling,
-                       vae=str(run_dir(args.vae)) if args.vae else None)
+    if len(args.runs) == 1 and (Path(args.runs[0]) / "bundle.json").is_file():  # an exported model
+        if not args.vae:
+            raise InputError(f"{args.runs[0]} is an exported model: export-model MODEL takes --vae RUN, a decoder "
+                             "fine-tuning run whose decoder replaces the model's (or give training runs)")
+        dst = replace_decoder(args.runs[0], str(run_dir(args.vae)), args.output, dtype=dtype, card=card,
+                              overwrite=args.overwrite, sampling=sampling)
+    else:
+        dst = export_model([str(run_dir(r)) for r in args.runs], args.output, dtype=dtype, card=card,
+                           overwrite=args.overwrite, sampling=sampling,
+                           vae=str(run_dir(args.vae)) if args.vae else None)
     if not args.quiet:
         print(f"wrote {dst}")
     return EXIT_OK
@@ -544,7 +554,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("export-model", help="write a model bundle from training runs (and their parents)")
-    p.add_argument("runs", nargs="+", help="run folders or names, e.g. the controlnet and prior runs")
+    p.add_argument("runs", nargs="+", help="run folders or names, e.g. the controlnet and prior runs; or one exported "
+                                           "model folder, whose decoder --vae replaces")
     p.add_argument("-o", "--output", required=True)
     p.add_argument("--dtype", choices=["fp16", "fp32"], default="fp16")
     p.add_argument("--card", default=None, help="model card (markdown) to ship as README.md")

@@ -22,7 +22,6 @@ import torch.nn.functional as F
 from controlmat.diffusion.decode import (
     DECODE_MODES,
     border_mask,
-    decode_wrapped,
     patched_decode,
     patched_encode,
     upsample_latent,
@@ -42,14 +41,16 @@ from controlmat.diffusion.sampler import ddim_sample
 from controlmat.diffusion.schedule import NoiseSchedule
 from controlmat.errors import ControlmatError, InputError
 from controlmat.material.colour import COLOUR_MODES, match_photo_colour
-from controlmat.material.maps import MaterialMaps
+from controlmat.material.maps import MaterialMaps, MaterialMean
 from controlmat.models.bundle import Bundle
 from controlmat.models.controlnet import predict_noise
 from controlmat.models.presets import DOWNSAMPLE, LATENT_CHANNELS
 from controlmat.models.vae import decode as vae_decode
+from controlmat.models.vae import decode_periodic
 from controlmat.models.vae import encode as vae_encode
 
 MIN_SIZE, MAX_SIZE = 64, 8192
+MAX_AVERAGE = 64
 UPSAMPLE_MODES = ("latent", "decode")
 #: Where the base scale starts, at t = start x T:
 #: - mean: q(x_t) around the latents' channel means (see initial_latent);
@@ -73,6 +74,7 @@ class SamplingOptions:
     eta: float = 0.0
     seed: int | None = None
     samples: int = 1
+    average: int = 1  # each result is the per-pixel mean of this many draws (controlmat's, not the paper's): see mean_of_draws
     tileable: bool = False  # border inpainting (Sec. 5.2), with rolling
     border: float = 1 / 16
     patch: int | None = None  # latent patch size p; None: the model's training size
@@ -103,6 +105,8 @@ class SamplingOptions:
             raise InputError(f"--steps must be between 1 and 1000, got {self.steps}")
         if self.samples < 1:
             raise InputError(f"--samples must be at least 1, got {self.samples}")
+        if not 1 <= self.average <= MAX_AVERAGE:
+            raise InputError(f"--average must be between 1 and {MAX_AVERAGE}, got {self.average}")
         if self.max_batch < 1:
             raise InputError("max_batch must be at least 1")
         if not 0 < self.strength <= 1:
@@ -344,11 +348,6 @@ def decode_patch(bundle: Bundle, options: SamplingOptions) -> int:
     return max(MIN_DECODE_PATCH, options.patch or bundle.preset.unet.sample_size)
 
 
-#: Latent margin wrapped around a latent decoded in one piece, so that the decoder's zero
-#: padding does not draw a seam at the tile borders (patched decoding wraps anyway).
-WRAP_MARGIN = 4
-
-
 def _decode(bundle: Bundle, z: torch.Tensor, options: SamplingOptions, progress: Progress | None = None) -> torch.Tensor:
     dtype = next(bundle.vae.parameters()).dtype
     p = decode_patch(bundle, options)
@@ -357,16 +356,21 @@ def _decode(bundle: Bundle, z: torch.Tensor, options: SamplingOptions, progress:
         with torch.no_grad():
             return vae_decode(bundle.vae, t.to(dtype)).float()
 
+    def whole(t: torch.Tensor) -> torch.Tensor:  # one period of a tiling, exactly
+        with torch.no_grad():
+            return decode_periodic(bundle.vae, t.to(dtype)).float()
+
     h, w = z.shape[-2:]
     if options.decode_mode != "full" and h <= p and w <= p:
-        return decode_wrapped(dec, z.float(), WRAP_MARGIN)
+        return whole(z.float())
 
     return patched_decode(dec, z.float(), mode=options.decode_mode, patch=p, max_batch=max(1, options.max_batch // 2),
-                          on_batch=(lambda: progress(1)) if progress else None)
+                          on_batch=(lambda: progress(1)) if progress else None, whole=whole)
 
 
 def total_units(bundle: Bundle, sizes: list[tuple[int, int]], options: SamplingOptions, cfg_batch: int = 1) -> int:
-    """Progress units of one sample: model calls over scales x steps, and decode batches."""
+    """Progress units of one result (its ``average`` draws): model calls over scales x
+    steps, and decode batches."""
     p = options.patch or bundle.preset.unet.sample_size
     schedule = NoiseSchedule.scaled_linear()
     units = 0
@@ -383,7 +387,7 @@ def total_units(bundle: Bundle, sizes: list[tuple[int, int]], options: SamplingO
         stride = p if options.decode_mode == "naive" else max(1, p - p // 4)
         n = (-(-lh // stride)) * (-(-lw // stride))
         units += -(-n // max(1, options.max_batch // 2))
-    return units
+    return units * options.average
 
 
 def _generator(seed: int | None, k: int) -> tuple[torch.Generator, int]:
@@ -473,7 +477,7 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
             guesses[(w, h)] = guess_latent(bundle, photo, w, h, options)
         return guesses[(w, h)]
 
-    results = [_sample(bundle, sizes, cond_at, options, k, True, progress, {"task": "capture"}, guess_at)
+    results = [mean_of_draws(bundle, sizes, cond_at, options, k, True, progress, {"task": "capture"}, guess_at)
                for k in range(options.samples)]
     for r in results:  # the optional colour anchoring (off by default; recorded in the options)
         r.maps = replace(r.maps, basecolor=match_photo_colour(r.maps.basecolor, photo.cpu(), options.colour,
@@ -513,12 +517,40 @@ def generate(bundle: Bundle, options: SamplingOptions | None = None, *, prompt: 
         return Condition(tokens, null, None)
 
     meta = {"task": "generate", "prompt": prompt, "image": image is not None}
-    return [_sample(bundle, sizes, cond_at, options, k, False, progress, meta) for k in range(options.samples)]
+    return [mean_of_draws(bundle, sizes, cond_at, options, k, False, progress, meta) for k in range(options.samples)]
 
 
-def _sample(bundle, sizes, cond_at, options, k, use_control, progress, meta, guess_at=None) -> Result:
+def mean_of_draws(bundle, sizes, cond_at, options, k, use_control, progress, meta, guess_at=None) -> Result:
+    """Result ``k``: one draw, or with ``options.average`` = n > 1 the per-pixel mean of n
+    draws (MaterialMean; draw j is the draw that ``samples`` would number k + j x samples,
+    so draw 0 is the draw of ``average`` 1; with no seed, one is drawn for all n). A diffusion sample is a draw from the posterior over materials given
+    the photo; the mean of draws estimates the posterior mean, the estimate of least
+    expected squared error, whose error falls by the draws' spread / n (less detail: what
+    the draws disagree on averages out). The meta records the seeds and, per map, the
+    draws' mean standard deviation ("spread"): how unsure the model is."""
+    if options.average == 1:
+        return _sample(bundle, sizes, cond_at, options, k, use_control, progress, meta, guess_at)
+    if options.seed is None:
+        options = replace(options, seed=_generator(None, 0)[1])
+    mean, draws, seconds, patches = MaterialMean(), [], 0.0, 0
+    for j in range(options.average):
+        draws.append(k + j * options.samples)
+        d = _sample(bundle, sizes, cond_at, options, k, use_control, progress, meta, guess_at, draw=draws[-1])
+        mean.add(d.maps)
+        seconds += d.meta["seconds"]
+        patches += d.meta["patches_denoised"]
+        info = d.meta
+        del d
+    maps = mean.result()
+    maps.meta.update(average=mean.count, draws=draws)
+    info = {**info, "sample": k, "draws": draws, "seconds": round(seconds, 3), "patches_denoised": patches,
+            "spread": {n: round(v, 5) for n, v in mean.spread().items()}}
+    return Result(maps, info)
+
+
+def _sample(bundle, sizes, cond_at, options, k, use_control, progress, meta, guess_at=None, *, draw=None) -> Result:
     def run(opts: SamplingOptions) -> Result:
-        generator, seed = _generator(opts.seed, k)
+        generator, seed = _generator(opts.seed, k if draw is None else draw)
         stats = PatchStats()
         t0 = time.perf_counter()
         z = _denoise_scales(bundle, sizes, cond_at, opts, generator, use_control, progress, stats, guess_at)

@@ -77,10 +77,10 @@ def test_capture_job_end_to_end(tiny_model, tmp_path):
 
 def test_generate_and_variations(tiny_model, tmp_path):
     client = TestClient(create_app(tmp_path / "data", model_dir=tiny_model))
-    r = client.post("/api/jobs", data={"task": "generate", "size": "64", "steps": "2", "samples": "2"})
+    r = client.post("/api/jobs", data={"task": "generate", "size": "64", "steps": "2", "samples": "2", "average": "2"})
     assert r.status_code == 201, r.text
     job = wait(client, r.json()["id"])
-    assert job["state"] == "done" and len(job["results"]) == 2
+    assert job["state"] == "done" and len(job["results"]) == 2 and job["options"]["average"] == 2
 
 
 def test_bad_requests_are_json_errors(tiny_model, tmp_path):
@@ -92,6 +92,7 @@ def test_bad_requests_are_json_errors(tiny_model, tmp_path):
         ({"task": "capture"}, None, "needs a photo"),
         ({"task": "capture", "size": "100"}, {"photo": ("a.png", png(), "image/png")}, "multiple of 64"),
         ({"task": "capture", "samples": "99"}, {"photo": ("a.png", png(), "image/png")}, "samples"),
+        ({"task": "capture", "average": "9"}, {"photo": ("a.png", png(), "image/png")}, "average"),
         ({"task": "capture", "steps": "x"}, {"photo": ("a.png", png(), "image/png")}, "whole number"),
         ({"task": "capture", "colour": "sepia"}, {"photo": ("a.png", png(), "image/png")}, "colour must be one of"),
         ({"task": "explode"}, None, "task"),

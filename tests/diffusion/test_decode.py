@@ -1,3 +1,4 @@
+import pytest
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -114,3 +115,31 @@ def test_border_mask_is_exactly_one_sixteenth():
     assert m[0, :16].min() == 1 and m[0, -16:].min() == 1 and m[0, :, :8].min() == 1 and m[0, :, -8:].min() == 1
     assert m[0, 16:-16, 8:-8].max() == 0
     assert int(m.sum()) == 256 * 128 - (256 - 32) * (128 - 16)
+
+
+def test_periodic_decode_is_one_period_of_decoding_a_tiling():
+    """decode_periodic(z) is one period of the periodic decode of a 3 x 3 tiling of z
+    (GroupNorm statistics and attention weights are those of one period), it commutes with
+    rolling the latent (no position is a border), and it is close to the centre of a plain
+    decode of the tiling, which sees zeros only far away."""
+    from controlmat.models.vae import decode, decode_periodic
+
+    vae = build_bundle("tiny").vae.eval()
+    z = torch.randn(1, 14, 16, 12, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        one = decode_periodic(vae, z)
+        assert torch.allclose(decode_periodic(vae, z.repeat(1, 1, 3, 3)), one.repeat(1, 1, 3, 3), atol=1e-4)
+        centre = decode(vae, z.repeat(1, 1, 5, 5))[..., 256:384, 192:288]
+        plain = decode(vae, z)
+        # the plain decode of z differs from the tiling at its borders; the periodic one does not
+        assert float((one - centre).abs().mean()) < 0.2 * float((plain - centre).abs().mean())
+        rolled = decode_periodic(vae, torch.roll(z, (3, -5), dims=(-2, -1)))
+        assert torch.allclose(rolled, torch.roll(one, (24, -40), dims=(-2, -1)), atol=1e-4)
+        # the plain decode is not periodic: its borders see zeros
+        assert not torch.allclose(decode(vae, z), one, atol=1e-3)
+    # the padding modes are restored, also after an error
+    convs = [m for m in vae.modules() if isinstance(m, torch.nn.Conv2d)]
+    assert all(m.padding_mode == "zeros" for m in convs)
+    with pytest.raises(RuntimeError):
+        decode_periodic(vae, torch.zeros(1, 3, 4, 4))
+    assert all(m.padding_mode == "zeros" for m in convs)

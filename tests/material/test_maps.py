@@ -221,3 +221,29 @@ def test_normals_from_xy_by_bands_equal_one_pass():
     one_pass = renormalize(torch.cat([xy, normal_z(xy)], dim=-3))
     assert torch.equal(normal_from_xy(xy, rows=16), one_pass)
     assert torch.equal(normal_from_xy(xy), one_pass)
+
+
+def test_material_mean_is_the_mean_of_the_maps_and_of_the_normal_directions():
+    from controlmat.material.maps import MaterialMean
+
+    g = torch.Generator().manual_seed(0)
+    items = [MaterialMaps.from_maps(torch.rand(3, 8, 8, generator=g), height=torch.rand(1, 8, 8, generator=g),
+                                    roughness=torch.rand(1, 8, 8, generator=g)) for _ in range(3)]
+    acc = MaterialMean()
+    for m in items:
+        acc.add(m)
+    mean = acc.result()
+    assert torch.allclose(mean.basecolor, torch.stack([m.basecolor for m in items]).mean(0))
+    assert torch.allclose(mean.height, torch.stack([m.height for m in items]).mean(0))
+    n = torch.stack([m.unit_normal() for m in items]).sum(0)
+    assert torch.allclose(mean.normal, n / n.norm(dim=0, keepdim=True), atol=1e-6)
+    sd = torch.stack([m.roughness for m in items]).double().std(0).mean()
+    assert acc.spread()["roughness"] == pytest.approx(float(sd), rel=1e-5)
+    # one material: itself, no spread
+    one = MaterialMean()
+    one.add(items[0])
+    assert torch.allclose(one.result().basecolor, items[0].basecolor) and one.spread()["basecolor"] == 0
+    with pytest.raises(ValueError, match="different sizes"):
+        acc.add(MaterialMaps.from_maps(torch.rand(3, 4, 4)))
+    with pytest.raises(ValueError, match="no material"):
+        MaterialMean().result()

@@ -370,3 +370,88 @@ def test_warm_start_from_an_exported_model(chain, shards, tmp_path):
             "--warm-start", str(model), *TINY)
     assert r.returncode == 2 and "has no prior" in r.stderr, r.stderr
     assert not bad.exists()
+
+
+def test_gradient_loss_charges_block_steps_not_offsets():
+    from controlmat.train.stages import gradient_loss
+
+    g = torch.Generator().manual_seed(0)
+    target = torch.rand(2, 9, 32, 32, generator=g)
+    assert float(gradient_loss(target, target)) == 0.0
+    offset = target + 0.05  # a uniform offset: L2 sees it, the differences do not
+    assert float(gradient_loss(offset, target)) == pytest.approx(0.0, abs=1e-6)
+    steps = target.clone()
+    steps[..., :, 8::16] += 0.05  # columns 8 and 24 raised, as a decoder's block steps
+    # 4 of each row's 31 x-differences are off by 0.05; no y-difference is
+    assert float(gradient_loss(steps, target)) == pytest.approx(4 * 0.05 / 31 / 2, rel=1e-5)
+
+
+def test_a_gradient_weight_adds_the_term_to_the_vae_loss():
+    from controlmat.models.presets import get_preset
+    from controlmat.train.config import make_config
+    from controlmat.train.stages import VAEStage
+
+    preset = get_preset("tiny")
+    x = torch.rand(2, 9, 32, 32, generator=torch.Generator().manual_seed(1)) * 2 - 1
+    losses = {}
+    for w in (0.0, 1.0):
+        cfg = make_config("vae", "d", "o", None, preset="tiny", gradient_weight=w, perceptual="none", gan_weight=0)
+        torch.manual_seed(0)
+        stage = VAEStage(cfg, preset, {})
+        loss, logs = stage({"material": x}, torch.Generator().manual_seed(2))
+        losses[w] = (float(loss), logs)
+    assert "grad" not in losses[0.0][1] and losses[1.0][1]["grad"] > 0
+    assert losses[1.0][0] == pytest.approx(losses[0.0][0] + losses[1.0][1]["grad"], rel=1e-5)
+
+
+def test_export_model_replaces_an_exported_models_decoder(chain, shards, tmp_path):
+    """export-model MODEL --vae RUN: a decoder fine-tuning run of the model's own VAE gives a
+    new bundle with that decoder and everything else of the model's (how the shipped model's
+    decoder is improved when the runs that made it are gone)."""
+    from safetensors.torch import load_file
+
+    from controlmat.cli import main
+    from controlmat.models.bundle import load_bundle
+
+    model = tmp_path / "model"
+    assert main(["export-model", str(chain["controlnet"]), str(chain["prior"]), "-o", str(model), "--quiet",
+                 "--start", "0.6", "--colour", "local"]) == 0
+    dec = tmp_path / "dec"
+    r = cli("train", "vae", "--data", str(shards), "--out", str(dec), "--init", str(chain["vae"]), "--decoder-only",
+            "--max-steps", "2", "--save-every", "2", "--val-every", "2", "--lr", "1e-2", *TINY)
+    assert r.returncode == 0, r.stderr
+    out = tmp_path / "model2"
+    assert main(["export-model", str(model), "--vae", str(dec), "-o", str(out), "--quiet", "--guidance", "1.5"]) == 0
+    a, b = load_bundle(model), load_bundle(out)
+    ema = {k[len("vae."):]: v for k, v in load_file(str(dec / "state" / "ema.safetensors")).items()}
+    got = b.vae.state_dict()
+    assert all(torch.equal(got[k], ema[k].half().float()) for k in got if k.startswith("decoder."))
+    assert not all(torch.equal(got[k], a.vae.state_dict()[k]) for k in got if k.startswith("decoder."))
+    for name in ("unet", "controlnet", "encoder", "prior"):
+        sa, sb = getattr(a, name).state_dict(), getattr(b, name).state_dict()
+        assert all(torch.equal(sa[k], sb[k]) for k in sa), name
+    assert all(torch.equal(got[k], v) for k, v in a.vae.state_dict().items() if k.startswith(("encoder.", "quant_conv.")))
+    assert b.vae.config.scaling_factor == a.vae.config.scaling_factor
+    rec = b.info["sampling"]
+    assert rec["start"] == 0.6 and rec["colour"] == "local" and rec["guidance"] == 1.5
+    assert rec["latent_mean"] == a.info["sampling"]["latent_mean"]
+    stages = b.info["training"]["stages"]
+    assert stages[:-1] == a.info["training"]["stages"] and stages[-1]["run"] == str(dec)
+    assert b.info["training"]["steps"]["vae_decoder"] == 2
+    assert (out / "README.md").read_text() == (model / "README.md").read_text()
+    # a decoder run of another VAE is refused, and nothing is written
+    other = tmp_path / "vae-other"
+    r = cli("train", "vae", "--data", str(shards), "--out", str(other), "--max-steps", "2", "--save-every", "2",
+            "--val-every", "2", "--seed", "1", *TINY)
+    assert r.returncode == 0, r.stderr
+    dec2 = tmp_path / "dec2"
+    r = cli("train", "vae", "--data", str(shards), "--out", str(dec2), "--init", str(other), "--decoder-only",
+            "--max-steps", "2", "--save-every", "2", "--val-every", "2", *TINY)
+    assert r.returncode == 0, r.stderr
+    r = cli("export-model", str(model), "--vae", str(dec2), "-o", str(tmp_path / "bad"))
+    assert r.returncode == 2 and "not this model's" in r.stderr, r.stderr
+    r = cli("export-model", str(model), "--vae", str(chain["vae"]), "-o", str(tmp_path / "bad"))
+    assert r.returncode == 2 and "decoder fine-tuning run" in r.stderr
+    r = cli("export-model", str(model), "-o", str(tmp_path / "bad"))
+    assert r.returncode == 2 and "--vae" in r.stderr
+    assert not (tmp_path / "bad").exists()

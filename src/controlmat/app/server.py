@@ -5,8 +5,8 @@ Endpoints (JSON unless said; errors are ``{"error": message}`` with a 4xx/5xx st
 - ``GET /``: the page; ``/static/...`` its scripts; ``/vendor/three/...`` three.js (npm).
 - ``POST /api/jobs``: multipart form: ``task`` (capture | generate), ``photo`` (file, for
   capture or as generate's reference image), ``prompt``, ``size``, ``tileable``, ``seed``,
-  ``samples``, ``steps``, ``guidance``, ``colour`` (capture colour anchoring: off | mean |
-  local, empty for the model's choice). Returns the job with its queue position.
+  ``samples``, ``average`` (draws averaged into each result, 1-8), ``steps``, ``guidance``,
+  ``colour`` (capture colour anchoring: off | mean | local, empty for the model's choice). Returns the job with its queue position.
 - ``GET /api/jobs``: every job, newest first (the history, finished ones kept on disk).
 - ``GET /api/jobs/{id}``, ``POST /api/jobs/{id}/cancel``, ``DELETE /api/jobs/{id}``.
 - ``GET /api/jobs/{id}/events``: server-sent events, one JSON job per change, until done.
@@ -34,6 +34,7 @@ STATIC = Path(__file__).resolve().parent / "static"
 REPO_NODE_MODULES = Path(__file__).resolve().parents[3] / "node_modules"
 MAX_UPLOAD = 25 * 1024 * 1024
 MAX_SAMPLES = 4
+MAX_AVERAGE = 8
 SIZES = (256, 512, 1024, 2048)
 ENVIRONMENTS = ("studio", "sky", "sunset", "overcast")
 FILE_RE = re.compile(r"^[A-Za-z0-9_.-]{1,128}$")
@@ -80,6 +81,7 @@ def parse_options(form: dict) -> dict:
         "tileable": str(form.get("tileable", "false")).lower() in ("1", "true", "on", "yes"),
         "seed": _int(form.get("seed"), "seed", 0, 2**31 - 1, None),
         "samples": _int(form.get("samples"), "samples", 1, MAX_SAMPLES, 1),
+        "average": _int(form.get("average"), "average", 1, MAX_AVERAGE, 1),
         "steps": _int(form.get("steps"), "steps", 1, 200, 50),
         "guidance": guidance,
         "colour": colour,
@@ -138,7 +140,8 @@ class Runner:
 
         o = job.options
         opts = SamplingOptions(size=(o["size"], o["size"]), steps=o["steps"], guidance=o["guidance"], seed=o["seed"],
-                               samples=o["samples"], tileable=o["tileable"], colour=o.get("colour")).check()
+                               samples=o["samples"], average=o.get("average", 1), tileable=o["tileable"],
+                               colour=o.get("colour")).check()
         bundle = self.bundle
         photo = load_photo(folder / job.photo) if job.photo else None
         base = bundle.preset.unet.sample_size * 8
@@ -232,21 +235,22 @@ def create_app(data_dir: str | os.PathLike, *, model_dir: str | os.PathLike | No
     async def info():
         r = store.runner
         return {"model": str(getattr(r, "model_dir", None) or "shipped"), "max_upload": MAX_UPLOAD,
-                "sizes": SIZES, "max_samples": MAX_SAMPLES, "environments": ENVIRONMENTS,
+                "sizes": SIZES, "max_samples": MAX_SAMPLES, "max_average": MAX_AVERAGE, "environments": ENVIRONMENTS,
                 "three": three is not None}
 
     @app.post("/api/jobs")
     async def submit(request: Request, task: str = Form("capture"), photo: UploadFile | None = File(None),  # noqa: B008
                      prompt: str | None = Form(None), size: str | None = Form(None), tileable: str | None = Form(None),
                      seed: str | None = Form(None), samples: str | None = Form(None), steps: str | None = Form(None),
-                     guidance: str | None = Form(None), colour: str | None = Form(None)):
+                     guidance: str | None = Form(None), colour: str | None = Form(None),
+                     average: str | None = Form(None)):
         length = request.headers.get("content-length")
         if length and length.isdigit() and int(length) > MAX_UPLOAD + 1024 * 1024:
             return JSONResponse({"error": f"the upload is larger than {MAX_UPLOAD // (1024 * 1024)} MB"}, status_code=413)
         if task not in ("capture", "generate"):
             raise InputError("task must be capture or generate")
         options = parse_options({"size": size, "tileable": tileable, "seed": seed, "samples": samples,
-                                 "steps": steps, "guidance": guidance, "colour": colour})
+                                 "average": average, "steps": steps, "guidance": guidance, "colour": colour})
         upload = None
         if photo is not None and photo.filename:
             data = await photo.read(MAX_UPLOAD + 1)

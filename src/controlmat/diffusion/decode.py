@@ -72,16 +72,16 @@ def decode_wrapped(decode: Coder, z: torch.Tensor, margin: int = 4) -> torch.Ten
     return x[..., m * DOWNSAMPLE : -m * DOWNSAMPLE, m * DOWNSAMPLE : -m * DOWNSAMPLE].contiguous()
 
 
-def lowres_decode(decode: Coder, z: torch.Tensor, max_latent: int) -> tuple[torch.Tensor, int]:
+def lowres_decode(decode: Coder, z: torch.Tensor, max_latent: int, whole: Coder | None = None) -> tuple[torch.Tensor, int]:
     """Decode an area-downsampled copy of ``z`` whose longer side is at most ``max_latent``
-    (wrapping around, as the patches do); returns the decoded image and the downsampling
-    factor (a power of 2)."""
+    (wrapping around, as the patches do) with ``whole`` (default: ``decode_wrapped(decode,
+    .)``); returns the decoded image and the downsampling factor (a power of 2)."""
     h, w = z.shape[-2:]
     k = 1
     while max(h, w) // k > max_latent and min(h, w) // (2 * k) >= 1:
         k *= 2
     small = z if k == 1 else F.avg_pool2d(z, k)
-    return decode_wrapped(decode, small), k
+    return (whole(small) if whole is not None else decode_wrapped(decode, small)), k
 
 
 def patched_decode(
@@ -94,18 +94,20 @@ def patched_decode(
     max_batch: int = 4,
     lowres_max: int | None = None,
     on_batch: Callable[[], None] | None = None,
+    whole: Coder | None = None,
 ) -> torch.Tensor:
     """Decode latent (B, C, h, w) to (B, 9, 8h, 8w) by ``patch`` x ``patch`` latent patches.
 
     ``overlap`` (latent pixels, default patch / 4) sets the stride patch - overlap of the
     blended modes; ``lowres_max`` (default ``patch``) bounds the whole-latent decode of
-    ``mean-match``. Everything wraps around the edges.
+    ``mean-match``, made by ``whole`` (a decoder of one period of a tiling; default:
+    ``decode_wrapped(decode, .)``). Everything wraps around the edges.
     """
     if mode not in DECODE_MODES:
         raise ValueError(f"decode mode must be one of {DECODE_MODES}, got {mode!r}")
     b, _, h, w = z.shape
     if mode == "full" or (h <= patch and w <= patch):
-        return decode(z)
+        return (whole or decode)(z)
     overlap = patch // 4 if overlap is None else overlap
     stride = patch if mode == "naive" else max(1, patch - overlap)
     starts = [(t, l) for t in _starts(h, patch, stride) for l in _starts(w, patch, stride)]  # noqa: E741
@@ -118,7 +120,7 @@ def patched_decode(
         weight = weight.to(z.device)
     low, k = (None, 1)
     if mode == "mean-match":
-        low, k = lowres_decode(decode, z, lowres_max or patch)
+        low, k = lowres_decode(decode, z, lowres_max or patch, whole)
     out = None
     wacc = torch.zeros(h * DOWNSAMPLE, w * DOWNSAMPLE, dtype=z.dtype, device=z.device)
     for i in range(0, len(starts), max_batch):

@@ -491,3 +491,50 @@ def measure_normal_convention(normal: torch.Tensor, max_size: int = 512) -> dict
     ratio = curl_gl / max(curl_dx, 1e-12)
     verdict = "gl" if ratio < 0.8 else "dx" if ratio > 1.25 else "unsure"
     return {"curl_gl": curl_gl, "curl_dx": curl_dx, "ratio_gl_over_dx": ratio, "verdict": verdict}
+
+
+class MaterialMean:
+    """The running per-pixel mean of materials of one size and height range (added one at a
+    time, so that n 4K draws need not be held at once): every map averaged, the normals by
+    their mean direction (the mean of the unit vectors, renormalised); and the spread, per
+    map the mean over pixels of the materials' standard deviation (normal: of the unit
+    vectors' components)."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self._sum: dict[str, torch.Tensor] = {}
+        self._sq: dict[str, torch.Tensor] = {}
+        self._first: MaterialMaps | None = None
+
+    def add(self, m: MaterialMaps) -> None:
+        if self._first is not None and (m.shape != self._first.shape or m.height_range != self._first.height_range):
+            raise ValueError("MaterialMean: materials of different sizes or height ranges")
+        for name in MAP_NAMES:
+            v = (m.unit_normal() if name == "normal" else getattr(m, name)).float()
+            if self._first is None:
+                self._sum[name], self._sq[name] = v.clone(), v * v
+            else:
+                self._sum[name] += v
+                self._sq[name] += v * v
+        if self._first is None:
+            self._first = m
+        self.count += 1
+
+    def result(self) -> MaterialMaps:
+        if self._first is None:
+            raise ValueError("MaterialMean: no material added")
+        n = self.count
+        maps = {name: self._sum[name] / n for name in MAP_NAMES}
+        maps["normal"] = renormalize(maps["normal"])
+        return MaterialMaps(**maps, height_range=self._first.height_range, meta=dict(self._first.meta))
+
+    def spread(self) -> dict[str, float]:
+        n = self.count
+        if n < 2:
+            return dict.fromkeys(MAP_NAMES, 0.0)
+        out = {}
+        for name in MAP_NAMES:
+            mean = self._sum[name].double() / n
+            var = (self._sq[name].double() / n - mean * mean).clamp_min(0) * (n / (n - 1))
+            out[name] = float(var.sqrt().mean())
+        return out

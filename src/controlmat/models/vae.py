@@ -7,8 +7,12 @@ in latent diffusion; 1.0 until training measures it.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 import torch
 from diffusers import AutoencoderKL
+from torch import nn
 
 from controlmat.models.presets import Preset
 
@@ -31,3 +35,33 @@ def encode(vae: AutoencoderKL, x: torch.Tensor, *, generator: torch.Generator | 
 def decode(vae: AutoencoderKL, z: torch.Tensor) -> torch.Tensor:
     """Scaled latent (B, 14, h, w) -> material tensor (B, 9, 8h, 8w) (not clamped)."""
     return vae.decode(z / vae.config.scaling_factor).sample
+
+
+@contextmanager
+def periodic(module: nn.Module) -> Iterator[nn.Module]:
+    """Within the block every padded Conv2d of ``module`` pads circularly: a fully
+    convolutional network with global normalisation and attention (the VAE's decoder) then
+    maps its input as one period of an endless tiling, exactly, with no border at all. Not
+    for use from two threads on one module at once."""
+    convs = [m for m in module.modules() if isinstance(m, nn.Conv2d) and any(p > 0 for p in _pairs(m.padding))]
+    old = [m.padding_mode for m in convs]
+    try:
+        for m in convs:
+            m.padding_mode = "circular"
+        yield module
+    finally:
+        for m, mode in zip(convs, old, strict=True):
+            m.padding_mode = mode
+
+
+def _pairs(padding) -> tuple[int, ...]:
+    if isinstance(padding, str):
+        raise ValueError(f"periodic(): a Conv2d with padding={padding!r} (want integers)")
+    return tuple(padding) if isinstance(padding, tuple | list) else (padding,)
+
+
+def decode_periodic(vae: AutoencoderKL, z: torch.Tensor) -> torch.Tensor:
+    """:func:`decode` of ``z`` as one period of a tiling: its output tiles seamlessly
+    (the decoder's convolutions pad circularly; see :func:`periodic`)."""
+    with periodic(vae.decoder), periodic(vae.post_quant_conv):
+        return decode(vae, z)

@@ -161,6 +161,49 @@ def export_model(runs: list[str], dst: str | os.PathLike, *, dtype: torch.dtype 
     return save_bundle(bundle, dst, dtype=dtype, training=training, card=card, overwrite=overwrite, sampling=sampling)
 
 
+def replace_decoder(model: str | os.PathLike, vae: str, dst: str | os.PathLike, *,
+                    dtype: torch.dtype | None = torch.float16, card: str | None = None, overwrite: bool = False,
+                    sampling: dict | None = None) -> Path:
+    """A new bundle: the exported ``model`` with its VAE's decoder replaced by that of the
+    decoder fine-tuning run ``vae``, which must have started from this very VAE (its frozen
+    encoder equals the model's, at the model's precision). The runs behind a shipped model
+    need not exist any more. Training records, recommended sampling (unless ``sampling``
+    overrides some of it) and card carry over; the run is added to the records."""
+    from controlmat.models.bundle import load_bundle, save_bundle
+
+    bundle = load_bundle(model)
+    chain = run_chain(vae)
+    path, doc = chain[-1]
+    if doc["stage"] != "vae" or doc.get("config", {}).get("train_encoder", True):
+        raise InputError(f"{vae}: --vae takes a decoder fine-tuning run (a vae run with train_encoder = false)")
+    if doc["preset"] != bundle.preset.name:
+        raise InputError(f"{vae}: preset {doc['preset']}, the model's is {bundle.preset.name}")
+    comps, docs = load_components(vae)
+    new = comps["vae"]
+    stored = str(bundle.info.get("dtype", "float32"))
+    have = {**_prefixed(bundle.vae.encoder, "encoder."), **_prefixed(bundle.vae.quant_conv, "quant_conv.")}
+    got = {**_prefixed(new.encoder, "encoder."), **_prefixed(new.quant_conv, "quant_conv.")}
+    cast = getattr(torch, stored)
+    if have.keys() != got.keys() or any(not torch.equal(got[k].to(cast).float(), have[k].float()) for k in have):
+        raise InputError(f"{vae}: its encoder is not this model's ({model}): it fine-tunes another VAE, and its "
+                         "decoder would not read this model's latents")
+    new.register_to_config(scaling_factor=float(bundle.vae.config.scaling_factor))
+    bundle.vae = new.to(next(bundle.unet.parameters()).dtype)
+    training = json.loads(json.dumps(bundle.info.get("training") or {}))
+    run_doc = docs[-1]
+    training["stages"] = [*training.get("stages", []), run_doc]
+    training["steps"] = {**training.get("steps", {}), _stage_label(run_doc): run_doc["steps"]}
+    training["wall_time"] = f"{sum(d['wall_time_s'] for d in training['stages']) / 3600:.2f} h"
+    recommended = {**(bundle.info.get("sampling") or {}), **(sampling or {})}
+    old_card = (Path(model) / "README.md").read_text(encoding="utf-8") if (Path(model) / "README.md").is_file() else None
+    return save_bundle(bundle, dst, dtype=dtype, training=training, card=card or old_card, overwrite=overwrite,
+                       sampling=recommended)
+
+
+def _prefixed(module: nn.Module, prefix: str) -> dict[str, torch.Tensor]:
+    return {prefix + k: v for k, v in module.state_dict().items()}
+
+
 def _latent_mean(runs: list[str], vae: nn.Module) -> list[float] | None:
     """The latents' per-channel mean from the matgen run (measured when it started), or,
     for runs made before it was recorded, measured now on that run's validation data."""

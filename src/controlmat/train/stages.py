@@ -3,7 +3,8 @@ forward returns the loss, so that the same code runs on one CPU process and unde
 
 - ``vae``: L2 + perceptual (LPIPS when its weights are given, else a rendering loss through
   our renderer, as in single-image SVBRDF capture) + KL, and a per-map patch GAN switched
-  on after ``gan_start`` steps.
+  on after ``gan_start`` steps; optionally (``gradient_weight``, not in the paper) an L1 on
+  the maps' neighbour differences against the decoder's block steps.
 - ``matgen``: the VAE frozen; epsilon MSE, the global condition (the photo's embedding)
   dropped 10% of the time for classifier-free guidance.
 - ``controlnet``: MatGen frozen; the ControlNet initialised from MatGen's encoder; the photo
@@ -98,6 +99,15 @@ def rendering_loss(pred: torch.Tensor, target: torch.Tensor, g: torch.Generator)
     return loss / len(setups)
 
 
+def gradient_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Mean L1 between the horizontal and vertical neighbour differences of (B, C, H, W)
+    predicted and target maps. An upsampling decoder draws a small step at every block
+    boundary (8 px for f = 8) that L2 barely charges for; in differences it is the whole error."""
+    dx = lambda t: t[..., :, 1:] - t[..., :, :-1]  # noqa: E731
+    dy = lambda t: t[..., 1:, :] - t[..., :-1, :]  # noqa: E731
+    return ((dx(pred) - dx(target)).abs().mean() + (dy(pred) - dy(target)).abs().mean()) / 2
+
+
 class LPIPSLoss(nn.Module):
     """LPIPS on basecolor and normals (3-channel maps) with the user's weights."""
 
@@ -168,6 +178,10 @@ class VAEStage(nn.Module):
             p = self.perceptual(y, x, g)
             loss = loss + self.cfg.perceptual_weight * p
             logs["lpips"] = float(p.detach())
+        if self.cfg.gradient_weight > 0:
+            grad = gradient_loss(y, x)
+            loss = loss + self.cfg.gradient_weight * grad
+            logs["grad"] = float(grad.detach())
         if self.gan_on(step):
             adv = sum(-self.disc[k](y[:, MAP_SLICES[k]]).mean() for k in GAN_MAPS)
             loss = loss + self.cfg.gan_weight * adv

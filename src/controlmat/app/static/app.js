@@ -39,7 +39,7 @@ $("form").addEventListener("submit", async (e) => {
   const f = $("photo").files[0];
   if (f) fd.append("photo", f);
   if (state.task === "capture" && !f) return showError("Pick a photo first.");
-  for (const k of ["size", "steps", "samples", "seed", "colour"]) if ($(k).value !== "") fd.append(k, $(k).value);
+  for (const k of ["size", "steps", "samples", "average", "seed", "colour"]) if ($(k).value !== "") fd.append(k, $(k).value);
   fd.append("tileable", $("tileable").checked ? "true" : "false");
   if (state.task === "generate" && $("prompt").value.trim()) fd.append("prompt", $("prompt").value.trim());
   $("submit").disabled = true;
