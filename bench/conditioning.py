@@ -11,6 +11,10 @@ and the gain of the right photo: 1 - MSE(own) / MSE(other); with the model's lat
 the error of the channel means alone (x0 predicted as the latents' mean, no network). A gain near 0 means the
 network ignores its condition (the capture then returns the same material for any photo).
 Same noise and samples for every row; crops at the model's training size.
+A second table asks the same of `generate --image`: the mean absolute basecolor difference
+between generations from different reference photos at one seed, against that between
+seeds from one reference (256 px, 10 steps, the model's recommended sampling, and guidance
+1, 3 and 7). Near 0 against the seeds' spread means the reference is ignored.
 Run: .venv/bin/python bench/conditioning.py [--model DIR] [--val DIR] [--count 32]
 """
 
@@ -59,7 +63,38 @@ def main() -> int:
     for kind, label in kinds:
         gain = condition_gain(rows, kind)
         print(f"| gain of the right {label} | " + " | ".join(f"{gain[t]:+.1%}" for t in TIMESTEPS) + " |")
+    reference_table(bundle)
     return 0
+
+
+def reference_table(bundle, size: int = 256, steps: int = 10) -> None:
+    import itertools
+    import statistics
+
+    import torch
+
+    from controlmat.pipeline import SamplingOptions, generate
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from tileability import nontileable_photo
+
+    cats = ("brick", "metal", "fabric", "marble")
+    refs = [nontileable_photo(c, size, 40 + k) for k, c in enumerate(cats)]
+
+    def diff(a, b) -> float:
+        return float((a.basecolor - b.basecolor).abs().mean())
+
+    print(f"\n`generate --image`: mean |basecolor difference|, {len(cats)} reference photos ({', '.join(cats)}), "
+          f"{size} px, {steps} steps\n")
+    print("| guidance | between references (same seed) | between seeds (same reference) |")
+    print("|---|---|---|")
+    with torch.no_grad():
+        for guidance in (1.0, 3.0, 7.0):
+            gen = {(r, s): generate(bundle, SamplingOptions(size=(size, size), steps=steps, seed=s, guidance=guidance),
+                                    image=refs[r])[0].maps for r in range(len(refs)) for s in (0, 1)}
+            across = statistics.mean(diff(gen[(a, 0)], gen[(b, 0)]) for a, b in itertools.combinations(range(len(refs)), 2))
+            seeds = statistics.mean(diff(gen[(r, 0)], gen[(r, 1)]) for r in range(len(refs)))
+            print(f"| {guidance:g} | {across:.4f} | {seeds:.4f} |", flush=True)
 
 
 if __name__ == "__main__":

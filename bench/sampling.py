@@ -29,6 +29,8 @@ DEFAULT_VARIANTS = {  # explicit: a field left out takes the model's recommended
     "start 0.8, control x3, colour local": {"init": "mean", "start": 0.8, "control_scale": 3.0, "colour": "local"},
     "start 0.4, control x3, colour local": {"init": "mean", "start": 0.4, "control_scale": 3.0, "colour": "local"},
     "photo init, start 0.3, control x3, colour off": {"init": "photo", "start": 0.3, "control_scale": 3.0, "colour": "off"},
+    "start 0.6, control x3, colour local, average 4": {"init": "mean", "start": 0.6, "control_scale": 3.0, "colour": "local",
+                                                       "average": 4},
 }
 BASELINES = ("trivial", "heuristic")
 

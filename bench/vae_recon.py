@@ -6,7 +6,8 @@ after normalising both to [0, 1]; normal is the cosine distance. "Chroma kept": 
 the reconstructions' mean colour (away from grey) on the originals' (eval.metrics.chroma_kept;
 1 = colour kept, 0 = grey). "Block steps": the decoder's 8-px block structure, the mean
 over materials of eval.metrics.patch_seam_score(map, 8) on basecolor, height and roughness
-(1 = block boundaries no sharper than the rest; the originals' in brackets).
+(1 = block boundaries no sharper than the rest; the originals' in brackets), over the maps
+that are not flat (standard deviation above 0.01).
 Run: .venv/bin/python bench/vae_recon.py [--val DIR] [--size 256] [--model DIR | --run RUN]
 """
 
@@ -89,17 +90,17 @@ def main() -> int:
     for name, mats in sets:
         acc = dict.fromkeys(MAPS, 0.0)
         recons = []
-        blocks = [0.0, 0.0]
+        blocks: list[tuple[float, float]] = []
         for m in mats:
             y = MaterialMaps.from_tensor(recon(bundle, m.to_tensor()))
             recons.append(y.basecolor)
-            for j, x in enumerate((y, m)):
-                blocks[j] += sum(patch_seam_score(getattr(x, k), 8) for k in BLOCK_MAPS) / len(BLOCK_MAPS) / len(mats)
+            blocks += [(patch_seam_score(getattr(y, k), 8), patch_seam_score(getattr(m, k), 8))
+                       for k in BLOCK_MAPS if float(getattr(m, k).std()) > 0.01]  # a flat map has no steps to compare
             for k, v in map_rmse(y, m).items():
                 if k in acc:
                     acc[k] += v / len(mats)
         acc["chroma"] = chroma_kept(recons, [m.basecolor for m in mats])
-        acc["blocks"] = blocks
+        acc["blocks"] = [sum(b[j] for b in blocks) / max(1, len(blocks)) for j in (0, 1)]
         rows[name] = acc
     print("| set | " + " | ".join(MAPS) + " | basecolor chroma kept | block steps (originals) |")
     print("|---" * (len(MAPS) + 3) + "|")

@@ -1,8 +1,8 @@
 """The training milestones committed under weights/. Each is a run folder with EMA weights
 only (float16), for other runs' --init; here each must load as recorded and keep a
-material's colour, and the shipped model's VAE must be one of them (so that training can
-go on from the shipped latent space: a new VAE means a new latent space, and MatGen and
-the ControlNet must be retrained on it)."""
+material's colour, and the shipped model's latent space (its VAE encoder) must be one of
+theirs (so that training can go on from it: a new latent space means MatGen and the
+ControlNet must be retrained on it)."""
 
 from __future__ import annotations
 
@@ -46,17 +46,27 @@ def test_a_vae_milestone_loads_as_recorded_and_keeps_colour(milestone):
 
 
 @pytest.mark.skipif(not MILESTONES, reason="no VAE milestone in this checkout")
-def test_the_shipped_vae_is_a_milestone():
+def test_the_shipped_latent_space_is_a_milestones():
+    """The shipped VAE's encoder is a milestone's, bit for bit, so that a MatGen trained with
+    --init on that milestone fits the shipped model; its decoder is that milestone's or a
+    decoder fine-tuning of it that bundle.json records (export-model MODEL --vae RUN)."""
     from controlmat.models.bundle import load_bundle
     from controlmat.models.shipped import SHIPPED
     from controlmat.train.runs import load_components
 
     if not (SHIPPED / "bundle.json").is_file():
         pytest.skip("no shipped model in this checkout")
-    theirs = load_bundle(SHIPPED).vae.state_dict()
+    shipped = load_bundle(SHIPPED)
+    theirs = shipped.vae.state_dict()
+    latent = ("encoder.", "quant_conv.")
 
-    def same(path) -> bool:
+    def same(path, keys) -> bool:
         mine = load_components(path)[0]["vae"].state_dict()
-        return mine.keys() == theirs.keys() and all(torch.equal(mine[k].half(), theirs[k].half()) for k in mine)
+        return mine.keys() == theirs.keys() and all(torch.equal(mine[k].half(), theirs[k].half()) for k in keys)
 
-    assert any(same(p) for p in MILESTONES), "the shipped VAE is none of weights/small-vae-*"
+    encoders = [p for p in MILESTONES if same(p, [k for k in theirs if k.startswith(latent)])]
+    assert encoders, "the shipped VAE's encoder is none of weights/small-vae-*"
+    if not any(same(p, list(theirs)) for p in encoders):
+        steps = shipped.info["training"]["steps"]
+        assert steps.get("vae_decoder", 0) > 0, "the shipped decoder differs from the milestone's, unrecorded"
+        assert shipped.info["training"]["stages"][-1]["config"]["train_encoder"] is False

@@ -455,3 +455,17 @@ def test_export_model_replaces_an_exported_models_decoder(chain, shards, tmp_pat
     r = cli("export-model", str(model), "-o", str(tmp_path / "bad"))
     assert r.returncode == 2 and "--vae" in r.stderr
     assert not (tmp_path / "bad").exists()
+
+
+def test_latent_noise_is_scaled_per_channel_and_drawn_per_sample():
+    from controlmat.train.stages import noisy_latents
+
+    z = torch.randn(64, 4, 8, 8, generator=torch.Generator().manual_seed(0)) * torch.tensor([1.0, 2.0, 4.0, 0.5]).view(1, 4, 1, 1)
+    assert torch.equal(noisy_latents(z, torch.Generator().manual_seed(1), 0.0), z)
+    n = noisy_latents(z, torch.Generator().manual_seed(1), 0.3) - z
+    sd = z.std(dim=(0, 2, 3))
+    per_channel = n.pow(2).mean(dim=(0, 2, 3)).sqrt() / sd
+    # E[(0.3 u)^2] = 0.03 for u ~ U(0, 1): about 0.17 of each channel's spread, for every channel alike
+    assert torch.allclose(per_channel, torch.full((4,), 0.03**0.5), rtol=0.2), per_channel
+    per_sample = n.pow(2).mean(dim=(1, 2, 3)).sqrt() / sd.pow(2).mean().sqrt()
+    assert float(per_sample.max()) < 0.3 * 1.3 and float(per_sample.min()) < 0.05  # levels drawn in [0, 0.3]

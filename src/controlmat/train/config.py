@@ -53,6 +53,9 @@ class TrainConfig:
     gan_start: int = 2000
     gradient_weight: float = 0.0  # L1 between the maps' pixel differences (recon against target): the
     #                               decoder's 8-px block steps, which L2 barely sees (not in the paper)
+    latent_noise: float = 0.0  # decode latents with Gaussian noise of up to this many latent standard
+    #                            deviations (a random level per sample), as a diffusion model's samples
+    #                            carry; the decoder learns to draw them without block steps (not in the paper)
     train_encoder: bool = True  # False: fine-tune the decoder only (--init a vae run); the latent
     #                             space, and so MatGen and the ControlNet trained on it, stay valid
     # MatGen / ControlNet (Sec. 4.3)
@@ -85,8 +88,8 @@ class TrainConfig:
             raise InputError("perceptual = lpips needs --lpips WEIGHTS.safetensors")
         if not 0 <= self.mask_max <= 1 or not 0 <= self.cond_drop <= 1:
             raise InputError("mask_max and cond_drop must be in [0, 1]")
-        if self.gradient_weight < 0:
-            raise InputError("gradient_weight must be at least 0")
+        if self.gradient_weight < 0 or self.latent_noise < 0:
+            raise InputError("gradient_weight and latent_noise must be at least 0")
         if not 0 <= self.hue_aug <= 1:
             raise InputError("hue_aug must be in [0, 1]")
         if self.control_lr_scale <= 0:

@@ -168,7 +168,8 @@ def replace_decoder(model: str | os.PathLike, vae: str, dst: str | os.PathLike, 
     decoder fine-tuning run ``vae``, which must have started from this very VAE (its frozen
     encoder equals the model's, at the model's precision). The runs behind a shipped model
     need not exist any more. Training records, recommended sampling (unless ``sampling``
-    overrides some of it) and card carry over; the run is added to the records."""
+    overrides some of it) and card carry over; the run (with the decoder fine-tunings it
+    continues) is added to the records."""
     from controlmat.models.bundle import load_bundle, save_bundle
 
     bundle = load_bundle(model)
@@ -190,9 +191,9 @@ def replace_decoder(model: str | os.PathLike, vae: str, dst: str | os.PathLike, 
     new.register_to_config(scaling_factor=float(bundle.vae.config.scaling_factor))
     bundle.vae = new.to(next(bundle.unet.parameters()).dtype)
     training = json.loads(json.dumps(bundle.info.get("training") or {}))
-    run_doc = docs[-1]
-    training["stages"] = [*training.get("stages", []), run_doc]
-    training["steps"] = {**training.get("steps", {}), _stage_label(run_doc): run_doc["steps"]}
+    tuned = [d for d in docs if d["stage"] == "vae" and d["config"].get("train_encoder") is False]
+    training["stages"] = [*training.get("stages", []), *tuned]  # the decoder fine-tunings of the chain
+    training["steps"] = {**training.get("steps", {}), "vae_decoder": sum(d["steps"] for d in tuned)}
     training["wall_time"] = f"{sum(d['wall_time_s'] for d in training['stages']) / 3600:.2f} h"
     recommended = {**(bundle.info.get("sampling") or {}), **(sampling or {})}
     old_card = (Path(model) / "README.md").read_text(encoding="utf-8") if (Path(model) / "README.md").is_file() else None

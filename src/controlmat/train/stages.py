@@ -3,8 +3,9 @@ forward returns the loss, so that the same code runs on one CPU process and unde
 
 - ``vae``: L2 + perceptual (LPIPS when its weights are given, else a rendering loss through
   our renderer, as in single-image SVBRDF capture) + KL, and a per-map patch GAN switched
-  on after ``gan_start`` steps; optionally (``gradient_weight``, not in the paper) an L1 on
-  the maps' neighbour differences against the decoder's block steps.
+  on after ``gan_start`` steps; optionally (not in the paper) against the decoder's 8-px
+  block steps: an L1 on the maps' neighbour differences (``gradient_weight``), and noise on
+  the latents the decoder reads (``latent_noise``), as a diffusion model's samples carry.
 - ``matgen``: the VAE frozen; epsilon MSE, the global condition (the photo's embedding)
   dropped 10% of the time for classifier-free guidance.
 - ``controlnet``: MatGen frozen; the ControlNet initialised from MatGen's encoder; the photo
@@ -108,6 +109,15 @@ def gradient_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return ((dx(pred) - dx(target)).abs().mean() + (dy(pred) - dy(target)).abs().mean()) / 2
 
 
+def noisy_latents(z: torch.Tensor, g: torch.Generator, level: float) -> torch.Tensor:
+    """``z`` plus Gaussian noise of ``level`` x U(0, 1) (one draw per sample) times each
+    channel's standard deviation over the batch: the per-pixel errors a diffusion model's
+    samples carry, which an upsampling decoder draws as 8-px blocks (bench/vae_recon.py)."""
+    sd = z.detach().std(dim=(0, 2, 3), keepdim=True)
+    u = rand(g, z.shape[0], 1, 1, 1, device=z.device)
+    return z + level * u * sd * randn_like(z, g)
+
+
 class LPIPSLoss(nn.Module):
     """LPIPS on basecolor and normals (3-channel maps) with the user's weights."""
 
@@ -164,6 +174,8 @@ class VAEStage(nn.Module):
         with torch.set_grad_enabled(self.cfg.train_encoder and torch.is_grad_enabled()):
             post = self.vae.encode(x).latent_dist
         z = post.mean + post.std * randn_like(post.mean, g)
+        if self.cfg.latent_noise > 0:
+            z = noisy_latents(z, g, self.cfg.latent_noise)
         y = self.vae.decode(z).sample
         l2 = F.mse_loss(y, x)
         # KL summed over the latent, per material element (LDM's weighting with a mean L2)
