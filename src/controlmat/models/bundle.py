@@ -107,6 +107,10 @@ def save_bundle(bundle: Bundle, dst: str | os.PathLike, *, dtype: torch.dtype | 
             if dtype is not None:
                 model = _copy_to(model, dtype)
             model.save_pretrained(str(tmp / name), safe_serialization=True)
+            cfg_path = tmp / name / "config.json"  # diffusers records where the model was loaded from: not ours to ship
+            cfg = json.loads(cfg_path.read_text())
+            if cfg.pop("_name_or_path", None) is not None:
+                cfg_path.write_text(json.dumps(cfg, indent=2, sort_keys=True) + "\n")
         enc_cfg = {"encoder": dataclasses.asdict(bundle.encoder.config),
                    "cross_attention_dim": bundle.encoder.cross_attention_dim}
         _save_module(bundle.encoder, tmp / "encoder", enc_cfg, dtype)
