@@ -522,12 +522,14 @@ def generate(bundle: Bundle, options: SamplingOptions | None = None, *, prompt: 
 
 def mean_of_draws(bundle, sizes, cond_at, options, k, use_control, progress, meta, guess_at=None) -> Result:
     """Result ``k``: one draw, or with ``options.average`` = n > 1 the per-pixel mean of n
-    draws (MaterialMean; draw j is the draw that ``samples`` would number k + j x samples,
-    so draw 0 is the draw of ``average`` 1; with no seed, one is drawn for all n). A diffusion sample is a draw from the posterior over materials given
-    the photo; the mean of draws estimates the posterior mean, the estimate of least
-    expected squared error, whose error falls by the draws' spread / n (less detail: what
-    the draws disagree on averages out). The meta records the seeds and, per map, the
-    draws' mean standard deviation ("spread"): how unsure the model is."""
+    draws (MaterialMean). Draw j is the draw that ``samples`` would number k + j x samples,
+    so draw 0 is the draw of ``average`` 1; with no seed, one is drawn for all n.
+
+    A diffusion sample is a draw from the posterior over materials given the photo; the
+    mean of draws estimates the posterior mean, the estimate of least expected squared
+    error, whose error falls by the draws' spread / n (less detail: what the draws disagree
+    on averages out). The meta records the draws and, per map, their mean standard
+    deviation ("spread"): how unsure the model is."""
     if options.average == 1:
         return _sample(bundle, sizes, cond_at, options, k, use_control, progress, meta, guess_at)
     if options.seed is None:

@@ -131,10 +131,7 @@ def export_model(runs: list[str], dst: str | os.PathLike, *, dtype: torch.dtype 
             origin.setdefault(name, src)
         docs += [x for x in d if x["run"] not in {y["run"] for y in docs}]
     if vae is not None and "vae" in comps:
-        chain = run_chain(vae)
-        path, doc = chain[-1]
-        if doc["stage"] != "vae" or doc.get("config", {}).get("train_encoder", True):
-            raise InputError(f"{vae}: --vae takes a decoder fine-tuning run (a vae run with train_encoder = false)")
+        chain = _decoder_run_chain(vae)
         if str(origin["vae"]) not in {str(p) for p, _ in chain[:-1]}:
             raise InputError(f"{vae}: it fine-tunes another VAE than the runs' ({origin['vae']})")
         c, d = load_components(vae)
@@ -173,10 +170,7 @@ def replace_decoder(model: str | os.PathLike, vae: str, dst: str | os.PathLike, 
     from controlmat.models.bundle import load_bundle, save_bundle
 
     bundle = load_bundle(model)
-    chain = run_chain(vae)
-    path, doc = chain[-1]
-    if doc["stage"] != "vae" or doc.get("config", {}).get("train_encoder", True):
-        raise InputError(f"{vae}: --vae takes a decoder fine-tuning run (a vae run with train_encoder = false)")
+    doc = _decoder_run_chain(vae)[-1][1]
     if doc["preset"] != bundle.preset.name:
         raise InputError(f"{vae}: preset {doc['preset']}, the model's is {bundle.preset.name}")
     comps, docs = load_components(vae)
@@ -199,6 +193,15 @@ def replace_decoder(model: str | os.PathLike, vae: str, dst: str | os.PathLike, 
     old_card = (Path(model) / "README.md").read_text(encoding="utf-8") if (Path(model) / "README.md").is_file() else None
     return save_bundle(bundle, dst, dtype=dtype, training=training, card=card or old_card, overwrite=overwrite,
                        sampling=recommended)
+
+
+def _decoder_run_chain(vae: str) -> list[tuple[Path, dict]]:
+    """The run chain of ``vae``, which must be a decoder fine-tuning run (for --vae)."""
+    chain = run_chain(vae)
+    doc = chain[-1][1]
+    if doc["stage"] != "vae" or doc.get("config", {}).get("train_encoder", True):
+        raise InputError(f"{vae}: --vae takes a decoder fine-tuning run (a vae run with train_encoder = false)")
+    return chain
 
 
 def _prefixed(module: nn.Module, prefix: str) -> dict[str, torch.Tensor]:
