@@ -504,29 +504,31 @@ class MaterialMean:
         self.count = 0
         self._sum: dict[str, torch.Tensor] = {}
         self._sq: dict[str, torch.Tensor] = {}
-        self._first: MaterialMaps | None = None
+        self._like: tuple | None = None  # (shape, height_range) of the first material
+        self._meta: dict = {}
 
     def add(self, m: MaterialMaps) -> None:
-        if self._first is not None and (m.shape != self._first.shape or m.height_range != self._first.height_range):
+        like = (m.shape, m.height_range)
+        if self._like is not None and like != self._like:
             raise ValueError("MaterialMean: materials of different sizes or height ranges")
         for name in MAP_NAMES:
             v = (m.unit_normal() if name == "normal" else getattr(m, name)).float()
-            if self._first is None:
+            if self._like is None:
                 self._sum[name], self._sq[name] = v.clone(), v * v
             else:
                 self._sum[name] += v
                 self._sq[name] += v * v
-        if self._first is None:
-            self._first = m
+        if self._like is None:
+            self._like, self._meta = like, dict(m.meta)
         self.count += 1
 
     def result(self) -> MaterialMaps:
-        if self._first is None:
+        if self._like is None:
             raise ValueError("MaterialMean: no material added")
         n = self.count
         maps = {name: self._sum[name] / n for name in MAP_NAMES}
         maps["normal"] = renormalize(maps["normal"])
-        return MaterialMaps(**maps, height_range=self._first.height_range, meta=dict(self._first.meta))
+        return MaterialMaps(**maps, height_range=self._like[1], meta=dict(self._meta))
 
     def spread(self) -> dict[str, float]:
         n = self.count

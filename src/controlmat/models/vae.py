@@ -62,6 +62,7 @@ def _pairs(padding) -> tuple[int, ...]:
 
 def decode_periodic(vae: AutoencoderKL, z: torch.Tensor) -> torch.Tensor:
     """:func:`decode` of ``z`` as one period of a tiling: its output tiles seamlessly
-    (the decoder's convolutions pad circularly; see :func:`periodic`)."""
-    with periodic(vae.decoder), periodic(vae.post_quant_conv):
+    (the decoder's convolutions pad circularly; see :func:`periodic`; post_quant_conv is
+    1 x 1)."""
+    with periodic(vae.decoder):
         return decode(vae, z)

@@ -176,8 +176,7 @@ def replace_decoder(model: str | os.PathLike, vae: str, dst: str | os.PathLike, 
     comps, docs = load_components(vae)
     new = comps["vae"]
     stored = str(bundle.info.get("dtype", "float32"))
-    have = {**_prefixed(bundle.vae.encoder, "encoder."), **_prefixed(bundle.vae.quant_conv, "quant_conv.")}
-    got = {**_prefixed(new.encoder, "encoder."), **_prefixed(new.quant_conv, "quant_conv.")}
+    have, got = _latent_space(bundle.vae), _latent_space(new)
     cast = getattr(torch, stored)
     if have.keys() != got.keys() or any(not torch.equal(got[k].to(cast).float(), have[k].float()) for k in have):
         raise InputError(f"{vae}: its encoder is not this model's ({model}): it fine-tunes another VAE, and its "
@@ -204,8 +203,9 @@ def _decoder_run_chain(vae: str) -> list[tuple[Path, dict]]:
     return chain
 
 
-def _prefixed(module: nn.Module, prefix: str) -> dict[str, torch.Tensor]:
-    return {prefix + k: v for k, v in module.state_dict().items()}
+def _latent_space(vae: nn.Module) -> dict[str, torch.Tensor]:
+    """The weights that make a VAE's latents: its encoder and quant_conv."""
+    return {k: v for k, v in vae.state_dict().items() if k.startswith(("encoder.", "quant_conv."))}
 
 
 def _latent_mean(runs: list[str], vae: nn.Module) -> list[float] | None:
