@@ -275,7 +275,7 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
 # --------------------------------------------------------------------------- training
 TRAIN_FLAGS = ("preset", "init", "val_data", "max_steps", "batch_size", "grad_accum", "lr", "warmup", "size",
                "mixed_precision", "seed", "save_every", "val_every", "log_every", "ema_decay", "gan_start",
-               "lpips", "perceptual", "num_workers", "warm_start", "hue_aug")
+               "lpips", "perceptual", "num_workers", "warm_start", "hue_aug", "noise_offset")
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -524,9 +524,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default=None, help="JSON or TOML file of settings (flags override it)")
     p.add_argument("--resume", action="store_true", help="continue the run from its latest state")
     p.add_argument("--preset", default=None, choices=["tiny", "small", "paper"])
-    p.add_argument("--init", default=None, help="parent run (vae for matgen; matgen for controlnet, prior)")
+    p.add_argument("--init", default=None, help="parent run (vae for matgen; matgen for controlnet, prior), or an exported model folder (its networks)")
     p.add_argument("--warm-start", default=None,
                    help="a run of the same stage, or a model folder, whose trained weights this new run starts from")
+    p.add_argument("--noise-offset", type=float, default=None,
+                   help="matgen/controlnet: std of a per-sample, per-channel constant added to the training noise "
+                        "(offset noise; 0 = the paper's)")
     p.add_argument("--hue-aug", type=float, default=None,
                    help="share of samples whose basecolor and photo are turned by a random hue (0-1)")
     p.add_argument("--val-data", default=None, help="held-out shards for validation")

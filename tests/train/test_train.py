@@ -469,3 +469,83 @@ def test_latent_noise_is_scaled_per_channel_and_drawn_per_sample():
     assert torch.allclose(per_channel, torch.full((4,), 0.03**0.5), rtol=0.2), per_channel
     per_sample = n.pow(2).mean(dim=(1, 2, 3)).sqrt() / sd.pow(2).mean().sqrt()
     assert float(per_sample.max()) < 0.3 * 1.3 and float(per_sample.min()) < 0.05  # levels drawn in [0, 0.3]
+
+
+def test_offset_noise_adds_a_constant_per_sample_and_channel():
+    """noise_offset: the training noise gets one N(0, offset^2) constant per sample and latent
+    channel (x_t's mean stops giving x_0's away); 0 leaves the paper's noise as it was."""
+    from controlmat.diffusion.schedule import NoiseSchedule
+    from controlmat.models.presets import get_preset
+    from controlmat.models.vae import build_vae
+    from controlmat.train.stages import _diffusion_inputs
+
+    vae = build_vae(get_preset("tiny")).eval()
+    x = torch.rand(128, 9, 64, 64) * 2 - 1  # 8 x 8 latents
+    sched = NoiseSchedule.scaled_linear()
+    _, _, plain = _diffusion_inputs(vae, x, torch.Generator().manual_seed(0), sched)
+    _, _, zero = _diffusion_inputs(vae, x, torch.Generator().manual_seed(0), sched, 0.0)
+    assert torch.equal(plain, zero)
+    _, _, off = _diffusion_inputs(vae, x, torch.Generator().manual_seed(0), sched, 0.5)
+    extra = off - plain  # the same white noise underneath, one constant per sample and channel on top
+    assert torch.allclose(extra, extra[:, :, :1, :1].expand_as(extra), atol=1e-6)
+    assert float(extra[:, :, 0, 0].std()) == pytest.approx(0.5, rel=0.1)
+    # the means of white noise average out (std 1/8 over 8 x 8); with the offset they do not
+    assert float(plain.mean(dim=(2, 3)).std()) == pytest.approx(1 / 8, rel=0.1)
+    assert float(off.mean(dim=(2, 3)).std()) == pytest.approx((0.25 + 1 / 64) ** 0.5, rel=0.1)
+
+
+def test_runs_start_from_an_exported_model(chain, shards, tmp_path):
+    """--init MODEL_DIR: a ControlNet (or a decoder fine-tuning) run starts from an exported
+    model's networks when the runs that made it are gone; exporting it keeps the model's
+    other networks, latent means and recommended sampling, and a model changed since is
+    refused."""
+    from controlmat.cli import main
+    from controlmat.models.bundle import load_bundle
+
+    model = tmp_path / "model"
+    assert main(["export-model", str(chain["controlnet"]), str(chain["prior"]), "-o", str(model), "--quiet",
+                 "--start", "0.6", "--control-scale", "2"]) == 0
+    cn = tmp_path / "cn"
+    r = cli("train", "controlnet", "--data", str(shards), "--out", str(cn), "--init", str(model),
+            "--max-steps", "2", "--save-every", "2", "--val-every", "2", "--lr", "1e-2", *TINY)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads((cn / "run.json").read_text())
+    assert doc["parent"] is None and doc["parent_model"]["path"] == str(model.resolve())
+    dec = tmp_path / "dec"
+    r = cli("train", "vae", "--data", str(shards), "--out", str(dec), "--init", str(model), "--decoder-only",
+            "--max-steps", "2", "--save-every", "2", "--val-every", "2", "--lr", "1e-2", *TINY)
+    assert r.returncode == 0, r.stderr
+    pr = tmp_path / "prior"
+    r = cli("train", "prior", "--data", str(shards), "--out", str(pr), "--init", str(model), "--warm-start", str(model),
+            "--max-steps", "2", "--save-every", "2", "--val-every", "2", "--lr", "1e-2", *TINY)
+    assert r.returncode == 0, r.stderr
+    out = tmp_path / "model2"
+    assert main(["export-model", str(cn), str(pr), "--vae", str(dec), "-o", str(out), "--quiet",
+                 "--guidance", "1.5"]) == 0
+    a, b = load_bundle(model), load_bundle(out)
+    for name in ("unet", "encoder"):  # the model's, carried on
+        sa, sb = getattr(a, name).state_dict(), getattr(b, name).state_dict()
+        assert all(torch.equal(sa[k], sb[k]) for k in sa), name
+    for name in ("controlnet", "prior"):  # the runs' (each run also carries the model's other one)
+        sa, sb = getattr(a, name).state_dict(), getattr(b, name).state_dict()
+        assert not all(torch.equal(sa[k], sb[k]) for k in sa), name
+    from safetensors.torch import load_file
+
+    ema = load_file(str(pr / "state" / "ema.safetensors"))
+    assert all(torch.equal(v, ema["prior." + k].half().float()) for k, v in b.prior.state_dict().items())
+    va, vb = a.vae.state_dict(), b.vae.state_dict()
+    assert all(torch.equal(va[k], vb[k]) for k in va if k.startswith(("encoder.", "quant_conv.")))
+    assert not all(torch.equal(va[k], vb[k]) for k in va if k.startswith("decoder."))
+    assert b.vae.config.scaling_factor == a.vae.config.scaling_factor
+    rec = b.info["sampling"]
+    assert rec["start"] == 0.6 and rec["control_scale"] == 2 and rec["guidance"] == 1.5
+    assert rec["latent_mean"] == a.info["sampling"]["latent_mean"]
+    runs = [d["run"] for d in b.info["training"]["stages"]]
+    assert runs[:-3] == [d["run"] for d in a.info["training"]["stages"]] and runs[-3:] == [str(cn), str(pr), str(dec)]
+    # the model changed since the run started: refused, nothing written
+    info = json.loads((model / "bundle.json").read_text())
+    info["sampling"]["start"] = 0.5
+    (model / "bundle.json").write_text(json.dumps(info))
+    r = cli("export-model", str(cn), "-o", str(tmp_path / "bad"))
+    assert r.returncode == 2 and "has changed since" in r.stderr, r.stderr
+    assert not (tmp_path / "bad").exists()

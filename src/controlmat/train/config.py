@@ -21,7 +21,7 @@ class TrainConfig:
     data: str
     out: str
     preset: str = "small"
-    init: str | None = None  # the parent run: vae for matgen; matgen for controlnet and prior
+    init: str | None = None  # the parent run (vae for matgen; matgen for controlnet and prior) or a model folder
     val_data: str | None = None  # held-out shards (default: the first samples of ``data``)
     max_steps: int = 1000
     batch_size: int = 8
@@ -60,6 +60,9 @@ class TrainConfig:
     #                             space, and so MatGen and the ControlNet trained on it, stay valid
     # MatGen / ControlNet (Sec. 4.3)
     cond_drop: float = 0.1  # classifier-free guidance: drop the global condition
+    noise_offset: float = 0.0  # add N(0, offset^2) per sample and latent channel to the training noise
+    #                            ("offset noise", not in the paper): x_t's mean then no longer gives
+    #                            away x_0's, and the networks must take it from the photo or condition
     mask_max: float = 0.4  # random inpainting masks cover 0 .. mask_max of the photo
     p_mask: float = 0.5
     p_degrade: float = 0.5  # random downsampling and JPEG of the ControlNet's photo
@@ -73,10 +76,11 @@ class TrainConfig:
             raise InputError(f"unknown stage {self.stage!r}; choose one of {', '.join(STAGES)}")
         if self.stage != "vae" and not self.init:
             need = "a vae run" if self.stage == "matgen" else "a matgen run"
-            raise InputError(f"the {self.stage} stage starts from {need}: pass --init RUN")
+            raise InputError(f"the {self.stage} stage starts from {need}: pass --init RUN (or --init MODEL_DIR, "
+                             "an exported model)")
         if self.stage == "vae" and not self.train_encoder and not self.init:
             raise InputError("fine-tuning the decoder only (train_encoder = false) starts from a vae run: "
-                             "pass --init RUN")
+                             "pass --init RUN (or --init MODEL_DIR, an exported model)")
         for name in ("max_steps", "batch_size", "grad_accum", "save_every", "val_every", "log_every"):
             if getattr(self, name) < 1:
                 raise InputError(f"{name.replace('_', '-')} must be at least 1")
@@ -90,6 +94,8 @@ class TrainConfig:
             raise InputError("mask_max and cond_drop must be in [0, 1]")
         if self.gradient_weight < 0 or self.latent_noise < 0:
             raise InputError("gradient_weight and latent_noise must be at least 0")
+        if self.noise_offset < 0:
+            raise InputError("noise_offset must be at least 0")
         if not 0 <= self.hue_aug <= 1:
             raise InputError("hue_aug must be in [0, 1]")
         if self.control_lr_scale <= 0:

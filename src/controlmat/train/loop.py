@@ -24,9 +24,12 @@ from controlmat.train.config import TrainConfig, run_dir
 from controlmat.train.runs import (
     RUN_JSON,
     component_state,
+    inherited_latent_mean,
+    is_model,
     load_components,
+    model_components,
+    model_record,
     read_run,
-    run_chain,
     run_preset,
 )
 
@@ -223,12 +226,15 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
 
     # 1. parent components (frozen) and the stage's networks
     parent: dict = {}
-    parent_docs: list = []
-    if cfg.init:
-        init = run_dir(cfg.init)
+    init = run_dir(cfg.init) if cfg.init else None
+    if init is not None and is_model(init):  # an exported model: its networks are the parent
+        parent, _, info = model_components(init)
+        if info["preset"] != cfg.preset:
+            raise InputError(f"{init}: a model of the {info['preset']} preset; this run is {cfg.preset}")
+    elif init is not None:
         if read_run(init)["preset"] != cfg.preset:
             raise InputError(f"{init}: a {read_run(init)['preset']} run; this one is {cfg.preset}")
-        parent, parent_docs = load_components(init)
+        parent, _ = load_components(init)
     torch.manual_seed(cfg.seed)
     stage = STAGE_CLASSES[cfg.stage](cfg, preset, parent)
     if cfg.warm_start and resume_from is None:
@@ -241,10 +247,16 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
     val = val_batch(cfg.val_data or data_root, size, cfg.num_val)
     run_doc = read_run(run) if (run / RUN_JSON).is_file() else None
     if run_doc is None:
-        run_doc = {"stage": cfg.stage, "preset": cfg.preset, "preset_config": preset.to_dict(), "parent": str(run_dir(cfg.init).resolve()) if cfg.init else None,
+        from_model = init is not None and is_model(init)
+        run_doc = {"stage": cfg.stage, "preset": cfg.preset, "preset_config": preset.to_dict(),
+                   "parent": str(init.resolve()) if init is not None and not from_model else None,
+                   **({"parent_model": model_record(init)} if from_model else {}),
                    "config": cfg.to_dict(), "created": time.strftime("%Y-%m-%d %H:%M:%S"),
                    "data_info": _data_info(data_root), "val_data": cfg.val_data or f"{data_root} (first samples)"}
-        if cfg.stage == "matgen":
+        if cfg.stage == "matgen" and from_model:  # the model's latent space, as its networks know it
+            run_doc["vae_scaling_factor"] = float(parent["vae"].config.scaling_factor)
+            run_doc["latent_mean"] = inherited_latent_mean(init)
+        if cfg.stage == "matgen" and not run_doc.get("latent_mean"):
             run_doc["vae_scaling_factor"] = _scaling_factor(stage.vae, val["material"])
             run_doc["latent_mean"] = latent_mean(stage.vae, val_batch(cfg.val_data or data_root, size, 64)["material"],
                                                  run_doc["vae_scaling_factor"])
@@ -252,8 +264,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
     if cfg.stage == "matgen":
         stage.vae.register_to_config(scaling_factor=run_doc["vae_scaling_factor"])
     # the validation samples start around the latents' channel means, as the pipeline does
-    stage.latent_mean = run_doc.get("latent_mean") or next(
-        (d["latent_mean"] for _, d in (run_chain(run_dir(cfg.init)) if cfg.init else []) if d.get("latent_mean")), None)
+    stage.latent_mean = run_doc.get("latent_mean") or inherited_latent_mean(init)
     if main:
         run.mkdir(parents=True, exist_ok=True)
         for sub in ("logs", "val"):

@@ -4,7 +4,9 @@ A run folder (``~/.cache/controlmat/runs/NAME`` by default) holds ``run.json`` (
 preset, config, the parent run), ``state/`` (the latest training state), ``logs/``
 (train.csv, TensorBoard events, rank summaries) and ``val/`` (validation sheets). The
 stages chain: vae <- matgen <- controlnet, matgen <- prior; a run's components are its
-own EMA weights plus those of its ancestors.
+own EMA weights plus those of its ancestors. The oldest run of a chain may start from an
+exported model instead of a run (``--init MODEL_DIR``, recorded as ``parent_model`` with
+the SHA-256 of its bundle.json): the model's networks are then the chain's first ancestor.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from controlmat.models.presets import Preset, get_preset
 from controlmat.train.state import find_state
 
 RUN_JSON = "run.json"
+BUNDLE_JSON = "bundle.json"
 
 
 def read_run(run: str | os.PathLike) -> dict:
@@ -43,6 +46,66 @@ def run_chain(run: str | os.PathLike) -> list[tuple[Path, dict]]:
         chain.append((cur, doc))
         cur = Path(doc["parent"]) if doc.get("parent") else None
     return chain[::-1]
+
+
+def is_model(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is an exported model folder (rather than a run)."""
+    return (Path(path) / BUNDLE_JSON).is_file()
+
+
+def model_record(model: str | os.PathLike) -> dict:
+    """What a run started from a model records of it (``parent_model``)."""
+    from controlmat.models.bundle import sha256
+
+    return {"path": str(Path(model).resolve()), "sha256": sha256(Path(model) / BUNDLE_JSON)}
+
+
+def chain_model(chain: list[tuple[Path, dict]]) -> Path | None:
+    """The exported model a run chain started from (its oldest run's ``parent_model``), if any;
+    refused when that model is gone or has changed since."""
+    from controlmat.models.bundle import sha256
+
+    rec = chain[0][1].get("parent_model") if chain else None
+    if not rec:
+        return None
+    model = Path(rec["path"])
+    if not is_model(model):
+        raise InputError(f"{chain[0][0]}: it started from the model {model}, which is gone; put that model back "
+                         "(or export this run's own networks with their other runs)")
+    if sha256(model / BUNDLE_JSON) != rec["sha256"]:
+        raise InputError(f"{chain[0][0]}: the model it started from ({model}) has changed since; its networks "
+                         "would not be the ones this run trained on")
+    return model
+
+
+def _bundle_doc(model: Path) -> dict:
+    return json.loads((Path(model) / BUNDLE_JSON).read_text())
+
+
+def inherited_latent_mean(init: Path | None) -> list[float] | None:
+    """The latents' channel means a new run's validation samples start around (as the
+    pipeline's do): those the parent chain's matgen run measured, else those of the model
+    the chain (or ``init`` itself) is."""
+    if init is None:
+        return None
+    if is_model(init):
+        return (_bundle_doc(init).get("sampling") or {}).get("latent_mean")
+    chain = run_chain(init)
+    found = next((d["latent_mean"] for _, d in chain if d.get("latent_mean")), None)
+    model = chain_model(chain) if found is None else None
+    return (_bundle_doc(model).get("sampling") or {}).get("latent_mean") if model is not None else found
+
+
+def model_components(model: str | os.PathLike) -> tuple[dict[str, nn.Module], list[dict], dict]:
+    """An exported model's networks (float32) as a run's parent components, its training
+    records (in the form :func:`load_components` gives) and its bundle.json."""
+    from controlmat.models.bundle import load_bundle
+
+    bundle = load_bundle(model)
+    comps = {name: m for name in ("vae", "unet", "encoder", "controlnet", "prior")
+             if (m := getattr(bundle, name)) is not None}
+    docs = [dict(d) for d in (bundle.info.get("training") or {}).get("stages", [])]
+    return comps, docs, bundle.info
 
 
 def run_preset(doc: dict) -> Preset:
@@ -78,15 +141,21 @@ def component_state(weights: dict, name: str) -> dict:
 
 def load_components(run: str | os.PathLike, *, ema: bool = True) -> tuple[dict[str, nn.Module], list[dict]]:
     """Every component a run (with its ancestors) has trained, with EMA weights (or the raw
-    weights with ``ema=False``), and the run documents (for the model card)."""
+    weights with ``ema=False``), and the run documents (for the model card). A chain that
+    started from an exported model begins with that model's networks and training records."""
     from safetensors.torch import load_file
 
     from controlmat.train.stages import TRAINS
 
     comps: dict[str, nn.Module] = {}
-    docs = []
+    docs: list[dict] = []
     preset_name = None
-    for path, doc in run_chain(run):
+    chain = run_chain(run)
+    model = chain_model(chain)
+    if model is not None:
+        comps, docs, info = model_components(model)
+        preset_name = info["preset"]
+    for path, doc in chain:
         preset_name = preset_name or doc["preset"]
         if doc["preset"] != preset_name:
             raise InputError(f"{path}: preset {doc['preset']} differs from its parent's ({preset_name})")
@@ -120,20 +189,34 @@ def export_model(runs: list[str], dst: str | os.PathLike, *, dtype: torch.dtype 
     comps: dict[str, nn.Module] = {}
     docs: list[dict] = []
     origin: dict[str, str] = {}
+    inherited: dict[str, bool] = {}  # whether the component is a starting model's (--init MODEL_DIR)
     for r in runs:
         c, d = load_components(r)
+        model = chain_model(run_chain(r))
+        model_runs = {x["run"] for x in (_bundle_doc(model).get("training") or {}).get("stages", [])} if model else set()
         for name, module in c.items():
-            src = next(x["run"] for x in d if name in _trains(x["stage"]))
+            src = next(x["run"] for x in reversed(d) if name in _trains(x["stage"]))  # who trained it last
+            inherits = src in model_runs
             if name in comps and origin[name] != src:
-                raise InputError(f"{r}: its {name} comes from {src}, another run's from {origin[name]}; "
-                                 "export runs that share their ancestors")
-            comps.setdefault(name, module)
-            origin.setdefault(name, src)
+                if inherits == inherited[name]:
+                    raise InputError(f"{r}: its {name} comes from {src}, another run's from {origin[name]}; "
+                                     "export runs that share their ancestors")
+                if inherits:
+                    continue  # the model's, trained on by another of these runs: that one is kept
+            elif name in comps:
+                continue
+            comps[name], origin[name], inherited[name] = module, src, inherits
         docs += [x for x in d if x["run"] not in {y["run"] for y in docs}]
     if vae is not None and "vae" in comps:
         chain = _decoder_run_chain(vae)
-        if str(origin["vae"]) not in {str(p) for p, _ in chain[:-1]}:
-            raise InputError(f"{vae}: it fine-tunes another VAE than the runs' ({origin['vae']})")
+        lineage = {str(p) for p, _ in chain[:-1]}
+        model = chain_model(chain)
+        if model is not None:  # the decoder run started from a model: its VAE's runs
+            stages = (_bundle_doc(model).get("training") or {}).get("stages", [])
+            lineage |= {d["run"] for d in stages if d["stage"] == "vae"}
+        first = next(x["run"] for x in docs if x["stage"] == "vae")  # the run that made the latent space
+        if str(first) not in lineage:
+            raise InputError(f"{vae}: it fine-tunes another VAE than the runs' ({first})")
         c, d = load_components(vae)
         c["vae"].register_to_config(scaling_factor=float(comps["vae"].config.scaling_factor))
         comps["vae"] = c["vae"]
@@ -150,7 +233,8 @@ def export_model(runs: list[str], dst: str | os.PathLike, *, dtype: torch.dtype 
     if metrics:
         training["metrics"] = metrics
     bundle = Bundle(preset, comps["vae"], comps["unet"], comps["encoder"], comps.get("controlnet"), comps.get("prior"))
-    sampling = {**(sampling or {})}
+    # a chain started from a model carries its recommended sampling on, under the flags given
+    sampling = {**{k: v for k, v in model_sampling(runs).items() if k != "latent_mean"}, **(sampling or {})}
     if "latent_mean" not in sampling:
         mean = _latent_mean(runs, comps["vae"])
         if mean is not None:
@@ -230,7 +314,17 @@ def _latent_mean(runs: list[str], vae: nn.Module) -> list[float] | None:
                               "the model will start sampling from N(0, I)", stacklevel=2)
                 return None
             return latent_mean(vae, batch["material"], float(vae.config.scaling_factor))
-    return None
+    return model_sampling(runs).get("latent_mean")
+
+
+def model_sampling(runs: list[str]) -> dict:
+    """The recommended sampling (bundle.json "sampling") of the model the runs' chains
+    started from (``--init MODEL_DIR``), or {} when they started from runs only."""
+    for r in runs:
+        model = chain_model(run_chain(r))
+        if model is not None:
+            return dict(_bundle_doc(model).get("sampling") or {})
+    return {}
 
 
 def _stage_label(doc: dict) -> str:

@@ -204,13 +204,21 @@ class VAEStage(nn.Module):
         return loss, logs
 
 
-def _diffusion_inputs(vae, x: torch.Tensor, g: torch.Generator, schedule: NoiseSchedule):
+def _diffusion_inputs(vae, x: torch.Tensor, g: torch.Generator, schedule: NoiseSchedule, offset: float = 0.0):
+    """(x_t, t, eps) of a batch of materials. ``offset`` > 0: eps gets a constant of std
+    ``offset`` per sample and channel on top of its white noise ("offset noise"). With white
+    noise alone, x_t's mean over a 16 x 16 latent keeps x_0's even at large t (its noise
+    averages out), so the networks learn to read a material's overall colour and levels off
+    x_t and never from the photo or condition (measured: the shipped model's x_0 prediction at
+    t = 800 from a neutral start carries no trace of each photo's latent means)."""
     with torch.no_grad():
         dist = vae.encode(x).latent_dist
         z0 = (dist.mean + dist.std * randn_like(dist.mean, g)) * vae.config.scaling_factor
     t = torch.randint(0, schedule.num_train_timesteps, (x.shape[0],), generator=g)
     a = schedule.alphas_cumprod[t].to(device=x.device, dtype=z0.dtype).view(-1, 1, 1, 1)
     noise = randn_like(z0, g)
+    if offset > 0:
+        noise = noise + offset * randn_like(z0[:, :, :1, :1], g)
     return a.sqrt() * z0 + (1 - a).sqrt() * noise, t.to(x.device), noise
 
 
@@ -246,7 +254,7 @@ class MatGenStage(nn.Module):
         return dropped_tokens(self.encoder, photo, g, self.cfg.cond_drop)
 
     def forward(self, batch: dict, g: torch.Generator, step: int = 0, phase: str = "main"):
-        zt, t, noise = _diffusion_inputs(self.vae, batch["material"], g, self.schedule)
+        zt, t, noise = _diffusion_inputs(self.vae, batch["material"], g, self.schedule, self.cfg.noise_offset)
         eps = self.unet(zt, t, encoder_hidden_states=self.tokens(batch["photo"], g)).sample
         loss = F.mse_loss(eps.float(), noise.float())
         return loss, {}
@@ -332,7 +340,7 @@ class ControlNetStage(nn.Module):
         from controlmat.models.controlnet import predict_noise
 
         photo = batch["photo"]
-        zt, t, noise = _diffusion_inputs(self.vae, batch["material"], g, self.schedule)
+        zt, t, noise = _diffusion_inputs(self.vae, batch["material"], g, self.schedule, self.cfg.noise_offset)
         with torch.no_grad():
             tokens = dropped_tokens(self.encoder, photo, g, self.cfg.cond_drop)
         eps = predict_noise(self.unet, self.controlnet, zt, t, tokens, self.condition(photo, g))
