@@ -15,6 +15,13 @@ A second table asks the same of `generate --image`: the mean absolute basecolor 
 between generations from different reference photos at one seed, against that between
 seeds from one reference (256 px, 10 steps, the model's recommended sampling, and guidance
 1, 3 and 7). Near 0 against the seeds' spread means the reference is ignored.
+A third table asks whether the networks take a material's overall levels (its latent
+channel means: overall colour, roughness, metalness) from the photo: x_t is drawn around
+the latents' channel means (where the recommended sampling starts; the same noise for
+every sample), and the x0 predicted from it is compared with the truth's channel means
+across samples (correlation per channel, averaged; RMSE against that of the channel means
+alone). A correlation near 0 means each capture's overall levels come from the start, not
+from the photo.
 Run: .venv/bin/python bench/conditioning.py [--model DIR] [--val DIR] [--count 32]
 """
 
@@ -64,7 +71,51 @@ def main() -> int:
         gain = condition_gain(rows, kind)
         print(f"| gain of the right {label} | " + " | ".join(f"{gain[t]:+.1%}" for t in TIMESTEPS) + " |")
     reference_table(bundle)
+    levels_table(bundle, mats, photos, (bundle.info.get("sampling") or {}).get("latent_mean"))
     return 0
+
+
+def levels_table(bundle, mats, photos, latent_mean, timesteps=(400, 600, 800)) -> None:
+    import torch
+
+    from controlmat.diffusion.schedule import NoiseSchedule
+    from controlmat.models.controlnet import predict_noise
+    from controlmat.models.vae import encode
+    from controlmat.pipeline import mean_latent
+    from controlmat.train.validate import unmasked_condition
+
+    if not latent_mean:
+        print("\n(no latent_mean in this model: no overall-levels table)")
+        return
+    schedule = NoiseSchedule.scaled_linear()
+    with torch.no_grad():
+        z0 = encode(bundle.vae, mats, sample=False)
+        truth = z0.mean(dim=(2, 3))
+        mu = mean_latent(latent_mean, z0)
+        noise = torch.randn(z0.shape, generator=torch.Generator().manual_seed(0)).to(z0)
+        tokens = bundle.encoder.tokens(bundle.encoder.embed(photos))
+        spatial = unmasked_condition(photos)
+        base = float((mu.flatten(1) - truth).pow(2).mean().sqrt())
+        print(f"\nOverall levels from the photo: x_t around the channel means, x0's channel means against the "
+              f"truth's ({len(mats)} samples; the channel means alone: RMSE {base:.3f})\n")
+        print("| network | " + " | ".join(f"t={t}: correlation, RMSE" for t in timesteps) + " |")
+        print("|---" * (len(timesteps) + 1) + "|")
+        nets = [("MatGen, own tokens", None, 1.0)]
+        if bundle.controlnet is not None:
+            nets += [("MatGen + ControlNet", bundle.controlnet, 1.0), ("MatGen + ControlNet x3", bundle.controlnet, 3.0)]
+        for name, cn, scale in nets:
+            cells = []
+            for t in timesteps:
+                a = schedule.alpha_bar(t)
+                xt = schedule.add_noise(mu.expand_as(z0), noise, t)
+                tt = torch.full((len(z0),), t, dtype=torch.long)
+                eps = predict_noise(bundle.unet, cn, xt, tt, tokens, spatial if cn is not None else None,
+                                    control_scale=scale)
+                pred = ((xt - (1 - a) ** 0.5 * eps) / a**0.5).mean(dim=(2, 3))
+                corr = [float(torch.corrcoef(torch.stack([pred[:, k], truth[:, k]]))[0, 1])
+                        for k in range(truth.shape[1])]
+                cells.append(f"{sum(corr) / len(corr):+.2f}, {float((pred - truth).pow(2).mean().sqrt()):.3f}")
+            print(f"| {name} | " + " | ".join(cells) + " |", flush=True)
 
 
 def reference_table(bundle, size: int = 256, steps: int = 10) -> None:

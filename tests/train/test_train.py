@@ -542,6 +542,8 @@ def test_runs_start_from_an_exported_model(chain, shards, tmp_path):
     assert rec["latent_mean"] == a.info["sampling"]["latent_mean"]
     runs = [d["run"] for d in b.info["training"]["stages"]]
     assert runs[:-3] == [d["run"] for d in a.info["training"]["stages"]] and runs[-3:] == [str(cn), str(pr), str(dec)]
+    steps, before = b.info["training"]["steps"], a.info["training"]["steps"]
+    assert steps["controlnet"] == before["controlnet"] + 2 and steps["vae_decoder"] == 2  # per stage, summed
     # the model changed since the run started: refused, nothing written
     info = json.loads((model / "bundle.json").read_text())
     info["sampling"]["start"] = 0.5

@@ -225,7 +225,10 @@ def export_model(runs: list[str], dst: str | os.PathLike, *, dtype: torch.dtype 
         if need not in comps:
             raise InputError(f"the runs give no {need}: a model needs at least a vae and a matgen run")
     preset = run_preset(read_run(runs[0]))
-    training = {"stages": docs, "steps": {_stage_label(d): d["steps"] for d in docs},
+    steps: dict[str, int] = {}
+    for d in docs:  # per stage, over the runs of the records (a model carried on has several)
+        steps[_stage_label(d)] = steps.get(_stage_label(d), 0) + d["steps"]
+    training = {"stages": docs, "steps": steps,
                 "wall_time": f"{sum(d['wall_time_s'] for d in docs) / 3600:.2f} h",
                 "perceptual_loss": next((("LPIPS" if d["config"].get("lpips") else "rendering loss")
                                          for d in docs if d["stage"] == "vae" and d["config"].get("perceptual") != "none"),
