@@ -511,6 +511,14 @@ def test_runs_start_from_an_exported_model(chain, shards, tmp_path):
     assert r.returncode == 0, r.stderr
     doc = json.loads((cn / "run.json").read_text())
     assert doc["parent"] is None and doc["parent_model"]["path"] == str(model.resolve())
+    mg = tmp_path / "mg"  # MatGen from a model keeps the model's latent scale and means
+    r = cli("train", "matgen", "--data", str(shards), "--out", str(mg), "--init", str(model),
+            "--max-steps", "1", "--save-every", "1", "--val-every", "1", *TINY)
+    assert r.returncode == 0, r.stderr
+    mdoc = json.loads((mg / "run.json").read_text())
+    info = json.loads((model / "bundle.json").read_text())
+    assert mdoc["latent_mean"] == info["sampling"]["latent_mean"]
+    assert mdoc["vae_scaling_factor"] == pytest.approx(json.loads((model / "vae" / "config.json").read_text())["scaling_factor"])
     dec = tmp_path / "dec"
     r = cli("train", "vae", "--data", str(shards), "--out", str(dec), "--init", str(model), "--decoder-only",
             "--max-steps", "2", "--save-every", "2", "--val-every", "2", "--lr", "1e-2", *TINY)

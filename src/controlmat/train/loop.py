@@ -253,13 +253,11 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
                    **({"parent_model": model_record(init)} if from_model else {}),
                    "config": cfg.to_dict(), "created": time.strftime("%Y-%m-%d %H:%M:%S"),
                    "data_info": _data_info(data_root), "val_data": cfg.val_data or f"{data_root} (first samples)"}
-        if cfg.stage == "matgen" and from_model:  # the model's latent space, as its networks know it
-            run_doc["vae_scaling_factor"] = float(parent["vae"].config.scaling_factor)
-            run_doc["latent_mean"] = inherited_latent_mean(init)
-        if cfg.stage == "matgen" and not run_doc.get("latent_mean"):
-            run_doc["vae_scaling_factor"] = _scaling_factor(stage.vae, val["material"])
-            run_doc["latent_mean"] = latent_mean(stage.vae, val_batch(cfg.val_data or data_root, size, 64)["material"],
-                                                 run_doc["vae_scaling_factor"])
+        if cfg.stage == "matgen":  # from a model: its latent scale and means, as its networks know them
+            scale = float(parent["vae"].config.scaling_factor) if from_model else _scaling_factor(stage.vae, val["material"])
+            run_doc["vae_scaling_factor"] = scale
+            run_doc["latent_mean"] = (inherited_latent_mean(init) if from_model else None) or latent_mean(
+                stage.vae, val_batch(cfg.val_data or data_root, size, 64)["material"], scale)
     run_doc.setdefault("preset_config", preset.to_dict())  # runs made before it was recorded
     if cfg.stage == "matgen":
         stage.vae.register_to_config(scaling_factor=run_doc["vae_scaling_factor"])

@@ -82,6 +82,15 @@ def _bundle_doc(model: Path) -> dict:
     return json.loads((Path(model) / BUNDLE_JSON).read_text())
 
 
+def _model_stages(model: Path | None) -> list[dict]:
+    """A model's training records (bundle.json "training" "stages"); [] for None."""
+    return (_bundle_doc(model).get("training") or {}).get("stages", []) if model is not None else []
+
+
+def _model_latent_mean(model: Path | None) -> list[float] | None:
+    return (_bundle_doc(model).get("sampling") or {}).get("latent_mean") if model is not None else None
+
+
 def inherited_latent_mean(init: Path | None) -> list[float] | None:
     """The latents' channel means a new run's validation samples start around (as the
     pipeline's do): those the parent chain's matgen run measured, else those of the model
@@ -89,11 +98,10 @@ def inherited_latent_mean(init: Path | None) -> list[float] | None:
     if init is None:
         return None
     if is_model(init):
-        return (_bundle_doc(init).get("sampling") or {}).get("latent_mean")
+        return _model_latent_mean(init)
     chain = run_chain(init)
     found = next((d["latent_mean"] for _, d in chain if d.get("latent_mean")), None)
-    model = chain_model(chain) if found is None else None
-    return (_bundle_doc(model).get("sampling") or {}).get("latent_mean") if model is not None else found
+    return found if found is not None else _model_latent_mean(chain_model(chain))
 
 
 def model_components(model: str | os.PathLike) -> tuple[dict[str, nn.Module], list[dict], dict]:
@@ -193,7 +201,7 @@ def export_model(runs: list[str], dst: str | os.PathLike, *, dtype: torch.dtype 
     for r in runs:
         c, d = load_components(r)
         model = chain_model(run_chain(r))
-        model_runs = {x["run"] for x in (_bundle_doc(model).get("training") or {}).get("stages", [])} if model else set()
+        model_runs = {x["run"] for x in _model_stages(model)}
         for name, module in c.items():
             src = next(x["run"] for x in reversed(d) if name in _trains(x["stage"]))  # who trained it last
             inherits = src in model_runs
@@ -210,11 +218,9 @@ def export_model(runs: list[str], dst: str | os.PathLike, *, dtype: torch.dtype 
     if vae is not None and "vae" in comps:
         chain = _decoder_run_chain(vae)
         lineage = {str(p) for p, _ in chain[:-1]}
-        model = chain_model(chain)
-        if model is not None:  # the decoder run started from a model: its VAE's runs
-            stages = (_bundle_doc(model).get("training") or {}).get("stages", [])
-            lineage |= {d["run"] for d in stages if d["stage"] == "vae"}
-        first = next(x["run"] for x in docs if x["stage"] == "vae")  # the run that made the latent space
+        # a decoder run started from a model: that model's VAE runs too
+        lineage |= {d["run"] for d in _model_stages(chain_model(chain)) if d["stage"] == "vae"}
+        first = next((x["run"] for x in docs if x["stage"] == "vae"), origin["vae"])  # who made the latent space
         if str(first) not in lineage:
             raise InputError(f"{vae}: it fine-tunes another VAE than the runs' ({first})")
         c, d = load_components(vae)
