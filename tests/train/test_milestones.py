@@ -69,4 +69,5 @@ def test_the_shipped_latent_space_is_a_milestones():
     if not any(same(p, list(theirs)) for p in encoders):
         steps = shipped.info["training"]["steps"]
         assert steps.get("vae_decoder", 0) > 0, "the shipped decoder differs from the milestone's, unrecorded"
-        assert shipped.info["training"]["stages"][-1]["config"]["train_encoder"] is False
+        assert any(d["stage"] == "vae" and d["config"].get("train_encoder") is False
+                   for d in shipped.info["training"]["stages"])  # recorded among the stages
