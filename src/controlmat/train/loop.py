@@ -227,7 +227,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
     # 1. parent components (frozen) and the stage's networks
     parent: dict = {}
     init = run_dir(cfg.init) if cfg.init else None
-    if init is not None and is_model(init):  # an exported model: its networks are the parent
+    from_model = init is not None and is_model(init)
+    if from_model:  # an exported model: its networks are the parent
         parent, _, info = model_components(init)
         if info["preset"] != cfg.preset:
             raise InputError(f"{init}: a model of the {info['preset']} preset; this run is {cfg.preset}")
@@ -247,9 +248,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
     val = val_batch(cfg.val_data or data_root, size, cfg.num_val)
     run_doc = read_run(run) if (run / RUN_JSON).is_file() else None
     if run_doc is None:
-        from_model = init is not None and is_model(init)
         run_doc = {"stage": cfg.stage, "preset": cfg.preset, "preset_config": preset.to_dict(),
-                   "parent": str(init.resolve()) if init is not None and not from_model else None,
+                   "parent": None if init is None or from_model else str(init.resolve()),
                    **({"parent_model": model_record(init)} if from_model else {}),
                    "config": cfg.to_dict(), "created": time.strftime("%Y-%m-%d %H:%M:%S"),
                    "data_info": _data_info(data_root), "val_data": cfg.val_data or f"{data_root} (first samples)"}

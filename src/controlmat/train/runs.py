@@ -231,10 +231,7 @@ def export_model(runs: list[str], dst: str | os.PathLike, *, dtype: torch.dtype 
         if need not in comps:
             raise InputError(f"the runs give no {need}: a model needs at least a vae and a matgen run")
     preset = run_preset(read_run(runs[0]))
-    steps: dict[str, int] = {}
-    for d in docs:  # per stage, over the runs of the records (a model carried on has several)
-        steps[_stage_label(d)] = steps.get(_stage_label(d), 0) + d["steps"]
-    training = {"stages": docs, "steps": steps,
+    training = {"stages": docs, "steps": _steps(docs),
                 "wall_time": f"{sum(d['wall_time_s'] for d in docs) / 3600:.2f} h",
                 "perceptual_loss": next((("LPIPS" if d["config"].get("lpips") else "rendering loss")
                                          for d in docs if d["stage"] == "vae" and d["config"].get("perceptual") != "none"),
@@ -279,7 +276,7 @@ def replace_decoder(model: str | os.PathLike, vae: str, dst: str | os.PathLike, 
     training = json.loads(json.dumps(bundle.info.get("training") or {}))
     tuned = [d for d in docs if d["stage"] == "vae" and d["config"].get("train_encoder") is False]
     training["stages"] = [*training.get("stages", []), *tuned]  # the decoder fine-tunings of the chain
-    training["steps"] = {**training.get("steps", {}), "vae_decoder": sum(d["steps"] for d in tuned)}
+    training["steps"] = {**training.get("steps", {}), "vae_decoder": _steps(tuned)["vae_decoder"]}
     training["wall_time"] = f"{sum(d['wall_time_s'] for d in training['stages']) / 3600:.2f} h"
     recommended = {**(bundle.info.get("sampling") or {}), **(sampling or {})}
     old_card = (Path(model) / "README.md").read_text(encoding="utf-8") if (Path(model) / "README.md").is_file() else None
@@ -334,6 +331,15 @@ def model_sampling(runs: list[str]) -> dict:
         if model is not None:
             return dict(_bundle_doc(model).get("sampling") or {})
     return {}
+
+
+def _steps(docs: list[dict]) -> dict[str, int]:
+    """Training steps per stage label, summed over the runs of the records (a model carried
+    on has several runs of one stage)."""
+    steps: dict[str, int] = {}
+    for d in docs:
+        steps[_stage_label(d)] = steps.get(_stage_label(d), 0) + d["steps"]
+    return steps
 
 
 def _stage_label(doc: dict) -> str:
