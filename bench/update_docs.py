@@ -31,6 +31,7 @@ SECTIONS = {  # name: (title for a new section, command)
     "vae_norm": ("Can the small VAE learn a flat colour? (`bench/vae_norm.py`)", ["bench/vae_norm.py"]),
     "conditioning": ("Does the model use the photo? (`bench/conditioning.py`)", ["bench/conditioning.py"]),
     "sampling": ("Sampling settings on held-out procedural samples (`bench/sampling.py`)", ["bench/sampling.py"]),
+    "levels": ("How much the overall levels matter (`bench/levels.py`)", ["bench/levels.py"]),
     "plots": ("Plots (`bench/plots.py`)", ["bench/plots.py"]),  # last: it reads the tables above
 }
 

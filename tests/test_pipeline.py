@@ -418,3 +418,52 @@ def test_colour_anchoring_is_off_unless_asked_or_recommended(tmp_path):
         capture(p, rec, replace(opts, colour="auto"))
     # generation has no photo: never anchored
     assert generate(rec, opts)[0].meta["options"]["colour"] == "off"
+
+
+def test_a_levels_init_starts_around_the_heads_prediction(tmp_path):
+    """--init levels: an untrained head predicts the training means, so it equals --init
+    mean bit-exactly (capture and generate --image); a head that predicts other levels moves
+    the start to them; generate without an image falls back to the means; a model without a
+    head is refused with a clear error; the head survives save and load."""
+    from controlmat.models.bundle import load_bundle
+    from controlmat.models.encoders import photo_statistics
+    from controlmat.pipeline import levels_guess, predicted_levels
+
+    mean = [0.1 * c - 0.5 for c in range(14)]
+    b = build_bundle("tiny", seed=0, levels=True).eval()
+    b.info = {"sampling": {"latent_mean": mean}}
+    b.levels.set_base(mean)
+    p = photo(64, 64)
+    opts = SamplingOptions(size=(64, 64), seed=0, steps=3, guidance=1.0, start=0.6, multiscale=False)
+    a_ = capture(p, b, replace(opts, init="mean"))[0].maps.to_tensor()
+    l_ = capture(p, b, replace(opts, init="levels"))[0].maps.to_tensor()
+    assert torch.equal(a_, l_)
+    g_mean = generate(b, replace(opts, init="mean"), image=p)[0].maps.to_tensor()
+    assert torch.equal(g_mean, generate(b, replace(opts, init="levels"), image=p)[0].maps.to_tensor())
+    # a trained head's prediction is where the start is centred
+    with torch.no_grad():
+        b.levels.out[1].bias.fill_(2.0)
+    emb = b.encoder.embed(p[None])
+    mu = predicted_levels(b, emb, p)
+    torch.testing.assert_close(mu.flatten(), torch.tensor(mean) + 2.0)
+    guess = levels_guess(mu)(64, 48)
+    assert guess.shape == (1, 14, 6, 8) and torch.equal(guess[0, :, 3, 5], mu.flatten())
+    moved = capture(p, b, replace(opts, init="levels"))[0].maps.to_tensor()
+    assert not torch.equal(moved, a_)
+    r = generate(b, replace(opts, init="levels"))[0]
+    assert r.meta["options"]["init"] == "mean"
+    # the statistics do not depend on the photo's resolution (the head resizes first)
+    big = torch.nn.functional.interpolate(p[None], size=(256, 256), mode="bilinear", align_corners=False)[0]
+    s1 = photo_statistics(torch.nn.functional.interpolate(big[None], size=(32, 32), mode="bilinear",
+                                                          align_corners=False, antialias=True))
+    assert s1.shape == (1, 9)
+    torch.testing.assert_close(b.levels(emb, big[None]), b.levels(emb, torch.nn.functional.interpolate(
+        big[None], size=(32, 32), mode="bilinear", align_corners=False, antialias=True)))
+    # saved and loaded with its weights and base
+    save_bundle(b, tmp_path / "m")
+    loaded = load_bundle(tmp_path / "m")
+    assert "levels" in loaded.info["components"]
+    torch.testing.assert_close(predicted_levels(loaded, emb, p), mu)
+    # a model without a head
+    with pytest.raises(InputError, match="levels head"):
+        capture(p, build_bundle("tiny", seed=0), replace(opts, init="levels"))

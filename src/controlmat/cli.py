@@ -241,10 +241,11 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
                    help="classifier-free guidance scale (default: the model's recommended, else 3.0)")
     p.add_argument("--start", type=float, default=None,
                    help="start the denoising at t = START x T (default: the model's recommended, else 1: pure noise)")
-    p.add_argument("--init", choices=["mean", "noise", "photo", "heuristic"], default=None,
+    p.add_argument("--init", choices=["mean", "noise", "photo", "heuristic", "levels"], default=None,
                    help="what the denoising starts from, noised to t = START x T: the latents' channel means, "
-                        "pure noise, or (capture) a first guess from the photo: the photo as basecolor with "
-                        "flat maps, or the classical heuristic (default: the model's recommended, else mean)")
+                        "pure noise, (capture) a first guess from the photo: the photo as basecolor with "
+                        "flat maps, or the classical heuristic, or the channel means the model's levels head "
+                        "predicts from the photo or --image (default: the model's recommended, else mean)")
     p.add_argument("--control-scale", type=float, default=None,
                    help="capture: scale of the ControlNet's residuals, how strongly the photo steers "
                         "(default: the model's recommended, else 1)")
@@ -420,6 +421,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from controlmat import __version__
     from controlmat.material.presets import PRESETS, WRITE_PRESETS
+    from controlmat.train.config import STAGES
 
     parser = argparse.ArgumentParser(
         prog="controlmat",
@@ -516,15 +518,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_init_model)
 
-    p = sub.add_parser("train", help="train a stage: vae | matgen | controlnet | prior (Accelerate; "
+    p = sub.add_parser("train", help="train a stage: vae | matgen | controlnet | prior | levels (Accelerate; "
                        "run under `accelerate launch` for several processes)")
-    p.add_argument("stage", choices=["vae", "matgen", "controlnet", "prior"])
+    p.add_argument("stage", choices=list(STAGES))
     p.add_argument("--data", required=True, help="folder of training shards")
     p.add_argument("--out", required=True, help="run folder (a bare name goes under ~/.cache/controlmat/runs)")
     p.add_argument("--config", default=None, help="JSON or TOML file of settings (flags override it)")
     p.add_argument("--resume", action="store_true", help="continue the run from its latest state")
     p.add_argument("--preset", default=None, choices=["tiny", "small", "paper"])
-    p.add_argument("--init", default=None, help="parent run (vae for matgen; matgen for controlnet, prior), or an exported model folder (its networks)")
+    p.add_argument("--init", default=None, help="parent run (vae for matgen; matgen for controlnet, prior, levels), or an exported model folder (its networks)")
     p.add_argument("--warm-start", default=None,
                    help="a run of the same stage, or a model folder, whose trained weights this new run starts from")
     p.add_argument("--noise-offset", type=float, default=None,
@@ -565,7 +567,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--guidance", type=float, default=None, help="the guidance scale to recommend in bundle.json")
     p.add_argument("--start", type=float, default=None,
                    help="the start (fraction of T) to recommend in bundle.json (bench/sampling.py measures it)")
-    p.add_argument("--init", choices=["mean", "noise", "photo", "heuristic"], default=None,
+    p.add_argument("--init", choices=["mean", "noise", "photo", "heuristic", "levels"], default=None,
                    help="the capture init to recommend in bundle.json (bench/sampling.py measures it)")
     p.add_argument("--control-scale", type=float, default=None,
                    help="the ControlNet scale to recommend in bundle.json (bench/sampling.py measures it)")

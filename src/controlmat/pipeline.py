@@ -59,8 +59,11 @@ UPSAMPLE_MODES = ("latent", "decode")
 #:   the photo alone (eval.baselines: the photo as basecolor with flat constant maps, or
 #:   the classical heuristic), as SDEdit starts from a guide image. The guess keeps the
 #:   photo's layout and colour at every pixel, which an undertrained model loses from noise;
-#:   the diffusion then only has to correct it, from t = start x T down.
-INIT_MODES = ("mean", "noise", "photo", "heuristic")
+#:   the diffusion then only has to correct it, from t = start x T down;
+#: - levels: q(x_t) around the channel means that the model's levels head predicts from the
+#:   photo (capture) or the reference image (generate --image; the training means without
+#:   one). Only the overall levels come from the photo, not its layout (see LevelsHead).
+INIT_MODES = ("mean", "noise", "photo", "heuristic", "levels")
 GUESS_INITS = ("photo", "heuristic")
 
 
@@ -86,7 +89,7 @@ class SamplingOptions:
     strength: float = 0.5  # re-noising strength of each doubling (fraction of T)
     refine_steps: int | None = None  # DDIM steps of a doubling at strength 1 (default: steps)
     start: float | None = None  # the base scale starts at t = start x T; None: the model's recommended (1.0 if none)
-    init: str | None = None  # the base scale's start: mean | noise | photo | heuristic (INIT_MODES); None: the model's recommended (mean if none)
+    init: str | None = None  # the base scale's start: mean | noise | photo | heuristic | levels (INIT_MODES); None: the model's recommended (mean if none)
     decode_mode: str = "mean-match"  # full | naive | overlap | mean-match
     control_scale: float | None = None  # ControlNet residual scale; None: the model's recommended (1.0 if none)
     square: bool = False  # centre-crop non-square photos instead of keeping the aspect
@@ -235,7 +238,7 @@ def _denoise_scales(
     guess_at: Callable[[int, int], torch.Tensor] | None = None,
 ) -> torch.Tensor:
     """Steps 4-5: the base denoise and the multiscale doublings; returns the final latent.
-    ``guess_at(w, h)`` gives the latent of a first guess at (w, h) for the photo inits."""
+    ``guess_at(w, h)`` gives the latent of a first guess at (w, h) for the photo inits and levels."""
     device = next(bundle.unet.parameters()).device
     schedule = NoiseSchedule.scaled_linear()
     p = options.patch or bundle.preset.unet.sample_size
@@ -253,7 +256,7 @@ def _denoise_scales(
         noise = torch.randn((1, LATENT_CHANNELS, lh, lw), generator=generator).to(device)
         if z is None:  # 4. the base scale, from noise
             timesteps = schedule.timesteps(options.steps, options.start or 1.0)
-            if options.init in GUESS_INITS:  # capture only (generate refuses these inits)
+            if options.init in (*GUESS_INITS, "levels"):  # photo inits: capture only; levels: a photo or image
                 x = schedule.add_noise(guess_at(w, h).to(noise.dtype), noise, timesteps[0])
             elif options.init == "mean":
                 x = initial_latent(bundle, noise, schedule, timesteps[0])
@@ -435,7 +438,23 @@ def model_defaults(options: SamplingOptions, bundle: Bundle, *, photo: bool = Tr
         options = replace(options, start=1.0 if options.init == "noise" else float(rec.get("start", 1.0)))
     if options.colour is None:
         options = replace(options, colour=str(rec.get("colour", "off")) if photo else "off")
+    if options.init == "levels" and bundle.levels is None:
+        raise InputError("--init levels needs a model with a levels head (levels/), and this one has none: "
+                         "use --init mean, or export the model with a levels run")
     return options
+
+
+def predicted_levels(bundle: Bundle, embedding: torch.Tensor, photo: torch.Tensor) -> torch.Tensor:
+    """(1, C, 1, 1): the latent channel means the levels head predicts for a photo (3, H, W)
+    with image embedding (1, D)."""
+    with torch.no_grad():
+        mu = bundle.levels(embedding, photo[None].to(embedding.dtype))
+    return mu.view(1, -1, 1, 1)
+
+
+def levels_guess(levels: torch.Tensor) -> Callable[[int, int], torch.Tensor]:
+    """guess_at for ``--init levels``: the predicted channel means over the whole latent."""
+    return lambda w, h: levels.expand(1, levels.shape[1], h // DOWNSAMPLE, w // DOWNSAMPLE)
 
 
 def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None = None, *,
@@ -477,6 +496,9 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
             guesses[(w, h)] = guess_latent(bundle, photo, w, h, options)
         return guesses[(w, h)]
 
+    if options.init == "levels":
+        guess_at = levels_guess(predicted_levels(bundle, emb, photo))
+
     results = [mean_of_draws(bundle, sizes, cond_at, options, k, True, progress, {"task": "capture"}, guess_at)
                for k in range(options.samples)]
     for r in results:  # the optional colour anchoring (off by default; recorded in the options)
@@ -494,10 +516,17 @@ def generate(bundle: Bundle, options: SamplingOptions | None = None, *, prompt: 
     if prompt is not None and image is not None:
         raise InputError("give a prompt or an image, not both")
     device = next(bundle.unet.parameters()).device
+    guess_at = None
+    if options.init == "levels" and image is None:  # nothing to read levels from: the training means
+        options = replace(options, init="mean")
     with torch.no_grad():
         null = bundle.encoder.null_tokens(1)
         if image is not None:
-            tokens = bundle.encoder.tokens(bundle.encoder.embed(image.to(device).clamp(0, 1)[None]))
+            image = image.to(device).clamp(0, 1)
+            emb = bundle.encoder.embed(image[None])
+            tokens = bundle.encoder.tokens(emb)
+            if options.init == "levels":
+                guess_at = levels_guess(predicted_levels(bundle, emb, image))
         elif prompt is not None:
             if bundle.prior is None:
                 raise InputError("this model has no text prior: generate from an image instead")
@@ -517,7 +546,8 @@ def generate(bundle: Bundle, options: SamplingOptions | None = None, *, prompt: 
         return Condition(tokens, null, None)
 
     meta = {"task": "generate", "prompt": prompt, "image": image is not None}
-    return [mean_of_draws(bundle, sizes, cond_at, options, k, False, progress, meta) for k in range(options.samples)]
+    return [mean_of_draws(bundle, sizes, cond_at, options, k, False, progress, meta, guess_at)
+            for k in range(options.samples)]
 
 
 def mean_of_draws(bundle, sizes, cond_at, options, k, use_control, progress, meta, guess_at=None) -> Result:

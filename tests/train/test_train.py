@@ -559,3 +559,34 @@ def test_runs_start_from_an_exported_model(chain, shards, tmp_path):
     r = cli("export-model", str(cn), "-o", str(tmp_path / "bad"))
     assert r.returncode == 2 and "has changed since" in r.stderr, r.stderr
     assert not (tmp_path / "bad").exists()
+
+
+def test_a_levels_run_learns_the_latent_means_and_exports_with_the_model(chain, shards, tmp_path):
+    """The levels stage (photo -> latent channel means, not in the paper) starts from the
+    MatGen run's measured means, learns to beat them on its (overfitted) validation samples,
+    leaves the VAE and encoder alone, and exports as the bundle's levels/ with a recommended
+    --init levels that capture then uses."""
+    from safetensors.torch import load_file
+
+    from controlmat.models.bundle import load_bundle
+    from controlmat.pipeline import SamplingOptions, capture
+
+    lv = tmp_path / "levels"
+    r = cli("train", "levels", "--data", str(shards), "--out", str(lv), "--init", str(chain["matgen"]),
+            "--max-steps", "40", "--save-every", "40", "--val-every", "40", "--lr", "3e-3", *TINY)
+    assert r.returncode == 0, r.stderr
+    mean = json.loads((chain["matgen"] / "run.json").read_text())["latent_mean"]
+    weights = load_file(str(lv / "state" / "model.safetensors"))
+    assert set(k.split(".")[0] for k in weights) == {"levels"}  # the VAE and encoder stay frozen
+    torch.testing.assert_close(weights["levels.base"], torch.tensor(mean))
+    with open(lv / "logs" / "train.csv", newline="") as f:
+        val = [row for row in csv.DictReader(f) if row.get("val_levels_rmse")][-1]
+    assert float(val["val_levels_rmse"]) < float(val["val_levels_rmse_of_mean"])
+    dst = tmp_path / "model"
+    assert main(["export-model", str(chain["controlnet"]), str(chain["prior"]), str(lv), "-o", str(dst),
+                 "--init", "levels", "--start", "0.6", "--quiet"]) == 0
+    b = load_bundle(dst)
+    assert b.levels is not None and b.info["sampling"]["init"] == "levels"
+    assert b.info["training"]["steps"]["levels"] == 40
+    out = capture(torch.rand(3, 64, 64), b, SamplingOptions(size=(64, 64), steps=2, seed=0))[0]
+    assert out.meta["options"]["init"] == "levels"

@@ -9,6 +9,7 @@ Layout (diffusers' ``save_pretrained`` for the diffusers models, the same shape 
     controlnet/          (optional) the same
     encoder/             config.json + model.safetensors  (GlobalCondition)
     prior/               (optional) config.json + model.safetensors  (TextPrior)
+    levels/              (optional) config.json + model.safetensors  (LevelsHead; not in the paper)
 
 Loading checks every hash before reading any weight and refuses a tampered, truncated or
 missing file with a message naming it. Weights are only ever read from safetensors; nothing
@@ -28,12 +29,21 @@ import torch
 from torch import nn
 
 from controlmat.errors import InputError
-from controlmat.models.encoders import GlobalCondition, TextPrior, load_safetensors
-from controlmat.models.presets import EncoderConfig, Preset, PriorConfig, get_preset
+from controlmat.models.encoders import GlobalCondition, LevelsHead, TextPrior, load_safetensors
+from controlmat.models.presets import (
+    LATENT_CHANNELS,
+    EncoderConfig,
+    LevelsConfig,
+    Preset,
+    PriorConfig,
+    get_preset,
+)
 
 BUNDLE_JSON = "bundle.json"
 FORMAT = "controlmat-model"
 FORMAT_VERSION = 1
+#: The networks a bundle can hold, in bundle.json's order.
+COMPONENTS = ("vae", "unet", "controlnet", "encoder", "prior", "levels")
 
 
 @dataclass
@@ -47,6 +57,7 @@ class Bundle:
     controlnet: nn.Module | None = None
     prior: TextPrior | None = None
     info: dict = field(default_factory=dict)
+    levels: LevelsHead | None = None
 
     def to(self, device=None, dtype=None) -> Bundle:
         for m in self.modules():
@@ -57,7 +68,7 @@ class Bundle:
         return self
 
     def modules(self) -> list[nn.Module]:
-        return [m for m in (self.vae, self.unet, self.encoder, self.controlnet, self.prior) if m is not None]
+        return [m for m in (self.vae, self.unet, self.encoder, self.controlnet, self.prior, self.levels) if m is not None]
 
     def channels_last(self) -> Bundle:
         """Convolution weights in channels-last layout: measured 17% faster denoising steps on
@@ -118,6 +129,8 @@ def save_bundle(bundle: Bundle, dst: str | os.PathLike, *, dtype: torch.dtype | 
             prior_cfg = {"prior": dataclasses.asdict(bundle.prior.config),
                          "embed_dim": bundle.encoder.config.embed_dim}
             _save_module(bundle.prior, tmp / "prior", prior_cfg, dtype)
+        if bundle.levels is not None:
+            _save_module(bundle.levels, tmp / "levels", levels_config(bundle.levels), dtype)
         doc = {
             "format": FORMAT,
             "version": FORMAT_VERSION,
@@ -125,7 +138,7 @@ def save_bundle(bundle: Bundle, dst: str | os.PathLike, *, dtype: torch.dtype | 
             "preset_config": bundle.preset.to_dict(),
             "controlmat_version": __version__,
             "dtype": str(dtype or next(bundle.unet.parameters()).dtype).replace("torch.", ""),
-            "components": [n for n in ("vae", "unet", "controlnet", "encoder", "prior")
+            "components": [n for n in COMPONENTS
                            if getattr(bundle, n) is not None],
             "training": training or bundle.info.get("training", {}),
             "sampling": sampling or bundle.info.get("sampling", {}),
@@ -208,11 +221,27 @@ def load_bundle(folder: str | os.PathLike, *, device: str | torch.device = "cpu"
         pcfg = json.loads((folder / "prior" / "config.json").read_text())
         prior = TextPrior(PriorConfig(**pcfg["prior"]), pcfg["embed_dim"])
         prior.load_state_dict(_float(load_safetensors(folder / "prior" / "model.safetensors")), strict=True)
-    encoder.to(dtype=dtype)
-    if prior is not None:
-        prior.to(dtype=dtype)
-    bundle = Bundle(preset, vae, unet, encoder, controlnet, prior, info=doc)
+    levels = None
+    if (folder / "levels").is_dir():
+        levels = levels_head(json.loads((folder / "levels" / "config.json").read_text()))
+        levels.load_state_dict(_float(load_safetensors(folder / "levels" / "model.safetensors")), strict=True)
+    for m in (encoder, prior, levels):
+        if m is not None:
+            m.to(dtype=dtype)
+    bundle = Bundle(preset, vae, unet, encoder, controlnet, prior, info=doc, levels=levels)
     return bundle.to(device=device).eval()
+
+
+def levels_config(head: LevelsHead) -> dict:
+    """The config.json of a levels head."""
+    return {"levels": dataclasses.asdict(head.config), "embed_dim": head.embed_dim,
+            "latent_channels": head.latent_channels, "image_size": head.image_size}
+
+
+def levels_head(cfg: dict) -> LevelsHead:
+    """An (untrained) levels head from its config.json."""
+    return LevelsHead(LevelsConfig(**cfg["levels"]), int(cfg["embed_dim"]), int(cfg["latent_channels"]),
+                      int(cfg["image_size"]))
 
 
 def _tuples(d: dict) -> dict:
@@ -223,7 +252,8 @@ def _float(state: dict) -> dict:
     return {k: v.float() if v.is_floating_point() else v for k, v in state.items()}
 
 
-def build_bundle(preset_name: str, *, controlnet: bool = True, prior: bool = True, seed: int = 0) -> Bundle:
+def build_bundle(preset_name: str, *, controlnet: bool = True, prior: bool = True, levels: bool = False,
+                 seed: int = 0) -> Bundle:
     """A randomly initialised bundle of a preset (tests, and the start of training)."""
     from controlmat.models.controlnet import build_controlnet
     from controlmat.models.unet import build_unet
@@ -239,4 +269,7 @@ def build_bundle(preset_name: str, *, controlnet: bool = True, prior: bool = Tru
                          "OpenCLIPImageEncoder and a local checkpoint")
     enc = GlobalCondition(preset.encoder, preset.unet.cross_attention_dim)
     pr = TextPrior(preset.prior, preset.encoder.embed_dim) if prior else None
-    return Bundle(preset, vae, unet, enc, cn, pr)
+    lv = None
+    if levels:
+        lv = LevelsHead(LevelsConfig(), preset.encoder.embed_dim, LATENT_CHANNELS, preset.encoder.image_size)
+    return Bundle(preset, vae, unet, enc, cn, pr, levels=lv)

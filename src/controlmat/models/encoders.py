@@ -12,6 +12,9 @@ space. CLIP weights cannot be fetched on our machines, so:
 - :class:`TextPrior`: text embedding -> image embedding, trained on (caption, photo) pairs.
   DALL-E 2 used a diffusion or autoregressive prior; this one is a deterministic residual
   MLP regressor (a named simplification: it predicts the mean image embedding of a text).
+- :class:`LevelsHead` (not in the paper): photo -> the channel means of its material's
+  latent, where the sampler starts (``--init levels``): the overall colour, roughness and
+  metalness that a diffusion model, which reads them off x_t, is slow to take from a photo.
 
 :class:`GlobalCondition` turns an image embedding into the ``num_tokens`` cross-attention
 tokens of the U-Net, and holds the learned "empty" embedding of classifier-free guidance.
@@ -27,7 +30,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from controlmat.errors import InputError
-from controlmat.models.presets import EncoderConfig, PriorConfig
+from controlmat.models.presets import EncoderConfig, LevelsConfig, PriorConfig
 
 
 def _groups(channels: int) -> int:
@@ -182,6 +185,64 @@ class TextPrior(nn.Module):
         for block in self.blocks:
             h = h + block(h)
         return self.out(h)
+
+
+#: Photo statistics the levels head reads beside the image embedding.
+NUM_PHOTO_STATS = 9
+
+
+def photo_statistics(photo: torch.Tensor) -> torch.Tensor:
+    """(B, 3, H, W) sRGB in [0, 1] -> (B, 9): per channel the mean, the standard deviation
+    and the mean absolute Laplacian (fine relief and texture), the last two x 4 and x 16 so
+    that all nine are of order 1."""
+    mean = photo.mean(dim=(-2, -1))
+    std = photo.std(dim=(-2, -1))
+    c = photo[..., 1:-1, 1:-1]
+    lap = 4 * c - photo[..., :-2, 1:-1] - photo[..., 2:, 1:-1] - photo[..., 1:-1, :-2] - photo[..., 1:-1, 2:]
+    return torch.cat([mean, 4 * std, 16 * lap.abs().mean(dim=(-2, -1))], dim=-1)
+
+
+class LevelsHead(nn.Module):
+    """(image embedding (B, embed_dim), photo (B, 3, H, W)) -> the latent channel means
+    (B, latent_channels) of the photo's material: a residual MLP on the embedding and
+    :func:`photo_statistics` of the photo resized to ``image_size`` (as the image encoder
+    sees it, so that the statistics do not depend on the photo's resolution). ``base``
+    holds the training latents' channel means; the last layer starts at zero, so an
+    untrained head predicts them (``--init levels`` is then ``--init mean``) and training
+    learns the offset from them."""
+
+    def __init__(self, config: LevelsConfig, embed_dim: int, latent_channels: int, image_size: int):
+        super().__init__()
+        self.config = config
+        self.embed_dim, self.latent_channels, self.image_size = embed_dim, latent_channels, image_size
+        n_in = embed_dim + NUM_PHOTO_STATS
+        self.inp = nn.Sequential(nn.LayerNorm(n_in), nn.Linear(n_in, config.hidden))
+        self.blocks = nn.ModuleList(
+            nn.Sequential(nn.LayerNorm(config.hidden), nn.Linear(config.hidden, config.hidden), nn.SiLU(),
+                          nn.Linear(config.hidden, config.hidden))
+            for _ in range(config.layers)
+        )
+        self.out = nn.Sequential(nn.LayerNorm(config.hidden), nn.Linear(config.hidden, latent_channels))
+        nn.init.zeros_(self.out[1].weight)
+        nn.init.zeros_(self.out[1].bias)
+        self.register_buffer("base", torch.zeros(latent_channels))
+
+    def set_base(self, mean: list[float] | torch.Tensor) -> None:
+        """The latents' channel means that the head predicts offsets from."""
+        mean = torch.as_tensor(mean, dtype=self.base.dtype)
+        if mean.shape != self.base.shape:
+            raise InputError(f"the latent mean has {mean.numel()} channels, the levels head {self.base.numel()}")
+        self.base.copy_(mean)
+
+    def forward(self, embedding: torch.Tensor, photo: torch.Tensor) -> torch.Tensor:
+        s = self.image_size
+        if photo.shape[-2:] != (s, s):
+            photo = F.interpolate(photo, size=(s, s), mode="bilinear", align_corners=False, antialias=True)
+        x = torch.cat([embedding, photo_statistics(photo.to(embedding.dtype))], dim=-1)
+        h = self.inp(x)
+        for block in self.blocks:
+            h = h + block(h)
+        return self.base + self.out(h)
 
 
 class GlobalCondition(nn.Module):

@@ -98,6 +98,16 @@ class PriorConfig:
 
 
 @dataclass(frozen=True)
+class LevelsConfig:
+    """Photo -> its material's latent channel means (controlmat's, not the paper's): a
+    residual MLP over the global condition's image embedding and the photo's statistics.
+    Not part of a preset: the head is an optional component with its own config.json."""
+
+    hidden: int = 256
+    layers: int = 2
+
+
+@dataclass(frozen=True)
 class Preset:
     name: str
     vae: VAEConfig

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from controlmat.errors import InputError
 
-STAGES = ("vae", "matgen", "controlnet", "prior")
+STAGES = ("vae", "matgen", "controlnet", "prior", "levels")
 #: Where run folders go when --out is a bare name.
 RUNS_DIR = Path(os.environ.get("CONTROLMAT_RUNS", Path.home() / ".cache" / "controlmat" / "runs"))
 
@@ -116,7 +116,7 @@ class TrainConfig:
         return asdict(self)
 
 
-DEFAULT_LR = {"vae": 3e-4, "matgen": 2e-4, "controlnet": 2e-4, "prior": 1e-3}
+DEFAULT_LR = {"vae": 3e-4, "matgen": 2e-4, "controlnet": 2e-4, "prior": 1e-3, "levels": 1e-3}
 
 
 def run_dir(out: str) -> Path:

@@ -107,10 +107,10 @@ def inherited_latent_mean(init: Path | None) -> list[float] | None:
 def model_components(model: str | os.PathLike) -> tuple[dict[str, nn.Module], list[dict], dict]:
     """An exported model's networks (float32) as a run's parent components, its training
     records (in the form :func:`load_components` gives) and its bundle.json."""
-    from controlmat.models.bundle import load_bundle
+    from controlmat.models.bundle import COMPONENTS, load_bundle
 
     bundle = load_bundle(model)
-    comps = {name: m for name in ("vae", "unet", "encoder", "controlnet", "prior")
+    comps = {name: m for name in COMPONENTS
              if (m := getattr(bundle, name)) is not None}
     docs = [dict(d) for d in (bundle.info.get("training") or {}).get("stages", [])]
     return comps, docs, bundle.info
@@ -124,7 +124,8 @@ def run_preset(doc: dict) -> Preset:
 
 def build_component(name: str, preset: Preset, have: dict[str, nn.Module]) -> nn.Module:
     from controlmat.models.controlnet import build_controlnet
-    from controlmat.models.encoders import GlobalCondition, TextPrior
+    from controlmat.models.encoders import GlobalCondition, LevelsHead, TextPrior
+    from controlmat.models.presets import LATENT_CHANNELS, LevelsConfig
     from controlmat.models.unet import build_unet
     from controlmat.models.vae import build_vae
 
@@ -138,6 +139,8 @@ def build_component(name: str, preset: Preset, have: dict[str, nn.Module]) -> nn
         return build_controlnet(have["unet"], preset)
     if name == "prior":
         return TextPrior(preset.prior, preset.encoder.embed_dim)
+    if name == "levels":
+        return LevelsHead(LevelsConfig(), preset.encoder.embed_dim, LATENT_CHANNELS, preset.encoder.image_size)
     raise ValueError(name)
 
 
@@ -238,7 +241,8 @@ def export_model(runs: list[str], dst: str | os.PathLike, *, dtype: torch.dtype 
                                         "none")}
     if metrics:
         training["metrics"] = metrics
-    bundle = Bundle(preset, comps["vae"], comps["unet"], comps["encoder"], comps.get("controlnet"), comps.get("prior"))
+    bundle = Bundle(preset, comps["vae"], comps["unet"], comps["encoder"], comps.get("controlnet"), comps.get("prior"),
+                    levels=comps.get("levels"))
     # a chain started from a model carries its recommended sampling on, under the flags given
     sampling = {**{k: v for k, v in model_sampling(runs).items() if k != "latent_mean"}, **(sampling or {})}
     if "latent_mean" not in sampling:

@@ -12,6 +12,8 @@ forward returns the loss, so that the same code runs on one CPU process and unde
   randomly downsampled and JPEG-compressed, random inpainting masks over 0-40% of it, the
   global condition from the whole photo.
 - ``prior``: text embedding -> image embedding (MSE + cosine), the image encoder frozen.
+- ``levels`` (not in the paper): photo -> its material's latent channel means (MSE), the
+  VAE and the image encoder frozen; the photo degraded as for the ControlNet.
 """
 
 from __future__ import annotations
@@ -28,7 +30,8 @@ from controlmat.models.presets import Preset
 from controlmat.train.config import TrainConfig
 
 #: Which components each stage trains (and exports).
-TRAINS = {"vae": ("vae",), "matgen": ("unet", "encoder"), "controlnet": ("controlnet",), "prior": ("prior",)}
+TRAINS = {"vae": ("vae",), "matgen": ("unet", "encoder"), "controlnet": ("controlnet",), "prior": ("prior",),
+          "levels": ("levels",)}
 #: The map groups of the per-map discriminators (opacity is left out: it is 1 almost everywhere).
 GAN_MAPS = ("basecolor", "normal", "height", "roughness", "metallic")
 
@@ -384,4 +387,54 @@ class PriorStage(nn.Module):
         return mse + cos, {"mse": float(mse.detach()), "cos_dist": float(cos.detach())}
 
 
-STAGE_CLASSES = {"vae": VAEStage, "matgen": MatGenStage, "controlnet": ControlNetStage, "prior": PriorStage}
+def latent_levels(vae, x: torch.Tensor) -> torch.Tensor:
+    """(B, 9, H, W) materials -> (B, 14): the channel means of their scaled latents (the
+    posterior means), what the levels head predicts."""
+    from controlmat.models.vae import encode
+
+    return encode(vae, x, sample=False).mean(dim=(-2, -1))
+
+
+class LevelsStage(nn.Module):
+    name = "levels"
+
+    def __init__(self, cfg: TrainConfig, preset: Preset, parent: dict):
+        super().__init__()
+        from controlmat.train.runs import build_component
+
+        self.cfg = cfg
+        self.vae = parent["vae"].requires_grad_(False).eval()
+        self.encoder = parent["encoder"].requires_grad_(False).eval()
+        self.levels = build_component("levels", preset, parent)
+
+    @property
+    def latent_mean(self) -> list[float] | None:
+        return [float(v) for v in self.levels.base]
+
+    @latent_mean.setter
+    def latent_mean(self, mean: list[float] | None) -> None:  # the loop sets it: the head's starting point
+        if mean:
+            self.levels.set_base(mean)
+
+    def param_groups(self):
+        return {"main": list(self.levels.parameters())}
+
+    def components(self):
+        return {"levels": self.levels}
+
+    def predict(self, photo: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            emb = self.encoder.embed(photo)
+        return self.levels(emb, photo)
+
+    def forward(self, batch: dict, g: torch.Generator, step: int = 0, phase: str = "main"):
+        with torch.no_grad():
+            target = latent_levels(self.vae, batch["material"])
+        pred = self.predict(degrade(batch["photo"], g, self.cfg.p_degrade))
+        base = F.mse_loss(self.levels.base.expand_as(target), target)
+        loss = F.mse_loss(pred.float(), target.float())
+        return loss, {"mse_of_mean": float(base)}
+
+
+STAGE_CLASSES = {"vae": VAEStage, "matgen": MatGenStage, "controlnet": ControlNetStage, "prior": PriorStage,
+                 "levels": LevelsStage}

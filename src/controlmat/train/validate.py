@@ -7,6 +7,7 @@
 - controlnet: the photo and ground truth, then the captured material (DDIM, guidance 3, at
   the training size); RMSE per map, and the gain of the right photo at t = 300 and 700.
 - prior: cosine similarity of the predicted image embedding to the photo's (no sheet).
+- levels: RMSE of the predicted latent channel means, and of the training means (no sheet).
 """
 
 from __future__ import annotations
@@ -177,4 +178,11 @@ def validate(stage, batch: dict, path: Path, cfg) -> dict[str, float]:
         target = stage.encoder.embed(photo)
         pred = stage.prior(stage.text_embeddings(list(batch["caption"]), photo.device))
         return {"cosine": float(F.cosine_similarity(pred, target, dim=-1).mean())}
+    if stage.name == "levels":
+        from controlmat.train.stages import latent_levels
+
+        target = latent_levels(stage.vae, x)
+        rmse = float(((stage.predict(photo) - target) ** 2).mean().sqrt())
+        of_mean = float(((stage.levels.base - target) ** 2).mean().sqrt())
+        return {"levels_rmse": rmse, "levels_rmse_of_mean": of_mean}
     raise ValueError(stage.name)

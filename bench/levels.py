@@ -1,0 +1,125 @@
+"""How much a capture's overall levels matter, and how well the levels head predicts them.
+
+The base scale starts at t = start x T around a latent's channel means (pipeline:
+``--init mean``: the training data's; ``--init levels``: what the model's levels head
+predicts from the photo). Two tables:
+
+1. Levels error: RMSE of the latent channel means against the truth's (the VAE's posterior
+   mean of each material, averaged over the latent) for the training means and, where the
+   model has one, the levels head; on held-out procedural samples and on the real materials
+   of ../shared/data/materials (photos rendered as bench/quality.py does).
+2. Captures of the real materials at --size, colour anchoring off, started around the
+   training means, the head's prediction, and the truth's own channel means (an oracle:
+   what a perfect head would give), beside the trivial baseline. The oracle row is the
+   ceiling of the whole approach.
+
+Run: .venv/bin/python bench/levels.py [--model DIR] [--size 256] [--steps 50] [--count 64]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+MATERIALS = ROOT.parent / "shared" / "data" / "materials"
+KEYS = ("renderings", "basecolor", "normal", "height", "roughness", "metallic")
+
+
+def main() -> int:
+    import torch
+    from torch import nn
+
+    from controlmat.eval.baselines import trivial
+    from controlmat.eval.metrics import map_rmse, rerender_rmse
+    from controlmat.eval.report import eval_lights, load_target
+    from controlmat.models.bundle import load_bundle
+    from controlmat.models.shipped import default_model_dir
+    from controlmat.pipeline import SamplingOptions, _encode, capture, recommended
+    from controlmat.render.shading import render
+    from controlmat.render.tonemap import to_display
+    from controlmat.train.loop import val_batch
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--model", default=None)
+    ap.add_argument("--val", default=str(Path.home() / ".cache" / "controlmat" / "data" / "val256-s1"))
+    ap.add_argument("--count", type=int, default=64)
+    ap.add_argument("--size", type=int, default=256)
+    ap.add_argument("--steps", type=int, default=50)
+    a = ap.parse_args()
+    bundle = load_bundle(a.model or default_model_dir()).channels_last()
+    mean = torch.tensor(recommended(bundle)["latent_mean"]).view(1, -1)
+    head = bundle.levels
+
+    class Fixed(nn.Module):  # a "head" that returns given levels: the oracle
+        def __init__(self, mu: torch.Tensor):
+            super().__init__()
+            self.mu = mu
+
+        def forward(self, embedding, photo):
+            return self.mu.view(1, -1)
+
+    def truth_levels(m) -> torch.Tensor:
+        with torch.no_grad():
+            return _encode(bundle, m.to_tensor()[None], SamplingOptions()).mean(dim=(2, 3))
+
+    def predict(photo) -> torch.Tensor:
+        with torch.no_grad():
+            return head(bundle.encoder.embed(photo[None]), photo[None])
+
+    sets: dict[str, list] = {}
+    if Path(a.val).is_dir():
+        from controlmat.material.maps import MaterialMaps
+
+        batch = val_batch(a.val, 256, a.count)
+        sets[f"held-out procedural ({Path(a.val).name}, {len(batch['photo'])})"] = [
+            (MaterialMaps.from_tensor(x), p) for x, p in zip(batch["material"], batch["photo"], strict=True)]
+    inp, setups, _ = eval_lights(None)
+    real = []
+    if MATERIALS.is_dir():
+        for folder in sorted(p for p in MATERIALS.iterdir() if p.is_dir()):
+            t = load_target(folder, a.size)
+            with torch.no_grad():
+                real.append((folder.name, t, to_display(render(t, inp)).clamp(0, 1)))
+        sets[f"real ({len(real)})"] = [(t, p) for _, t, p in real]
+    else:
+        print(f"{MATERIALS} is absent: no real-material rows")
+    print("| latent channel means | " + " | ".join(sets) + " |")
+    print("|---" * (len(sets) + 1) + "|")
+    truths = {name: torch.cat([truth_levels(m) for m, _ in pairs]) for name, pairs in sets.items()}
+    rows = {"training means (--init mean)": {n: mean.expand_as(z) for n, z in truths.items()}}
+    if head is not None:
+        rows["levels head (--init levels)"] = {n: torch.cat([predict(p) for _, p in pairs]) for n, pairs in sets.items()}
+    for label, preds in rows.items():
+        print(f"| {label} | " + " | ".join(f"{float(((preds[n] - truths[n]) ** 2).mean().sqrt()):.3f}"
+                                          for n in sets) + " |")
+    if not real:
+        return 0
+    print(f"\nCaptures of the real materials at {a.size} px, {a.steps} DDIM steps, seed 0, colour off:\n")
+    print("| start around | " + " | ".join(KEYS) + " |")
+    print("|---" * (len(KEYS) + 1) + "|")
+    starts = {"training means": "mean", **({"levels head": "levels"} if head is not None else {}),
+              "the truth's means (oracle)": "oracle"}
+    for label, init in [*starts.items(), ("trivial baseline", None)]:
+        acc = dict.fromkeys(KEYS, 0.0)
+        for _, t, photo in real:
+            if init is None:
+                pred = trivial(photo)
+            else:
+                bundle.levels = Fixed(truth_levels(t)) if init == "oracle" else head
+                options = SamplingOptions(size=(a.size, a.size), steps=a.steps, seed=0, colour="off",
+                                          init="levels" if init == "oracle" else init)
+                with torch.no_grad():
+                    pred = capture(photo, bundle, options)[0].maps
+            s = map_rmse(pred, t)
+            s["renderings"] = rerender_rmse(pred, t, setups)["mean"]
+            for k in KEYS:
+                acc[k] += s[k] / len(real)
+        print(f"| {label} | " + " | ".join(f"{acc[k]:.3f}" for k in KEYS) + " |", flush=True)
+    bundle.levels = head
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
