@@ -2,7 +2,7 @@
 
 The base scale starts at t = start x T around a latent's channel means (pipeline:
 ``--init mean``: the training data's; ``--init levels``: what the model's levels head
-predicts from the photo). Two tables:
+predicts from the photo). Three tables:
 
 1. Levels error: RMSE of the latent channel means against the truth's (the VAE's posterior
    mean of each material, averaged over the latent) for the training means and, where the
@@ -12,6 +12,9 @@ predicts from the photo). Two tables:
    training means, the head's prediction, and the truth's own channel means (an oracle:
    what a perfect head would give), beside the trivial baseline. The oracle row is the
    ceiling of the whole approach.
+3. Can a photo tell the roughness level at all? Per real material, the RMSE between its
+   evaluation photo rendered with a uniform roughness of 0.2 and of 0.8 (the other maps
+   kept). The photos are noiseless renders, so this is the most such a photo can say.
 
 Run: .venv/bin/python bench/levels.py [--model DIR] [--size 256] [--steps 50] [--count 64]
 """
@@ -20,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -96,6 +100,17 @@ def main() -> int:
                                           for n in sets) + " |")
     if not real:
         return 0
+    print("\nPhoto change when a material's roughness goes from 0.2 to 0.8 (RMSE, display values):\n")
+    print("| material | metallic fraction | photo RMSE |")
+    print("|---|---|---|")
+    changes = []
+    for name, t, _ in real:
+        with torch.no_grad():
+            lo, hi = (to_display(render(replace(t, roughness=torch.full_like(t.roughness, r)), inp)).clamp(0, 1)
+                      for r in (0.2, 0.8))
+        changes.append(float(((lo - hi) ** 2).mean().sqrt()))
+        print(f"| {name} | {float((t.metallic > 0.5).float().mean()):.2f} | {changes[-1]:.3f} |")
+    print(f"| median | | {sorted(changes)[len(changes) // 2]:.3f} |")
     print(f"\nCaptures of the real materials at {a.size} px, {a.steps} DDIM steps, seed 0, colour off:\n")
     print("| start around | " + " | ".join(KEYS) + " |")
     print("|---" * (len(KEYS) + 1) + "|")
