@@ -40,7 +40,7 @@ def main() -> int:
     from controlmat.eval.report import eval_lights, load_target
     from controlmat.models.bundle import load_bundle
     from controlmat.models.shipped import default_model_dir
-    from controlmat.pipeline import SamplingOptions, _encode, capture, recommended
+    from controlmat.pipeline import SamplingOptions, _encode, capture, predicted_levels, recommended
     from controlmat.render.shading import render
     from controlmat.render.tonemap import to_display
     from controlmat.train.loop import val_batch
@@ -68,10 +68,6 @@ def main() -> int:
         with torch.no_grad():
             return _encode(bundle, m.to_tensor()[None], SamplingOptions()).mean(dim=(2, 3))
 
-    def predict(photo) -> torch.Tensor:
-        with torch.no_grad():
-            return head(bundle.encoder.embed(photo[None]), photo[None])
-
     sets: dict[str, list] = {}
     if Path(a.val).is_dir():
         from controlmat.material.maps import MaterialMaps
@@ -94,7 +90,7 @@ def main() -> int:
     truths = {name: torch.cat([truth_levels(m) for m, _ in pairs]) for name, pairs in sets.items()}
     rows = {"training means (--init mean)": {n: mean.expand_as(z) for n, z in truths.items()}}
     if head is not None:
-        rows["levels head (--init levels)"] = {n: torch.cat([predict(p) for _, p in pairs]) for n, pairs in sets.items()}
+        rows["levels head (--init levels)"] = {n: torch.cat([predicted_levels(bundle, bundle.encoder.embed(p[None]), p).flatten(1) for _, p in pairs]) for n, pairs in sets.items()}
     for label, preds in rows.items():
         print(f"| {label} | " + " | ".join(f"{float(((preds[n] - truths[n]) ** 2).mean().sqrt()):.3f}"
                                           for n in sets) + " |")

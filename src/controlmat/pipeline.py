@@ -448,7 +448,7 @@ def predicted_levels(bundle: Bundle, embedding: torch.Tensor, photo: torch.Tenso
     """(1, C, 1, 1): the latent channel means the levels head predicts for a photo (3, H, W)
     with image embedding (1, D)."""
     with torch.no_grad():
-        mu = bundle.levels(embedding, photo[None].to(embedding.dtype))
+        mu = bundle.levels(embedding, photo[None])
     return mu.view(1, -1, 1, 1)
 
 

@@ -30,14 +30,7 @@ from torch import nn
 
 from controlmat.errors import InputError
 from controlmat.models.encoders import GlobalCondition, LevelsHead, TextPrior, load_safetensors
-from controlmat.models.presets import (
-    LATENT_CHANNELS,
-    EncoderConfig,
-    LevelsConfig,
-    Preset,
-    PriorConfig,
-    get_preset,
-)
+from controlmat.models.presets import EncoderConfig, LevelsConfig, Preset, PriorConfig, get_preset
 
 BUNDLE_JSON = "bundle.json"
 FORMAT = "controlmat-model"
@@ -269,7 +262,5 @@ def build_bundle(preset_name: str, *, controlnet: bool = True, prior: bool = Tru
                          "OpenCLIPImageEncoder and a local checkpoint")
     enc = GlobalCondition(preset.encoder, preset.unet.cross_attention_dim)
     pr = TextPrior(preset.prior, preset.encoder.embed_dim) if prior else None
-    lv = None
-    if levels:
-        lv = LevelsHead(LevelsConfig(), preset.encoder.embed_dim, LATENT_CHANNELS, preset.encoder.image_size)
+    lv = LevelsHead.for_preset(preset) if levels else None
     return Bundle(preset, vae, unet, enc, cn, pr, levels=lv)

@@ -227,6 +227,13 @@ class LevelsHead(nn.Module):
         nn.init.zeros_(self.out[1].bias)
         self.register_buffer("base", torch.zeros(latent_channels))
 
+    @classmethod
+    def for_preset(cls, preset) -> LevelsHead:
+        """An untrained head of the default size for a preset's image encoder and latent."""
+        from controlmat.models.presets import LATENT_CHANNELS
+
+        return cls(LevelsConfig(), preset.encoder.embed_dim, LATENT_CHANNELS, preset.encoder.image_size)
+
     def set_base(self, mean: list[float] | torch.Tensor) -> None:
         """The latents' channel means that the head predicts offsets from."""
         mean = torch.as_tensor(mean, dtype=self.base.dtype)

@@ -125,7 +125,6 @@ def run_preset(doc: dict) -> Preset:
 def build_component(name: str, preset: Preset, have: dict[str, nn.Module]) -> nn.Module:
     from controlmat.models.controlnet import build_controlnet
     from controlmat.models.encoders import GlobalCondition, LevelsHead, TextPrior
-    from controlmat.models.presets import LATENT_CHANNELS, LevelsConfig
     from controlmat.models.unet import build_unet
     from controlmat.models.vae import build_vae
 
@@ -140,7 +139,7 @@ def build_component(name: str, preset: Preset, have: dict[str, nn.Module]) -> nn
     if name == "prior":
         return TextPrior(preset.prior, preset.encoder.embed_dim)
     if name == "levels":
-        return LevelsHead(LevelsConfig(), preset.encoder.embed_dim, LATENT_CHANNELS, preset.encoder.image_size)
+        return LevelsHead.for_preset(preset)
     raise ValueError(name)
 
 
