@@ -1,5 +1,6 @@
-"""Training data: generation speed, and statistics of the procedural materials beside the
-real ones of ../shared/data/materials (the gap between them is the point). A table.
+"""Training data: generation speed, and statistics of the procedural materials (per category,
+and over the datasets of each mix, `dataset synth --mix`) beside the real ones of
+../shared/data/materials (the gap between them is the point). A table.
 Run: .venv/bin/python bench/data.py
 """
 
@@ -11,8 +12,10 @@ from pathlib import Path
 import torch
 
 from controlmat.data.procedural.recipes import CATEGORIES, make
-from controlmat.data.shards import make_sample
+from controlmat.data.procedural.mixes import MIXES
+from controlmat.data.shards import make_material, make_sample
 
+MIX_SAMPLES = 130
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 
@@ -56,6 +59,9 @@ def main() -> None:
         everything += items
         print(row(c, items))
     print(row("**all procedural**", everything))
+    for mix in MIXES[1:]:  # the dataset's own category draws, so the metal share shows
+        print(row(f"**all procedural, mix {mix}** ({MIX_SAMPLES} samples)",
+                  [stats(make_material(2, k, 256, mix=mix)[2]) for k in range(MIX_SAMPLES)]))
     if (SHARED / "materials").is_dir():
         import json
 

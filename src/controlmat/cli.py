@@ -290,6 +290,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         overrides["deterministic"] = True
     if args.decoder_only:
         overrides["train_encoder"] = False
+    if args.measure_latent_mean:
+        overrides["measure_latent_mean"] = True
     cfg = make_config(args.stage, args.data, args.out, args.config, **overrides)
     if not Path(cfg.data).is_dir():
         raise InputError(f"{cfg.data}: no such data folder (make shards with `controlmat dataset synth`)")
@@ -353,7 +355,7 @@ def cmd_dataset_synth(args: argparse.Namespace) -> int:
             print(f"shard {j}: {args.per_shard / seconds:.2f} samples/s", flush=True)
 
     written = synth(args.out, args.count, args.size, args.seed, shard=(i, n), per_shard=args.per_shard,
-                    envmap_dir=args.envmaps, photo_format=args.photo_format, progress=progress)
+                    envmap_dir=args.envmaps, photo_format=args.photo_format, progress=progress, mix=args.mix)
     if not args.quiet:
         print(f"{args.out}: {len(written)} shards written (finished ones are kept and skipped)")
     return EXIT_OK
@@ -529,6 +531,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--init", default=None, help="parent run (vae for matgen; matgen for controlnet, prior, levels), or an exported model folder (its networks)")
     p.add_argument("--warm-start", default=None,
                    help="a run of the same stage, or a model folder, whose trained weights this new run starts from")
+    p.add_argument("--measure-latent-mean", action="store_true",
+                   help="matgen --init MODEL_DIR: measure the latents' channel means (where sampling starts) on "
+                        "this run's validation data, not the model's (for new training data)")
     p.add_argument("--noise-offset", type=float, default=None,
                    help="matgen/controlnet: std of a per-sample, per-channel constant added to the training noise "
                         "(offset noise; 0 = the paper's)")
@@ -598,6 +603,9 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--per-shard", type=int, default=100, help="samples per shard")
     q.add_argument("--envmaps", default=None, help="folder of training HDRs (held-out ones are skipped)")
     q.add_argument("--photo-format", choices=["png", "jpg"], default="png")
+    q.add_argument("--mix", type=int, choices=[1, 2], default=1,
+                   help="data mix: 1, the recipes' own levels (default); 2, more metal and overall levels "
+                        "(brightness, chroma, roughness, relief) drawn independently of the category")
     q.add_argument("--quiet", action="store_true")
     q.set_defaults(func=cmd_dataset_synth)
     q = dsub.add_parser("preview", help="contact sheet of a dataset (photo and maps per row)")

@@ -125,3 +125,76 @@ def test_dataset_cli(tmp_path):
     assert main(["dataset", "preview", str(tmp_path / "d"), "-o", str(tmp_path / "sheet.png"), "--quiet"]) == 0
     assert (tmp_path / "sheet.png").stat().st_size > 0
     assert main(["dataset", "synth", "--out", str(tmp_path / "e"), "--count", "2", "--shard", "3/2"]) == 2
+
+
+def test_mix_1_draws_its_category_as_before_mixes_existed():
+    """Mix 1 (every dataset made before mixes) takes one randint for the category and
+    nothing else: the generator ends in the same state, so its samples are unchanged."""
+    from controlmat.data.procedural.mixes import draw_category
+    from controlmat.data.procedural.recipes import CATEGORIES
+    from controlmat.data.shards import sample_generator
+
+    for k in range(20):
+        a, b = sample_generator(0, k), sample_generator(0, k)
+        assert draw_category(CATEGORIES, a, 1) == CATEGORIES[int(torch.randint(0, len(CATEGORIES), (), generator=b))]
+        assert torch.equal(a.get_state(), b.get_state())
+    m1, p1, meta1 = make_sample(2, 4, 32, mix=1)
+    m0, p0, meta0 = make_sample(2, 4, 32)
+    assert torch.equal(p1, p0) and meta1 == meta0 and "levels" not in meta1["params"]
+
+
+def test_mix_2_levels_are_drawn_and_consistent():
+    """Mix 2's redraw: the roughness mean is the drawn one, the luminance moves by the
+    recorded gain (draws rounded to 4 places), and the relief scale equals a recipe depth scaled by it."""
+    from controlmat.data.procedural.mixes import luminance, redraw_levels
+    from controlmat.material.maps import MaterialMaps
+
+    g = torch.Generator().manual_seed(3)
+    height = torch.rand(1, 1, 32, 32, generator=g).squeeze(0) * 0.1 + 0.45
+    rough = 0.4 + 0.05 * torch.rand(1, 32, 32, generator=g)
+    base = 0.2 + 0.1 * torch.rand(3, 32, 32, generator=g)
+    m = MaterialMaps.from_maps(basecolor=base, height=height, roughness=rough, depth=0.02)
+    out, draws = redraw_levels(m, torch.Generator().manual_seed(7))
+    assert float(out.roughness.mean()) == pytest.approx(draws["roughness_mean"], abs=1e-4)
+    assert torch.allclose(out.roughness - out.roughness.mean(), draws["roughness_spread"] * (rough - rough.mean()), atol=1e-4)
+    assert torch.allclose(out.normal, normal_from_height(height, 0.02 * draws["relief"]), atol=1e-4)
+    assert torch.allclose(out.normal.norm(dim=0), torch.ones(32, 32), atol=1e-5)
+    if draws["chroma"] * draws["albedo_gain"] * float(base.max()) < 1:  # no clamping: luminance scales exactly
+        assert torch.allclose(luminance(out.basecolor), draws["albedo_gain"] * luminance(base), atol=1e-4)
+    assert torch.equal(out.height, m.height) and torch.equal(out.metallic, m.metallic)
+
+
+def test_mix_2_levels_no_longer_come_with_the_category():
+    """Across mix 2's samples the mean albedo and roughness spread over their ranges
+    whatever the category, and metal is drawn more often than in mix 1."""
+    from controlmat.data.procedural.mixes import draw_category, luminance
+    from controlmat.data.procedural.recipes import CATEGORIES
+    from controlmat.data.shards import make_material, sample_generator
+
+    cats = {mix: [draw_category(CATEGORIES, sample_generator(1, k), mix) for k in range(400)] for mix in (1, 2)}
+    assert cats[2].count("metal") > 2 * cats[1].count("metal")
+    fabric = [make_material(9, k, 32, ("fabric",), mix) for k in range(12) for mix in (1, 2)]
+    rough = {mix: [float(f[2].roughness.mean()) for f in fabric[mix - 1::2]] for mix in (1, 2)}
+    assert min(rough[1]) > 0.6  # fabric's own roughness is 0.6-1.0
+    assert min(rough[2]) < 0.4 and max(rough[2]) > 0.6
+    lum = [float(luminance(f[2].basecolor).mean()) for f in fabric[1::2]]
+    assert min(lum) < 0.3 and max(lum) > 0.6
+
+
+def test_a_dataset_records_its_mix_and_refuses_another(tmp_path):
+    import json
+
+    synth(tmp_path / "d", count=2, size=32, seed=1, per_shard=2, mix=2)
+    assert json.loads((tmp_path / "d" / "dataset.json").read_text())["mix"] == 2
+    (sample,) = [decode_sample(f) for f in iter_shard(tmp_path / "d" / "shard-000000.tar")][:1]
+    assert "levels" in sample[2]["params"]
+    with pytest.raises(InputError, match="mix"):
+        synth(tmp_path / "d", count=2, size=32, seed=1, per_shard=2, mix=1)
+    with pytest.raises(InputError, match="mix"):
+        synth(tmp_path / "e", count=2, size=32, seed=1, per_shard=2, mix=3)
+    old = tmp_path / "old"  # a dataset made before mixes existed is mix 1
+    synth(old, count=2, size=32, seed=1, per_shard=2)
+    doc = json.loads((old / "dataset.json").read_text())
+    del doc["mix"]
+    (old / "dataset.json").write_text(json.dumps(doc))
+    assert synth(old, count=2, size=32, seed=1, per_shard=2) == []

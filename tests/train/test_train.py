@@ -497,7 +497,8 @@ def test_offset_noise_adds_a_constant_per_sample_and_channel():
 def test_runs_start_from_an_exported_model(chain, shards, tmp_path):
     """--init MODEL_DIR: a ControlNet (or a decoder fine-tuning) run starts from an exported
     model's networks when the runs that made it are gone; exporting it keeps the model's
-    other networks, latent means and recommended sampling, and a model changed since is
+    other networks, latent means (unless a MatGen run measures its own on new data) and
+    recommended sampling, and a model changed since is
     refused."""
     from controlmat.cli import main
     from controlmat.models.bundle import load_bundle
@@ -519,6 +520,21 @@ def test_runs_start_from_an_exported_model(chain, shards, tmp_path):
     info = json.loads((model / "bundle.json").read_text())
     assert mdoc["latent_mean"] == info["sampling"]["latent_mean"]
     assert mdoc["vae_scaling_factor"] == pytest.approx(json.loads((model / "vae" / "config.json").read_text())["scaling_factor"])
+    new = tmp_path / "mix2"  # new data (mix 2): --measure-latent-mean measures its means, the scale stays
+    synth(new, count=4, size=64, seed=3, per_shard=4, mix=2)
+    mg2 = tmp_path / "mg2"
+    r = cli("train", "matgen", "--data", str(new), "--out", str(mg2), "--init", str(model), "--measure-latent-mean",
+            "--max-steps", "1", "--save-every", "1", "--val-every", "1", *TINY)
+    assert r.returncode == 0, r.stderr
+    m2 = json.loads((mg2 / "run.json").read_text())
+    assert m2["vae_scaling_factor"] == mdoc["vae_scaling_factor"] and m2["data_info"]["mix"] == 2
+    from controlmat.models.presets import get_preset
+    from controlmat.train.loop import latent_mean, val_batch
+
+    vae, size = load_bundle(model).vae, get_preset("tiny").patch_pixels
+    assert m2["latent_mean"] == pytest.approx(latent_mean(vae, val_batch(str(new), size, 64)["material"],
+                                                          m2["vae_scaling_factor"]), abs=1e-4)
+    assert m2["latent_mean"] != pytest.approx(mdoc["latent_mean"], abs=1e-3)
     dec = tmp_path / "dec"
     r = cli("train", "vae", "--data", str(shards), "--out", str(dec), "--init", str(model), "--decoder-only",
             "--max-steps", "2", "--save-every", "2", "--val-every", "2", "--lr", "1e-2", *TINY)

@@ -28,6 +28,7 @@ import torch
 from PIL import Image
 
 from controlmat.data.photos import PhotoConfig, synthesize
+from controlmat.data.procedural.mixes import check_mix, draw_category, redraw_levels
 from controlmat.data.procedural.recipes import CATEGORIES, make
 from controlmat.errors import InputError
 from controlmat.material.images import read_image, write_image
@@ -42,12 +43,22 @@ def sample_generator(seed: int, k: int) -> torch.Generator:
     return torch.Generator().manual_seed(int.from_bytes(digest[:8], "little") & ((1 << 63) - 1))
 
 
-def make_sample(seed: int, k: int, size: int, config: PhotoConfig | None = None,
-                categories: tuple[str, ...] = CATEGORIES) -> tuple[MaterialMaps, torch.Tensor, dict]:
-    """Sample k: a procedural material, its photo and metadata."""
+def make_material(seed: int, k: int, size: int, categories: tuple[str, ...] = CATEGORIES, mix: int = 1):
+    """Sample k's material without its photo: (generator, category, maps, caption,
+    parameters), the generator left where the photo's draws begin."""
     g = sample_generator(seed, k)
-    category = categories[int(torch.randint(0, len(categories), (), generator=g))]
+    category = draw_category(categories, g, mix)
     maps, caption, params = make(category, size, g)
+    if mix >= 2:
+        maps, params["levels"] = redraw_levels(maps, g)
+    return g, category, maps, caption, params
+
+
+def make_sample(seed: int, k: int, size: int, config: PhotoConfig | None = None,
+                categories: tuple[str, ...] = CATEGORIES, mix: int = 1) -> tuple[MaterialMaps, torch.Tensor, dict]:
+    """Sample k: a procedural material, its photo and metadata; ``mix`` picks how the
+    category and the overall levels are drawn (data.procedural.mixes)."""
+    g, category, maps, caption, params = make_material(seed, k, size, categories, mix)
     photo, light = synthesize(maps, g, config)
     meta = {"key": f"{k:09d}", "seed": seed, "index": k, "category": category, "caption": caption,
             "params": params, "photo": light, "size": size}
@@ -104,14 +115,14 @@ def shard_name(j: int) -> str:
 
 
 def write_shard(out: Path, j: int, seed: int, per_shard: int, count: int, size: int,
-                config: PhotoConfig | None = None, photo_format: str = "png") -> Path:
+                config: PhotoConfig | None = None, photo_format: str = "png", mix: int = 1) -> Path:
     """Write shard j atomically; returns its path."""
     path = out / shard_name(j)
     tmp = out / f".{shard_name(j)}.tmp-{os.getpid()}"
     try:
         with tarfile.open(tmp, "w") as tar:
             for k in range(j * per_shard, min(count, (j + 1) * per_shard)):
-                maps, photo, meta = make_sample(seed, k, size, config)
+                maps, photo, meta = make_sample(seed, k, size, config, mix=mix)
                 for ext, data in encode_sample(maps, photo, meta, photo_format).items():
                     info = tarfile.TarInfo(f"{meta['key']}.{ext}")
                     info.size, info.mtime = len(data), 0
@@ -124,13 +135,15 @@ def write_shard(out: Path, j: int, seed: int, per_shard: int, count: int, size: 
 
 def synth(out: str | os.PathLike, count: int, size: int = 256, seed: int = 0, *, shard: tuple[int, int] = (0, 1),
           per_shard: int = 100, envmap_dir: str | None = None, photo_format: str = "png",
-          progress=None) -> list[Path]:
+          progress=None, mix: int = 1) -> list[Path]:
     """Generate the shards of a dataset of ``count`` samples that belong to ``shard``
-    (I, N): every shard j with j % N == I; finished shards are skipped (resume)."""
+    (I, N): every shard j with j % N == I; finished shards are skipped (resume). ``mix``
+    (1 or 2) is the data mix, data.procedural.mixes."""
     if count < 1:
         raise InputError("--count must be at least 1")
     if not 16 <= size <= 2048 or size % 8:
         raise InputError(f"--size must be a multiple of 8 between 16 and 2048, got {size}")
+    check_mix(mix)
     i, n = shard
     if not 0 <= i < n:
         raise InputError(f"--shard I/N needs 0 <= I < N, got {i}/{n}")
@@ -138,10 +151,11 @@ def synth(out: str | os.PathLike, count: int, size: int = 256, seed: int = 0, *,
     out.mkdir(parents=True, exist_ok=True)
     info_path = out / "dataset.json"
     info = {"format": "controlmat-shards", "version": 1, "count": count, "size": size, "seed": seed,
-            "per_shard": per_shard, "categories": list(CATEGORIES), "envmap_dir": envmap_dir}
+            "per_shard": per_shard, "mix": mix, "categories": list(CATEGORIES), "envmap_dir": envmap_dir}
     if info_path.exists():
         old = json.loads(info_path.read_text())
-        for key in ("count", "size", "seed", "per_shard"):
+        old.setdefault("mix", 1)  # datasets made before mixes are mix 1
+        for key in ("count", "size", "seed", "per_shard", "mix"):
             if old.get(key) != info[key]:
                 raise InputError(f"{out} holds a dataset made with {key}={old.get(key)}, not {info[key]}; "
                                  "use another --out or the same settings to resume")
@@ -158,7 +172,7 @@ def synth(out: str | os.PathLike, count: int, size: int = 256, seed: int = 0, *,
     written = []
     for j in shards:
         t = time.perf_counter()
-        written.append(write_shard(out, j, seed, per_shard, count, size, config, photo_format))
+        written.append(write_shard(out, j, seed, per_shard, count, size, config, photo_format, mix))
         if progress:
             progress(j, time.perf_counter() - t)
     return written

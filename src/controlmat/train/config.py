@@ -60,6 +60,8 @@ class TrainConfig:
     #                             space, and so MatGen and the ControlNet trained on it, stay valid
     # MatGen / ControlNet (Sec. 4.3)
     cond_drop: float = 0.1  # classifier-free guidance: drop the global condition
+    measure_latent_mean: bool = False  # matgen from a model: measure the latents' channel means on this
+    #                                    run's validation data instead of keeping the model's (new data)
     noise_offset: float = 0.0  # add N(0, offset^2) per sample and latent channel to the training noise
     #                            ("offset noise", not in the paper): x_t's mean then no longer gives
     #                            away x_0's, and the networks must take it from the photo or condition

@@ -256,7 +256,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
         if cfg.stage == "matgen":  # from a model: its latent scale and means, as its networks know them
             scale = float(parent["vae"].config.scaling_factor) if from_model else _scaling_factor(stage.vae, val["material"])
             run_doc["vae_scaling_factor"] = scale
-            run_doc["latent_mean"] = (inherited_latent_mean(init) if from_model else None) or latent_mean(
+            keep = from_model and not cfg.measure_latent_mean
+            run_doc["latent_mean"] = (inherited_latent_mean(init) if keep else None) or latent_mean(
                 stage.vae, val_batch(cfg.val_data or data_root, size, 64)["material"], scale)
     run_doc.setdefault("preset_config", preset.to_dict())  # runs made before it was recorded
     if cfg.stage == "matgen":
@@ -407,6 +408,7 @@ def _data_info(root: str) -> dict:
     if p.is_file():
         doc = json.loads(p.read_text())
         info.update({k: doc.get(k) for k in ("count", "size", "seed", "per_shard", "categories")})
+        info["mix"] = doc.get("mix", 1)
     return info
 
 

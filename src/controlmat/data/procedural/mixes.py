@@ -1,0 +1,81 @@
+"""Data mixes: how a dataset draws its materials from the recipes.
+
+Mix 1 (the default, and what every dataset before it holds) draws a category uniformly and
+keeps each recipe's own levels. Those levels are darker, rougher, bumpier and more rarely
+metallic than real materials (docs/benchmarks.md, "Training data"), and they come with the
+category, so a network can guess them from the layout instead of reading them from the photo.
+
+Mix 2 draws the metal category four times as often (about 16% metal pixels, the real set's
+17%), then redraws each sample's overall levels independently of its category, before the
+photo is rendered from the result:
+
+- basecolor: a gain that brings the mean luminance to a draw from U(0.15, 0.80) (gain kept
+  within [0.5, 2.5]), and a chroma scale from U(0.5, 1.5) about the luminance;
+- roughness: the mean moved to a draw from U(0.10, 0.90), the spread about it scaled by
+  U(0.5, 1.25);
+- relief: the normals' slopes scaled by U(0.35, 1.0), the same as a recipe depth scaled by
+  that factor (the height map, normalised to [0, 1], is unchanged).
+
+The layouts, patterns and captions are the recipes' own. A mix is recorded in dataset.json;
+mix 1 draws nothing more from a sample's generator, so its samples stay bit-identical.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+
+from controlmat.material.maps import MaterialMaps
+
+MIXES = (1, 2)
+METAL_WEIGHT = 4.0
+ALBEDO_LUMINANCE = (0.15, 0.80)
+ALBEDO_GAIN = (0.5, 2.5)
+CHROMA = (0.5, 1.5)
+ROUGHNESS_MEAN = (0.10, 0.90)
+ROUGHNESS_SPREAD = (0.5, 1.25)
+RELIEF = (0.35, 1.0)
+
+
+def check_mix(mix: int) -> int:
+    from controlmat.errors import InputError
+
+    if mix not in MIXES:
+        raise InputError(f"--mix must be one of {', '.join(map(str, MIXES))}, got {mix}")
+    return mix
+
+
+def draw_category(categories: tuple[str, ...], g: torch.Generator, mix: int = 1) -> str:
+    """A sample's category: uniform for mix 1; for mix 2, metal METAL_WEIGHT times as likely."""
+    if mix == 1:
+        return categories[int(torch.randint(0, len(categories), (), generator=g))]
+    weights = torch.tensor([METAL_WEIGHT if c == "metal" else 1.0 for c in categories], dtype=torch.float64)
+    return categories[int(torch.multinomial(weights, 1, generator=g))]
+
+
+def _u(g: torch.Generator, lo_hi: tuple[float, float]) -> float:
+    lo, hi = lo_hi
+    return lo + (hi - lo) * float(torch.rand((), generator=g))
+
+
+def luminance(rgb: torch.Tensor) -> torch.Tensor:
+    return 0.2126 * rgb[..., 0:1, :, :] + 0.7152 * rgb[..., 1:2, :, :] + 0.0722 * rgb[..., 2:3, :, :]
+
+
+def redraw_levels(m: MaterialMaps, g: torch.Generator) -> tuple[MaterialMaps, dict]:
+    """Mix 2's new overall levels for one material (see the module's docstring); returns the
+    material and the draws, for the sample's metadata."""
+    target, chroma = _u(g, ALBEDO_LUMINANCE), _u(g, CHROMA)
+    r_mean, r_spread, relief = _u(g, ROUGHNESS_MEAN), _u(g, ROUGHNESS_SPREAD), _u(g, RELIEF)
+    lum = luminance(m.basecolor)
+    gain = min(max(target / max(float(lum.mean()), 1e-4), ALBEDO_GAIN[0]), ALBEDO_GAIN[1])
+    base = ((lum + chroma * (m.basecolor - lum)) * gain).clamp(0, 1)
+    rough = m.roughness
+    rough = (r_mean + r_spread * (rough - rough.mean())).clamp(0.02, 1)
+    n = m.normal
+    normal = torch.cat([n[..., :2, :, :] * relief, n[..., 2:, :, :]], dim=-3)
+    normal = normal / normal.norm(dim=-3, keepdim=True).clamp_min(1e-8)
+    draws = {"albedo_luminance": round(target, 4), "chroma": round(chroma, 4), "roughness_mean": round(r_mean, 4),
+             "roughness_spread": round(r_spread, 4), "relief": round(relief, 4), "albedo_gain": round(gain, 4)}
+    return dataclasses.replace(m, basecolor=base, roughness=rough, normal=normal), draws
