@@ -5,8 +5,8 @@ keeps each recipe's own levels. Those levels are darker, rougher, bumpier and mo
 metallic than real materials (docs/benchmarks.md, "Training data"), and they come with the
 category, so a network can guess them from the layout instead of reading them from the photo.
 
-Mix 2 draws the metal category four times as often (about 16% metal pixels, the real set's
-17%), then redraws each sample's overall levels independently of its category, before the
+Mix 2 draws the metal category four times as often (17-20% metal pixels in bench/data.py's
+draws, the real set's 17%), then redraws each sample's overall levels independently of its category, before the
 photo is rendered from the result:
 
 - basecolor: a gain that brings the mean luminance to a draw from U(0.15, 0.80) (gain kept
