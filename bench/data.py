@@ -11,8 +11,8 @@ from pathlib import Path
 
 import torch
 
-from controlmat.data.procedural.recipes import CATEGORIES, make
 from controlmat.data.procedural.mixes import MIXES
+from controlmat.data.procedural.recipes import CATEGORIES, make
 from controlmat.data.shards import make_material, make_sample
 
 MIX_SAMPLES = 130

@@ -146,8 +146,9 @@ def test_mix_1_draws_its_category_as_before_mixes_existed():
 def test_mix_2_levels_are_drawn_and_consistent():
     """Mix 2's redraw: the roughness mean is the drawn one, the luminance moves by the
     recorded gain (draws rounded to 4 places), and the relief scale equals a recipe depth scaled by it."""
-    from controlmat.data.procedural.mixes import luminance, redraw_levels
+    from controlmat.data.procedural.mixes import redraw_levels
     from controlmat.material.maps import MaterialMaps
+    from controlmat.render.tonemap import luminance
 
     g = torch.Generator().manual_seed(3)
     height = torch.rand(1, 1, 32, 32, generator=g).squeeze(0) * 0.1 + 0.45
@@ -167,9 +168,10 @@ def test_mix_2_levels_are_drawn_and_consistent():
 def test_mix_2_levels_no_longer_come_with_the_category():
     """Across mix 2's samples the mean albedo and roughness spread over their ranges
     whatever the category, and metal is drawn more often than in mix 1."""
-    from controlmat.data.procedural.mixes import draw_category, luminance
+    from controlmat.data.procedural.mixes import draw_category
     from controlmat.data.procedural.recipes import CATEGORIES
     from controlmat.data.shards import make_material, sample_generator
+    from controlmat.render.tonemap import luminance
 
     cats = {mix: [draw_category(CATEGORIES, sample_generator(1, k), mix) for k in range(400)] for mix in (1, 2)}
     assert cats[2].count("metal") > 2 * cats[1].count("metal")

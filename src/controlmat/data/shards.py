@@ -28,7 +28,7 @@ import torch
 from PIL import Image
 
 from controlmat.data.photos import PhotoConfig, synthesize
-from controlmat.data.procedural.mixes import check_mix, draw_category, redraw_levels
+from controlmat.data.procedural.mixes import check_mix, draw_category, recorded_mix, redraw_levels
 from controlmat.data.procedural.recipes import CATEGORIES, make
 from controlmat.errors import InputError
 from controlmat.material.images import read_image, write_image
@@ -154,7 +154,7 @@ def synth(out: str | os.PathLike, count: int, size: int = 256, seed: int = 0, *,
             "per_shard": per_shard, "mix": mix, "categories": list(CATEGORIES), "envmap_dir": envmap_dir}
     if info_path.exists():
         old = json.loads(info_path.read_text())
-        old.setdefault("mix", 1)  # datasets made before mixes are mix 1
+        old["mix"] = recorded_mix(old)
         for key in ("count", "size", "seed", "per_shard", "mix"):
             if old.get(key) != info[key]:
                 raise InputError(f"{out} holds a dataset made with {key}={old.get(key)}, not {info[key]}; "

@@ -408,7 +408,9 @@ def _data_info(root: str) -> dict:
     if p.is_file():
         doc = json.loads(p.read_text())
         info.update({k: doc.get(k) for k in ("count", "size", "seed", "per_shard", "categories")})
-        info["mix"] = doc.get("mix", 1)
+        from controlmat.data.procedural.mixes import recorded_mix
+
+        info["mix"] = recorded_mix(doc)
     return info
 
 

@@ -27,6 +27,7 @@ import dataclasses
 import torch
 
 from controlmat.material.maps import MaterialMaps
+from controlmat.render.tonemap import luminance
 
 MIXES = (1, 2)
 METAL_WEIGHT = 4.0
@@ -46,6 +47,11 @@ def check_mix(mix: int) -> int:
     return mix
 
 
+def recorded_mix(dataset_doc: dict) -> int:
+    """The mix a dataset.json records; datasets made before mixes are mix 1."""
+    return int(dataset_doc.get("mix", 1))
+
+
 def draw_category(categories: tuple[str, ...], g: torch.Generator, mix: int = 1) -> str:
     """A sample's category: uniform for mix 1; for mix 2, metal METAL_WEIGHT times as likely."""
     if mix == 1:
@@ -57,10 +63,6 @@ def draw_category(categories: tuple[str, ...], g: torch.Generator, mix: int = 1)
 def _u(g: torch.Generator, lo_hi: tuple[float, float]) -> float:
     lo, hi = lo_hi
     return lo + (hi - lo) * float(torch.rand((), generator=g))
-
-
-def luminance(rgb: torch.Tensor) -> torch.Tensor:
-    return 0.2126 * rgb[..., 0:1, :, :] + 0.7152 * rgb[..., 1:2, :, :] + 0.0722 * rgb[..., 2:3, :, :]
 
 
 def redraw_levels(m: MaterialMaps, g: torch.Generator) -> tuple[MaterialMaps, dict]:
