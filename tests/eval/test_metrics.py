@@ -110,6 +110,30 @@ def test_eval_cli_writes_report_and_figures(tmp_path):
                  "-o", str(tmp_path / "r2"), "--quiet"]) == 2
 
 
+def test_eval_reads_a_depth_map_the_right_way_up(tmp_path):
+    # A set that ships a depth map (dark = high) as its height (godot_rock): every method
+    # would be scored against an upside-down truth. The normals decide, and the report says so.
+    import json
+    from dataclasses import replace
+
+    from controlmat.cli import main
+    from controlmat.eval.report import load_target
+    from controlmat.material.io import write_material
+
+    m = random_material(size=(40, 40), seed=3, opacity=False)
+    write_material(m, tmp_path / "mats" / "right")
+    write_material(replace(m, height=1 - m.height), tmp_path / "mats" / "depth")
+    right, depth = load_target(tmp_path / "mats" / "right", 40), load_target(tmp_path / "mats" / "depth", 40)
+    assert "eval_notes" not in right.meta
+    torch.testing.assert_close(depth.height, right.height, atol=2 / 65535, rtol=0)
+    assert "depth map" in depth.meta["eval_notes"][0]
+    assert main(["eval", "--materials", str(tmp_path / "mats"), "--method", "trivial", "--size", "32",
+                 "-o", str(tmp_path / "rep"), "--quiet"]) == 0
+    doc = json.loads((tmp_path / "rep" / "metrics.json").read_text())
+    assert list(doc["notes"]) == ["depth"]
+    assert "depth map" in (tmp_path / "rep" / "report.md").read_text()
+
+
 def test_eval_compares_several_methods_side_by_side(tmp_path):
     import json
 

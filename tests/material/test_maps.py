@@ -9,6 +9,7 @@ from controlmat.material.maps import (
     MaterialMaps,
     flip_green,
     height_from_normal,
+    height_normal_agreement,
     linear_to_srgb,
     measure_normal_convention,
     normal_from_height,
@@ -99,6 +100,38 @@ def test_frankot_chellappa_inverts_normal_from_height():
     back = height_from_normal(n, depth=0.05)
     zc = z - z.mean()
     torch.testing.assert_close(back, zc, atol=1e-6, rtol=0)
+
+
+def _corr(a, b):
+    a, b = a.flatten().double(), b.flatten().double()
+    a, b = a - a.mean(), b - b.mean()
+    return float((a * b).sum() / (a.norm() * b.norm()))
+
+
+def test_frankot_chellappa_survives_a_few_horizontal_normals():
+    # Painted and generated normal maps have a few pixels near the horizontal; their slopes
+    # (nx / nz) are near-infinite. Uncapped, three such pixels make a spike that fills the
+    # height range and leaves the rest flat after normalising (matfuse_castle_brick).
+    z = smooth_height()
+    n = normal_from_height(z, depth=0.05).clone()
+    for r, c in ((5, 9), (30, 40), (50, 12)):
+        n[:, r, c] = torch.tensor([1.0, 0.0, 0.0], dtype=n.dtype)
+    back = height_from_normal(n, depth=0.05)
+    assert _corr(back, z) > 0.95  # uncapped: 0.01
+    spiky = n.clone()
+    spiky[:, 5, 9] = torch.tensor([1.0, 0.0, 1e-6], dtype=n.dtype)  # nz clamped to 1e-3: slope 1000
+    normalised = MaterialMaps.from_maps(torch.rand(3, 64, 64), normal=spiky.float()).height
+    assert float(normalised.std()) > 0.5 * float(z.std())  # uncapped: 0.16 times
+
+
+def test_height_normal_agreement_tells_height_from_depth():
+    z = smooth_height().float()
+    n = normal_from_height(z)
+    assert height_normal_agreement(z, n) > 0.99
+    assert height_normal_agreement(1 - z, n) < -0.99  # a depth map
+    other = normal_from_height(smooth_height(seed=5).float())
+    assert abs(height_normal_agreement(z, other)) < 0.5
+    assert height_normal_agreement(torch.full_like(z, 0.5), n) == 0.0  # flat: no evidence either way
 
 
 def test_missing_height_is_integrated_and_missing_normal_derived():

@@ -66,7 +66,31 @@ def load_target(folder: Path, size: int) -> MaterialMaps:
     h, w = m.shape
     s = min(h, w)
     m = m.crop((h - s) // 2, (w - s) // 2, s, s, wrap=False)
-    return m.resize(size) if s != size else m
+    m = m.resize(size) if s != size else m
+    return _height_up(m, folder)
+
+
+DEPTH_AGREEMENT = -0.5  # a given height whose slopes anti-correlate this much with the normals is a depth map
+
+
+def _height_up(m: MaterialMaps, folder: Path) -> MaterialMaps:
+    """The target with its height the right way up: some sets ship a depth map (dark =
+    high) as their height (godot_rock's rock_depth.jpg), which would score every method
+    against an upside-down truth. The normals decide: a given height whose own normals
+    anti-correlate with the set's normal map is inverted, and the target says so in
+    ``meta["eval_notes"]``."""
+    from dataclasses import replace
+
+    from controlmat.material.maps import height_normal_agreement
+
+    if "height" in m.meta.get("derived", []):
+        return m
+    agreement = height_normal_agreement(m.height, m.normal)
+    if agreement > DEPTH_AGREEMENT:
+        return m
+    note = (f"{folder.name}: the height map's slopes anti-correlate with the normal map's ({agreement:+.2f}): "
+            "read as a depth map and inverted")
+    return replace(m, height=1.0 - m.height, meta={**m.meta, "eval_notes": [*m.meta.get("eval_notes", []), note]})
 
 
 _CAPTURES: dict[tuple, MaterialMaps] = {}  # (model, steps, seed, guidance, photo digest) -> capture, colour off
@@ -186,6 +210,8 @@ def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int =
                 with torch.no_grad():
                     scores["lpips_renderings"] = float(lp(torch.stack(renders_p), torch.stack(renders_t)).mean())
             results["materials"][folder.name] = scores
+            if target.meta.get("eval_notes"):
+                results.setdefault("notes", {})[folder.name] = target.meta["eval_notes"]
             sheet = np.concatenate([figure_row(photo, target, renders_t), figure_row(photo, pred, renders_p)], axis=0)
             write_image(tmp / "figures" / f"{folder.name}.png", sheet)
             if progress:
@@ -227,6 +253,9 @@ def report_markdown(results: dict) -> str:
                      + (f" {v['lpips_renderings']:.3f} |" if has_lp else ""))
     lines += ["", "Figures: `figures/<material>.png`, rows ground truth then estimate; columns input | basecolor | "
               "normal | height | roughness | metallic | clay | 3 renders."]
+    notes = [n for ns in results.get("notes", {}).values() for n in ns]
+    if notes:
+        lines += ["", "## Notes on the ground truth", "", *(f"- {n}" for n in notes)]
     return "\n".join(lines) + "\n"
 
 

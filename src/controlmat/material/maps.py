@@ -128,6 +128,20 @@ def normal_from_height(height: torch.Tensor, depth: float = DEFAULT_DEPTH) -> to
     return renormalize(torch.cat([-dx, -dy, torch.ones_like(dx)], dim=-3))
 
 
+MAX_SLOPE = 5.0  # the steepest slope height_from_normal integrates (tan 78.7 degrees)
+
+
+def height_normal_agreement(height: torch.Tensor, normal: torch.Tensor) -> float:
+    """Correlation between the (x, y) components of a (1, H, W) height map's normals and of
+    (3, H, W) normals: near +1 for a height the normals were made from, near -1 for a depth
+    map (dark = high) or a height read upside down, near 0 for unrelated maps."""
+    a = normal_from_height(height.to(torch.float64))[..., :2, :, :]
+    b = renormalize(normal.to(torch.float64))[..., :2, :, :]
+    a, b = a - a.mean(dim=(-2, -1), keepdim=True), b - b.mean(dim=(-2, -1), keepdim=True)
+    den = float((a * a).sum().sqrt() * (b * b).sum().sqrt())
+    return float((a * b).sum()) / den if den > 1e-20 else 0.0
+
+
 def height_from_normal(normal: torch.Tensor, depth: float = DEFAULT_DEPTH) -> torch.Tensor:
     """Integrate tileable OpenGL normals (..., 3, H, W) into a height map (..., 1, H, W).
 
@@ -137,11 +151,18 @@ def height_from_normal(normal: torch.Tensor, depth: float = DEFAULT_DEPTH) -> to
     spans ``depth`` times the width) with zero mean; normalise it with
     :meth:`MaterialMaps.normalized_height`. Frequencies that central differences cannot
     see (Nyquist in both axes) are set to zero.
+
+    Slopes are capped at MAX_SLOPE (79 degrees): a normal near the horizontal (painted and
+    generated normal maps have a few) has a near-infinite slope, and without the cap those
+    few pixels make a spike that fills the whole height range, leaving the rest flat once
+    normalised.
     """
     n = renormalize(normal.to(torch.float64))
     nz = n[..., 2:3, :, :].clamp_min(1e-3)
     p = -n[..., 0:1, :, :] / nz  # dh/dx
     q = -n[..., 1:2, :, :] / nz  # dh/dy (y up)
+    steep = (p * p + q * q).sqrt().clamp_min(MAX_SLOPE) / MAX_SLOPE
+    p, q = p / steep, q / steep
     h, w = normal.shape[-2:]
     scale = depth * w
     # Central difference along columns: (h[c+1] - h[c-1]) / 2 -> i sin(wx) in Fourier.
