@@ -292,6 +292,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         overrides["train_encoder"] = False
     if args.measure_latent_mean:
         overrides["measure_latent_mean"] = True
+    if args.normalize_height:
+        overrides["normalize_height"] = True
     cfg = make_config(args.stage, args.data, args.out, args.config, **overrides)
     if not Path(cfg.data).is_dir():
         raise InputError(f"{cfg.data}: no such data folder (make shards with `controlmat dataset synth`)")
@@ -534,6 +536,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--measure-latent-mean", action="store_true",
                    help="matgen --init MODEL_DIR: measure the latents' channel means (where sampling starts) on "
                         "this run's validation data, not the model's (for new training data)")
+    p.add_argument("--normalize-height", action="store_true",
+                   help="stretch each training crop's height to [0, 1] (the paper's normalised height); set on "
+                        "the VAE run, and every run over that VAE must set it too")
     p.add_argument("--noise-offset", type=float, default=None,
                    help="matgen/controlnet: std of a per-sample, per-channel constant added to the training noise "
                         "(offset noise; 0 = the paper's)")

@@ -90,6 +90,25 @@ def test_usda_opens_with_inputs_connected(tmp_path, preset):
     assert binding.GetPath() == "/Root/Looks/mat"
 
 
+def test_exports_displace_by_the_relief_the_normals_imply(tmp_path):
+    # random_material derives its normals from its height at depth 0.01: the relief the
+    # exports and material.json give (the paper's displacement factor, Sec. 6)
+    import MaterialX as mx
+    from pxr import Usd, UsdShade
+
+    _, dst = written(tmp_path, formats=("mtlx", "usda"))
+    doc = json.loads((dst / "material.json").read_text())
+    assert doc["height"]["displacement_scale"] == pytest.approx(0.01, rel=1e-4)
+    mdoc = mx.createDocument()
+    mx.readFromXmlFile(mdoc, str(dst / "mat.mtlx"))
+    disp = [n for n in mdoc.getNodes() if n.getCategory() == "displacement"]
+    assert len(disp) == 1 and disp[0].getInput("scale").getValue() == pytest.approx(0.01, rel=1e-4)
+    stage = Usd.Stage.Open(str(dst / "mat.usda"))
+    surface = UsdShade.Shader(stage.GetPrimAtPath("/Root/Looks/mat/PreviewSurface"))
+    tex = UsdShade.Shader(surface.GetInput("displacement").GetConnectedSources()[0][0].source.GetPrim())
+    assert tex.GetInput("scale").Get()[0] == pytest.approx(0.01, rel=1e-4)
+
+
 def test_zip_holds_everything(tmp_path):
     _, dst = written(tmp_path)
     with zipfile.ZipFile(dst / "mat.zip") as zf:

@@ -5,6 +5,7 @@ import torch
 
 from controlmat.errors import InputError
 from controlmat.material.maps import (
+    DEFAULT_DEPTH,
     NUM_CHANNELS,
     MaterialMaps,
     flip_green,
@@ -13,6 +14,7 @@ from controlmat.material.maps import (
     linear_to_srgb,
     measure_normal_convention,
     normal_from_height,
+    relief_from_normals,
     renormalize,
     srgb_to_linear,
 )
@@ -132,6 +134,19 @@ def test_height_normal_agreement_tells_height_from_depth():
     other = normal_from_height(smooth_height(seed=5).float())
     assert abs(height_normal_agreement(z, other)) < 0.5
     assert height_normal_agreement(torch.full_like(z, 0.5), n) == 0.0  # flat: no evidence either way
+
+
+def test_relief_is_the_depth_the_normals_were_made_with():
+    z = smooth_height().float()
+    n = normal_from_height(z, depth=0.037)
+    assert relief_from_normals(z, n) == pytest.approx(0.037, rel=1e-6)
+    assert relief_from_normals(z * 0.5, n) == pytest.approx(0.074, rel=1e-6)  # half the range: twice the scale
+    assert relief_from_normals(1 - z, n) is None  # slopes against the normals'
+    assert relief_from_normals(torch.full_like(z, 0.5), n) is None  # flat
+    m = MaterialMaps.from_maps(torch.rand(3, 64, 64), height=z, depth=0.037)
+    assert m.relief() == pytest.approx(0.037, rel=1e-6)
+    assert m.relief(max_size=32) == pytest.approx(0.037, rel=0.05)  # measured on a smaller copy
+    assert MaterialMaps.from_maps(torch.rand(3, 8, 8)).relief() == DEFAULT_DEPTH
 
 
 def test_missing_height_is_integrated_and_missing_normal_derived():

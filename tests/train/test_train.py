@@ -606,3 +606,37 @@ def test_a_levels_run_learns_the_latent_means_and_exports_with_the_model(chain, 
     assert b.info["training"]["steps"]["levels"] == 40
     out = capture(torch.rand(3, 64, 64), b, SamplingOptions(size=(64, 64), steps=2, seed=0))[0]
     assert out.meta["options"]["init"] == "levels"
+
+
+def test_normalised_heights_are_set_on_the_vae_and_kept_by_every_run_over_it(chain, shards, tmp_path):
+    """normalize_height stretches each training crop's height to [0, 1] and leaves every
+    other channel as it was; it is the VAE's choice, and a run over that VAE must make the
+    same one (refused before anything is written otherwise)."""
+    from controlmat.material.maps import CHANNELS, MAP_NAMES
+    from controlmat.train.runs import normalizes_height
+
+    h = sum(CHANNELS[n] for n in MAP_NAMES[:MAP_NAMES.index("height")])
+    plain = iter(ShardDataset(shards, size=32, shuffle_buffer=3, seed=1))
+    stretched = iter(ShardDataset(shards, size=32, shuffle_buffer=3, seed=1, normalize_height=True))
+    for _ in range(4):
+        a, b = next(plain)["material"], next(stretched)["material"]
+        assert torch.equal(torch.cat([a[:h], a[h + 1:]]), torch.cat([b[:h], b[h + 1:]]))
+        if float(a[h].max() - a[h].min()) > 1e-3:
+            assert float(b[h].min()) == pytest.approx(-1, abs=1e-6) and float(b[h].max()) == pytest.approx(1, abs=1e-6)
+            assert float(a[h].max() - a[h].min()) < 1.99  # the recipes' own relief is narrower
+    vae = tmp_path / "vae-h"
+    r = cli("train", "vae", "--data", str(shards), "--out", str(vae), "--init", str(chain["vae"]), "--normalize-height",
+            "--max-steps", "1", "--save-every", "1", "--val-every", "1", *TINY)
+    assert r.returncode == 0, r.stderr
+    assert normalizes_height(vae) and not normalizes_height(chain["matgen"]) and not normalizes_height(None)
+    args = ["train", "matgen", "--data", str(shards), "--init", str(vae), "--max-steps", "1", "--save-every", "1",
+            "--val-every", "1", *TINY]
+    r = cli(*args, "--out", str(tmp_path / "mg-abs"))
+    assert r.returncode == 2 and "normalised heights" in r.stderr and "add --normalize-height" in r.stderr
+    assert not (tmp_path / "mg-abs").exists()
+    r = cli(*args, "--out", str(tmp_path / "mg-h"), "--normalize-height")
+    assert r.returncode == 0, r.stderr
+    assert normalizes_height(tmp_path / "mg-h")
+    r = cli("train", "controlnet", "--data", str(shards), "--init", str(chain["matgen"]), "--normalize-height",
+            "--out", str(tmp_path / "cn"), "--max-steps", "1", *TINY)
+    assert r.returncode == 2 and "absolute heights" in r.stderr

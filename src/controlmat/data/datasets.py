@@ -58,7 +58,8 @@ class ShardDataset(IterableDataset):
     """Iterate over shard files: split across distributed ranks and DataLoader workers
     (shard j goes to the worker j mod (ranks x workers)), shuffled through a buffer of
     undecoded samples, then decoded and augmented (``hue``: the share of samples whose
-    basecolor and photo are hue-turned); ``epoch`` reseeds the shard order.
+    basecolor and photo are hue-turned; ``normalize_height``: each crop's height stretched
+    to [0, 1]); ``epoch`` reseeds the shard order.
 
     The stream is a pure function of (seed, epoch, rank, worker): the augmentation of the
     i-th item is seeded from i, so ``start`` (items to skip, a resumed training run's data
@@ -67,13 +68,15 @@ class ShardDataset(IterableDataset):
 
     def __init__(self, root: str | Path, *, size: int | None = None, shuffle_buffer: int = 256,
                  seed: int = 0, augment: bool = True, loop: bool = False, start: int = 0,
-                 start_batches: tuple[int, int] | None = None, hue: float = 0.0):
+                 start_batches: tuple[int, int] | None = None, hue: float = 0.0,
+                 normalize_height: bool = False):
         self.root = Path(root)
         self.shards = sorted(self.root.glob("shard-*.tar")) if self.root.is_dir() else []
         if not self.shards:
             raise InputError(f"{root}: no shard-*.tar files (make them with `controlmat dataset synth`)")
         self.size, self.buffer, self.seed, self.augment, self.loop = size, shuffle_buffer, seed, augment, loop
         self.epoch, self.start, self.hue = 0, start, hue
+        self.normalize_height = normalize_height
         #: (batches already consumed, batch size): with DataLoader workers the batches come
         #: from the workers in turn, so worker w skips its own share.
         self.start_batches = start_batches
@@ -133,6 +136,8 @@ class ShardDataset(IterableDataset):
             if self.augment:
                 g = torch.Generator().manual_seed((self.seed * 1_000_003 + slot * 7_919 + i) & 0x7FFFFFFFFFFFFFFF)
                 m, photo = augment_pair(m, photo, g, self.size, self.hue)
+            if self.normalize_height:
+                m = m.normalized_height()
             yield {"material": m.to_tensor(), "photo": photo, "caption": meta.get("caption", ""),
                    "category": meta.get("category", ""), "key": meta.get("key", "")}
 

@@ -352,14 +352,16 @@ def write_exports(maps: MaterialMaps, folder: Path, files: dict[str, str], forma
     """Write the chosen exports into a material folder whose maps are already written."""
     out = []
     h, w = maps.shape
+    depth = maps.relief()
     if "glb" in formats:
         out.append(export_glb(maps.to("cpu", torch.float32), folder / f"{name}.glb", name=name))
         out.append(export_glb(maps.to("cpu", torch.float32), folder / f"{name}_sphere.glb",
                               shape="sphere", name=name))
     if "mtlx" in formats:
-        out.append(export_mtlx(files, folder / f"{name}.mtlx", name=name, normal=normal))
+        out.append(export_mtlx(files, folder / f"{name}.mtlx", name=name, normal=normal, depth=depth))
     if "usda" in formats:
-        out.append(export_usda(files, folder / f"{name}.usda", name=name, normal=normal, aspect=h / w))
+        out.append(export_usda(files, folder / f"{name}.usda", name=name, normal=normal, aspect=h / w,
+                               depth=depth))
     if "zip" in formats:
         out.append(export_zip(folder, folder / f"{name}.zip"))
     return out

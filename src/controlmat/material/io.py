@@ -488,7 +488,10 @@ def material_json(maps: MaterialMaps, preset: Preset, files: dict, *, normal: st
         "normal_convention": normal,
         "roughness": "perceptual (GGX alpha = roughness^2)",
         "height": {"range": list(maps.height_range), "mid_level": 0.5,
-                   "note": "file value 0 is range[0] and 1 is range[1], in source units"},
+                   "note": "file value 0 is range[0] and 1 is range[1], in source units",
+                   "displacement_scale": round(maps.relief(), 6),
+                   "displacement_note": "the relief of file values 0 to 1 as a fraction of the width, fitted to the "
+                                        "normal map (exports displace by it)"},
         "resolution": [w, h],
         "tileable": maps.meta.get("tileable"),
         "seed": maps.meta.get("seed"),

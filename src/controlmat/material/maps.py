@@ -142,6 +142,32 @@ def height_normal_agreement(height: torch.Tensor, normal: torch.Tensor) -> float
     return float((a * b).sum()) / den if den > 1e-20 else 0.0
 
 
+def _normal_slopes(normal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The surface slopes dh/dx, dh/dy (y up) that (..., 3, H, W) normals stand for, capped
+    at MAX_SLOPE."""
+    n = renormalize(normal.to(torch.float64))
+    nz = n[..., 2:3, :, :].clamp_min(1e-3)
+    p = -n[..., 0:1, :, :] / nz
+    q = -n[..., 1:2, :, :] / nz
+    steep = (p * p + q * q).sqrt().clamp_min(MAX_SLOPE) / MAX_SLOPE
+    return p / steep, q / steep
+
+
+def relief_from_normals(height: torch.Tensor, normal: torch.Tensor) -> float | None:
+    """The displacement scale of a (1, H, W) height map that its (3, H, W) normals imply:
+    the ``depth`` (relief of the height range [0, 1] as a fraction of the width) whose
+    :func:`normal_from_height` slopes best match the normals' in least squares, as the paper
+    sets its renders' displacement factor (Sec. 6). None when the height is flat or its
+    slopes run against the normals'."""
+    gx, gy = _periodic_gradients(height.to(torch.float64), 1.0)
+    p, q = _normal_slopes(normal)
+    den = float((gx * gx + gy * gy).sum())
+    if den < 1e-20:
+        return None
+    depth = float((gx * p + gy * q).sum()) / den
+    return depth if depth > 0 else None
+
+
 def height_from_normal(normal: torch.Tensor, depth: float = DEFAULT_DEPTH) -> torch.Tensor:
     """Integrate tileable OpenGL normals (..., 3, H, W) into a height map (..., 1, H, W).
 
@@ -157,12 +183,7 @@ def height_from_normal(normal: torch.Tensor, depth: float = DEFAULT_DEPTH) -> to
     few pixels make a spike that fills the whole height range, leaving the rest flat once
     normalised.
     """
-    n = renormalize(normal.to(torch.float64))
-    nz = n[..., 2:3, :, :].clamp_min(1e-3)
-    p = -n[..., 0:1, :, :] / nz  # dh/dx
-    q = -n[..., 1:2, :, :] / nz  # dh/dy (y up)
-    steep = (p * p + q * q).sqrt().clamp_min(MAX_SLOPE) / MAX_SLOPE
-    p, q = p / steep, q / steep
+    p, q = _normal_slopes(normal)  # dh/dx, dh/dy (y up)
     h, w = normal.shape[-2:]
     scale = depth * w
     # Central difference along columns: (h[c+1] - h[c-1]) / 2 -> i sin(wx) in Fourier.
@@ -397,6 +418,16 @@ class MaterialMaps:
         antialiased when shrinking); normals are renormalised afterwards."""
         width = width or height
         return self.apply(lambda t: _resize_wrap(t, height, width), renormalize_normal=True)
+
+    def relief(self, max_size: int = 1024) -> float:
+        """The displacement scale of this height map, fitted to its normals
+        (:func:`relief_from_normals`, at most ``max_size`` pixels across), or DEFAULT_DEPTH
+        when they say nothing (a flat height, or one at odds with the normals)."""
+        h, w = self.shape
+        s = max_size / max(h, w)
+        m = self.resize(max(1, round(h * s)), max(1, round(w * s))) if s < 1 else self
+        depth = relief_from_normals(m.height, m.normal)
+        return DEFAULT_DEPTH if depth is None else depth
 
     def normalized_height(self) -> MaterialMaps:
         """Stretch the height to span [0, 1], recording the range it spanned before."""

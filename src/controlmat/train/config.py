@@ -43,6 +43,11 @@ class TrainConfig:
     shuffle_buffer: int = 256
     num_workers: int = 0
     hue_aug: float = 0.0  # share of training samples whose basecolor and photo are hue-turned
+    normalize_height: bool = False  # stretch each training crop's height to [0, 1] before the networks see
+    #                                 it: the height the paper's networks infer and its metric compares
+    #                                 (Sec. 6.3); a recipe's absolute relief (a marble's +-0.01) is then
+    #                                 no longer too small for the VAE's L2 to see. The stages of one model
+    #                                 must agree (the VAE's sets it)
     warm_start: str | None = None  # a run of this stage whose trained weights this one starts from
     # VAE (Sec. 4.2): L2 + perceptual + per-map patch GAN after a warm-up + KL
     kl_weight: float = 1e-6

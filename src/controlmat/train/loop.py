@@ -23,6 +23,7 @@ from controlmat.train import state as st
 from controlmat.train.config import TrainConfig, run_dir
 from controlmat.train.runs import (
     RUN_JSON,
+    check_height_convention,
     component_state,
     inherited_latent_mean,
     is_model,
@@ -87,8 +88,9 @@ def _warmup(warmup: int):
     return lambda s: min(1.0, (s + 1) / max(1, warmup))
 
 
-def val_batch(root: str, size: int, n: int) -> dict:
-    """The first ``n`` samples of the first shard, centre-cropped: the same every time."""
+def val_batch(root: str, size: int, n: int, normalize_height: bool = False) -> dict:
+    """The first ``n`` samples of the first shard, centre-cropped: the same every time
+    (``normalize_height``: each crop's height stretched to [0, 1], as training saw them)."""
     from controlmat.data.shards import decode_sample, iter_shard
 
     shards = sorted(Path(root).glob("shard-*.tar"))
@@ -101,7 +103,8 @@ def val_batch(root: str, size: int, n: int) -> dict:
             h, w = m.shape
             s = min(size, h, w)
             top, left = (h - s) // 2, (w - s) // 2
-            mats.append(m.crop(top, left, s, s, wrap=False).to_tensor())
+            m = m.crop(top, left, s, s, wrap=False)
+            mats.append((m.normalized_height() if normalize_height else m).to_tensor())
             photos.append(photo[:, top : top + s, left : left + s])
             caps.append(meta.get("caption", ""))
             if len(mats) >= n:
@@ -207,6 +210,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
     from controlmat.train.validate import validate
 
     cfg = cfg.check()
+    check_height_convention(cfg, run_dir(cfg.init) if cfg.init else None)
     run = run_dir(cfg.out)
     # resuming: the architecture the run was made with
     preset = run_preset(read_run(run)) if resume and (run / RUN_JSON).is_file() else get_preset(cfg.preset)
@@ -245,7 +249,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
             if hasattr(m, "enable_gradient_checkpointing"):
                 m.enable_gradient_checkpointing()
     data_root = cfg.data
-    val = val_batch(cfg.val_data or data_root, size, cfg.num_val)
+    val = val_batch(cfg.val_data or data_root, size, cfg.num_val, cfg.normalize_height)
     run_doc = read_run(run) if (run / RUN_JSON).is_file() else None
     if run_doc is None:
         run_doc = {"stage": cfg.stage, "preset": cfg.preset, "preset_config": preset.to_dict(),
@@ -258,7 +262,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
             run_doc["vae_scaling_factor"] = scale
             keep = from_model and not cfg.measure_latent_mean
             run_doc["latent_mean"] = (inherited_latent_mean(init) if keep else None) or latent_mean(
-                stage.vae, val_batch(cfg.val_data or data_root, size, 64)["material"], scale)
+                stage.vae, val_batch(cfg.val_data or data_root, size, 64, cfg.normalize_height)["material"], scale)
     run_doc.setdefault("preset_config", preset.to_dict())  # runs made before it was recorded
     if cfg.stage == "matgen":
         stage.vae.register_to_config(scaling_factor=run_doc["vae_scaling_factor"])
@@ -304,7 +308,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
 
     # 3. data: this rank's shards, skipping what the resumed run had consumed
     ds = ShardDataset(data_root, size=size, shuffle_buffer=cfg.shuffle_buffer, seed=cfg.seed, loop=True,
-                      start_batches=(position // cfg.batch_size, cfg.batch_size), hue=cfg.hue_aug)
+                      start_batches=(position // cfg.batch_size, cfg.batch_size), hue=cfg.hue_aug,
+                      normalize_height=cfg.normalize_height)
     loader = DataLoader(ds, batch_size=cfg.batch_size, num_workers=cfg.num_workers, drop_last=True)
     batches = iter(loader)
     csv_log = CSVLog(run / "logs" / "train.csv", step) if main else None

@@ -104,6 +104,33 @@ def inherited_latent_mean(init: Path | None) -> list[float] | None:
     return found if found is not None else _model_latent_mean(chain_model(chain))
 
 
+def normalizes_height(start: str | os.PathLike | None) -> bool:
+    """Whether the networks of a model or run chain work on normalised heights: what the
+    newest VAE training among them set (``normalize_height``); False for models and runs
+    made before it existed."""
+    if start is None:
+        return False
+    if is_model(start):
+        records = _model_stages(Path(start))
+    else:
+        chain = run_chain(start)
+        records = _model_stages(chain_model(chain)) + [d for _, d in chain]
+    vaes = [r for r in records if r.get("stage") == "vae"]
+    return bool(vaes and (vaes[-1].get("config") or {}).get("normalize_height", False))
+
+
+def check_height_convention(cfg, init: Path | None) -> None:
+    """A MatGen, ControlNet or prior run must see heights as its VAE learnt them."""
+    if cfg.stage == "vae" or init is None:
+        return
+    parent = normalizes_height(init)
+    if parent != cfg.normalize_height:
+        have = "normalised heights (normalize_height = true)" if parent else "absolute heights"
+        fix = "add --normalize-height" if parent else "leave --normalize-height off"
+        raise InputError(f"{init}: its VAE was trained on {have}; a {cfg.stage} run over it must see them the "
+                         f"same way: {fix}")
+
+
 def model_components(model: str | os.PathLike) -> tuple[dict[str, nn.Module], list[dict], dict]:
     """An exported model's networks (float32) as a run's parent components, its training
     records (in the form :func:`load_components` gives) and its bundle.json."""
