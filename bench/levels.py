@@ -44,6 +44,7 @@ def main() -> int:
     from controlmat.render.shading import render
     from controlmat.render.tonemap import to_display
     from controlmat.train.loop import val_batch
+    from controlmat.train.runs import normalizes_height
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--model", default=None)
@@ -64,7 +65,10 @@ def main() -> int:
         def forward(self, embedding, photo):
             return self.mu.view(1, -1)
 
+    stretch = normalizes_height(a.model or default_model_dir())  # the VAE's height convention
+
     def truth_levels(m) -> torch.Tensor:
+        m = m.normalized_height() if stretch else m
         with torch.no_grad():
             return _encode(bundle, m.to_tensor()[None], SamplingOptions()).mean(dim=(2, 3))
 

@@ -2,7 +2,7 @@
 procedural samples (a shard folder made with another seed than the training data) and on
 the real materials of ../shared/data/materials (resized to --size); and on flat materials of
 12 saturated hues. Height is compared
-after normalising both to [0, 1]; normal is the cosine distance. "Chroma kept": the slope of
+after normalising both to [0, 1] (and given to a VAE trained with normalize_height normalised); normal is the cosine distance. "Chroma kept": the slope of
 the reconstructions' mean colour (away from grey) on the originals' (eval.metrics.chroma_kept;
 1 = colour kept, 0 = grey). "Block steps": the decoder's 8-px block structure, the mean
 over materials of eval.metrics.patch_seam_score(map, 8) on basecolor, height and roughness
@@ -52,6 +52,7 @@ def main() -> int:
     from controlmat.material.maps import MaterialMaps
     from controlmat.models.bundle import load_bundle
     from controlmat.models.shipped import default_model_dir
+    from controlmat.train.runs import normalizes_height
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--val", default=str(Path.home() / ".cache" / "controlmat" / "data" / "val256-s1"))
@@ -68,6 +69,8 @@ def main() -> int:
         bundle = SimpleNamespace(vae=load_components(a.run)[0]["vae"])
     else:
         bundle = load_bundle(a.model or default_model_dir())
+    # a VAE trained on normalised heights (normalize_height) is given them, as in training
+    stretch = normalizes_height(a.run or a.model or default_model_dir())
     rows = {}
     sets = []
     shards = sorted(Path(a.val).glob("shard-*.tar"))
@@ -92,6 +95,7 @@ def main() -> int:
         recons = []
         blocks: list[tuple[float, float]] = []
         for m in mats:
+            m = m.normalized_height() if stretch else m
             y = MaterialMaps.from_tensor(recon(bundle, m.to_tensor()))
             recons.append(y.basecolor)
             blocks += [(patch_seam_score(getattr(y, k), 8), patch_seam_score(getattr(m, k), 8))
