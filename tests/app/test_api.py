@@ -59,6 +59,7 @@ def test_capture_job_end_to_end(tiny_model, tmp_path):
     assert job["options"]["colour"] == "local"
     res = job["results"][0]
     assert set(res["maps"]) >= {"basecolor", "normal", "height", "roughness", "metallic"}
+    assert res["displacement_scale"] > 0  # the viewer's displacement starts there
     base = f"/api/jobs/{job['id']}/files/{res['name']}"
     img = client.get(f"{base}/{res['maps']['basecolor']}")
     assert img.status_code == 200 and Image.open(io.BytesIO(img.content)).size == (64, 64)

@@ -175,6 +175,7 @@ class Runner:
                 "downloads": {"zip": f"{name}.zip", "glb": f"{name}.glb", "mtlx": f"{name}.mtlx"},
                 "size": r.meta["size"], "seed": r.meta["seed"], "seconds": r.meta["seconds"],
                 "has_alpha": bool(float(r.maps.opacity.min()) < 0.99) if r.maps.opacity is not None else False,
+                "displacement_scale": doc.get("height", {}).get("displacement_scale"),
             })
         return out
 

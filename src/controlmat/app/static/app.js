@@ -224,6 +224,8 @@ async function setupViewer(info) {
     Object.assign(material, { map, normalMap, roughnessMap, metalnessMap, displacementMap, roughness: 1, metalness: 1 });
     material.alphaMap = res.has_alpha ? alphaMap : null;
     material.transparent = !!res.has_alpha;
+    // the relief fitted to the normals, a fraction of the width; the plane is 2 units wide
+    if (res.displacement_scale) $("displacement").value = Math.min(0.2, 2 * res.displacement_scale);
     material.displacementScale = +$("displacement").value;
     material.displacementBias = -material.displacementScale / 2;
     material.needsUpdate = true;
