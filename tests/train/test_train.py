@@ -637,6 +637,9 @@ def test_normalised_heights_are_set_on_the_vae_and_kept_by_every_run_over_it(cha
     r = cli(*args, "--out", str(tmp_path / "mg-h"), "--normalize-height")
     assert r.returncode == 0, r.stderr
     assert normalizes_height(tmp_path / "mg-h")
+    r = cli("train", "vae", "--decoder-only", "--data", str(shards), "--init", str(vae), "--out", str(tmp_path / "dec"),
+            "--max-steps", "1", *TINY)
+    assert r.returncode == 2 and "add --normalize-height" in r.stderr
     r = cli("train", "controlnet", "--data", str(shards), "--init", str(chain["matgen"]), "--normalize-height",
             "--out", str(tmp_path / "cn"), "--max-steps", "1", *TINY)
     assert r.returncode == 2 and "absolute heights" in r.stderr

@@ -120,8 +120,9 @@ def normalizes_height(start: str | os.PathLike | None) -> bool:
 
 
 def check_height_convention(cfg, init: Path | None) -> None:
-    """A MatGen, ControlNet or prior run must see heights as its VAE learnt them."""
-    if cfg.stage == "vae" or init is None:
+    """A MatGen, ControlNet, prior or decoder-only VAE run must see heights as its VAE
+    learnt them (a VAE run that trains its encoder sets the convention)."""
+    if init is None or (cfg.stage == "vae" and cfg.train_encoder):
         return
     parent = normalizes_height(init)
     if parent != cfg.normalize_height:
