@@ -109,6 +109,29 @@ def test_exports_displace_by_the_relief_the_normals_imply(tmp_path):
     assert tex.GetInput("scale").Get()[0] == pytest.approx(0.01, rel=1e-4)
 
 
+def test_the_relief_is_fitted_once_per_write_and_the_exports_use_material_json_s(tmp_path, monkeypatch):
+    from controlmat.material.maps import MaterialMaps
+
+    calls = []
+    fit = MaterialMaps.relief
+
+    def counted(self, *args, **kwargs):
+        calls.append(1)
+        return fit(self, *args, **kwargs)
+
+    monkeypatch.setattr(MaterialMaps, "relief", counted)
+    _, dst = written(tmp_path, formats=("mtlx", "usda"))
+    assert len(calls) == 1
+    # a folder whose material.json records another scale: the exports follow the record
+    doc = json.loads((dst / "material.json").read_text())
+    doc["height"]["displacement_scale"] = 0.05
+    (dst / "material.json").write_text(json.dumps(doc))
+    files = {role: entry["file"] for role, entry in doc["maps"].items()}
+    write_exports(random_material(), dst, files, ["mtlx"], name="again")
+    assert len(calls) == 1
+    assert 'value="0.05"' in (dst / "again.mtlx").read_text()
+
+
 def test_zip_holds_everything(tmp_path):
     _, dst = written(tmp_path)
     with zipfile.ZipFile(dst / "mat.zip") as zf:

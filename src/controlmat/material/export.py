@@ -16,6 +16,7 @@ themselves (packages ``materialx`` and ``usd-core``), so they follow the current
 from __future__ import annotations
 
 import io
+import json
 import math
 import zipfile
 from pathlib import Path
@@ -25,7 +26,7 @@ import torch
 from PIL import Image
 
 from controlmat.errors import InputError
-from controlmat.material.io import pack_arm
+from controlmat.material.io import MATERIAL_JSON, pack_arm
 from controlmat.material.maps import DEFAULT_DEPTH, MaterialMaps
 
 EXPORT_FORMATS = ("glb", "mtlx", "usda", "zip")
@@ -347,12 +348,25 @@ def export_zip(folder: str | Path, path: str | Path) -> Path:
     return path
 
 
+def _recorded_relief(folder: Path) -> float | None:
+    """The displacement scale the folder's material.json records, or None without one."""
+    path = Path(folder) / MATERIAL_JSON
+    try:
+        scale = json.loads(path.read_text(encoding="utf-8"))["height"]["displacement_scale"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return float(scale) if isinstance(scale, (int, float)) and scale > 0 else None
+
+
 def write_exports(maps: MaterialMaps, folder: Path, files: dict[str, str], formats: list[str], *,
                   name: str, normal: str = "gl") -> list[Path]:
-    """Write the chosen exports into a material folder whose maps are already written."""
+    """Write the chosen exports into a material folder whose maps are already written.
+    They displace by the scale its material.json records (fitted once, when it was written)."""
     out = []
     h, w = maps.shape
-    depth = maps.relief()
+    depth = _recorded_relief(folder)
+    if depth is None:
+        depth = maps.relief()
     if "glb" in formats:
         out.append(export_glb(maps.to("cpu", torch.float32), folder / f"{name}.glb", name=name))
         out.append(export_glb(maps.to("cpu", torch.float32), folder / f"{name}_sphere.glb",

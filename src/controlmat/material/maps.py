@@ -131,17 +131,6 @@ def normal_from_height(height: torch.Tensor, depth: float = DEFAULT_DEPTH) -> to
 MAX_SLOPE = 5.0  # the steepest slope height_from_normal integrates (tan 78.7 degrees)
 
 
-def height_normal_agreement(height: torch.Tensor, normal: torch.Tensor) -> float:
-    """Correlation between the (x, y) components of a (1, H, W) height map's normals and of
-    (3, H, W) normals: near +1 for a height the normals were made from, near -1 for a depth
-    map (dark = high) or a height read upside down, near 0 for unrelated maps."""
-    a = normal_from_height(height.to(torch.float64))[..., :2, :, :]
-    b = renormalize(normal.to(torch.float64))[..., :2, :, :]
-    a, b = a - a.mean(dim=(-2, -1), keepdim=True), b - b.mean(dim=(-2, -1), keepdim=True)
-    den = float((a * a).sum().sqrt() * (b * b).sum().sqrt())
-    return float((a * b).sum()) / den if den > 1e-20 else 0.0
-
-
 def _normal_slopes(normal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """The surface slopes dh/dx, dh/dy (y up) that (..., 3, H, W) normals stand for, capped
     at MAX_SLOPE."""
@@ -151,6 +140,19 @@ def _normal_slopes(normal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     q = -n[..., 1:2, :, :] / nz
     steep = (p * p + q * q).sqrt().clamp_min(MAX_SLOPE) / MAX_SLOPE
     return p / steep, q / steep
+
+
+def height_normal_agreement(height: torch.Tensor, normal: torch.Tensor) -> float:
+    """Correlation between the slopes of a (1, H, W) height map and those that (3, H, W)
+    normals stand for (the slopes :func:`relief_from_normals` fits): near +1 for a height
+    the normals were made from, near -1 for a depth map (dark = high) or a height read
+    upside down, near 0 for unrelated maps."""
+    gx, gy = _periodic_gradients(height.to(torch.float64), 1.0)
+    p, q = _normal_slopes(normal)
+    a, b = torch.cat([gx, gy], dim=-3), torch.cat([p, q], dim=-3)
+    a, b = a - a.mean(dim=(-2, -1), keepdim=True), b - b.mean(dim=(-2, -1), keepdim=True)
+    den = float((a * a).sum().sqrt() * (b * b).sum().sqrt())
+    return float((a * b).sum()) / den if den > 1e-20 else 0.0
 
 
 def relief_from_normals(height: torch.Tensor, normal: torch.Tensor) -> float | None:
