@@ -37,6 +37,19 @@ def test_info_warns_about_edges_that_do_not_tile(tmp_path, capsys):
     assert "roughness: edges do not tile" in capsys.readouterr().out
 
 
+def test_info_warns_about_a_depth_map_given_as_height(tmp_path, capsys):
+    m = random_material(size=(64, 64))  # its normals are made from its height
+    write_material(m, tmp_path / "up")
+    m.height = 1.0 - m.height  # a depth map: dark = high
+    write_material(m, tmp_path / "depth")
+    assert main(["info", "--json", str(tmp_path / "up")]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["height_normal_agreement"] > 0.9
+    assert not any("depth map" in w for w in d["warnings"])
+    assert main(["info", str(tmp_path / "depth")]) == 0
+    assert "height.png: its slopes run against the normal map's" in capsys.readouterr().out
+
+
 def test_convert_with_exports(tmp_path):
     write_material(random_material(), tmp_path / "src")
     r = run("convert", str(tmp_path / "src"), str(tmp_path / "dst"), "--preset", "ambientcg",

@@ -70,9 +70,6 @@ def load_target(folder: Path, size: int) -> MaterialMaps:
     return _height_up(m, folder)
 
 
-DEPTH_AGREEMENT = -0.5  # a given height whose slopes anti-correlate this much with the normals is a depth map
-
-
 def _height_up(m: MaterialMaps, folder: Path) -> MaterialMaps:
     """The target with its height the right way up: some sets ship a depth map (dark =
     high) as their height (godot_rock's rock_depth.jpg), which would score every method
@@ -81,7 +78,7 @@ def _height_up(m: MaterialMaps, folder: Path) -> MaterialMaps:
     ``meta["eval_notes"]``."""
     from dataclasses import replace
 
-    from controlmat.material.maps import height_normal_agreement
+    from controlmat.material.maps import DEPTH_AGREEMENT, height_normal_agreement
 
     if "height" in m.meta.get("derived", []):
         return m

@@ -8,7 +8,13 @@ from pathlib import Path
 from controlmat.eval.metrics import seam_score
 from controlmat.material.images import image_size
 from controlmat.material.io import read_material
-from controlmat.material.maps import MAP_NAMES, MaterialMaps, measure_normal_convention
+from controlmat.material.maps import (
+    DEPTH_AGREEMENT,
+    MAP_NAMES,
+    MaterialMaps,
+    height_normal_agreement,
+    measure_normal_convention,
+)
 from controlmat.material.presets import IGNORED_ROLES, ROLES
 
 #: Above this 2x2-tiling seam score a map is reported as not tiling (DESIGN.md: library
@@ -51,6 +57,15 @@ def inspect_material(folder: Path, *, preset: str | None = None, normal: str | N
                 f"but its curl suggests {measured['verdict'].upper()}; if shading looks "
                 f"inverted, pass --normal {measured['verdict']}"
             )
+    agreement = None
+    if _has_normal_file(source) and "height" in source["files"]:
+        agreement = height_normal_agreement(maps.height, maps.normal)
+        if agreement < DEPTH_AGREEMENT:
+            warnings.append(
+                f"{source['files']['height']}: its slopes run against the normal map's (correlation "
+                f"{agreement:+.2f}), as a depth map's (dark = high) do; if displacement looks inside out, "
+                "invert the height (controlmat eval reads such a height inverted)"
+            )
     h, w = maps.shape
     return {
         "folder": str(folder),
@@ -62,6 +77,7 @@ def inspect_material(folder: Path, *, preset: str | None = None, normal: str | N
         "normal_convention_from": source["normal_convention_from"],
         "normal_convention_measured": measured,
         "height_range": list(maps.height_range),
+        "height_normal_agreement": agreement,
         "metallic_fraction": float((maps.metallic > 0.5).float().mean()),
         "opaque": bool((maps.opacity >= 1.0).all()),
         "seam_scores": seams,

@@ -142,6 +142,10 @@ def _normal_slopes(normal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return p / steep, q / steep
 
 
+#: A given height whose slopes anti-correlate this much with its normal map's is a depth map.
+DEPTH_AGREEMENT = -0.5
+
+
 def height_normal_agreement(height: torch.Tensor, normal: torch.Tensor) -> float:
     """Correlation between the slopes of a (1, H, W) height map and those that (3, H, W)
     normals stand for (the slopes :func:`relief_from_normals` fits): near +1 for a height
