@@ -59,7 +59,8 @@ def inspect_material(folder: Path, *, preset: str | None = None, normal: str | N
             )
     agreement = None
     if _has_normal_file(source) and "height" in source["files"]:
-        agreement = height_normal_agreement(maps.height, maps.normal)
+        small = maps.at_most(1024)
+        agreement = height_normal_agreement(small.height, small.normal)
         if agreement < DEPTH_AGREEMENT:
             warnings.append(
                 f"{source['files']['height']}: its slopes run against the normal map's (correlation "

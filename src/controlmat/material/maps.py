@@ -429,11 +429,15 @@ class MaterialMaps:
         """The displacement scale of this height map, fitted to its normals
         (:func:`relief_from_normals`, at most ``max_size`` pixels across), or DEFAULT_DEPTH
         when they say nothing (a flat height, or one at odds with the normals)."""
-        h, w = self.shape
-        s = max_size / max(h, w)
-        m = self.resize(max(1, round(h * s)), max(1, round(w * s))) if s < 1 else self
+        m = self.at_most(max_size)
         depth = relief_from_normals(m.height, m.normal)
         return DEFAULT_DEPTH if depth is None else depth
+
+    def at_most(self, max_size: int) -> MaterialMaps:
+        """This material, or a copy resized (wrapping) to at most ``max_size`` pixels across."""
+        h, w = self.shape
+        s = max_size / max(h, w)
+        return self.resize(max(1, round(h * s)), max(1, round(w * s))) if s < 1 else self
 
     def normalized_height(self) -> MaterialMaps:
         """Stretch the height to span [0, 1], recording the range it spanned before."""
