@@ -16,7 +16,6 @@ themselves (packages ``materialx`` and ``usd-core``), so they follow the current
 from __future__ import annotations
 
 import io
-import json
 import math
 import zipfile
 from pathlib import Path
@@ -26,7 +25,7 @@ import torch
 from PIL import Image
 
 from controlmat.errors import InputError
-from controlmat.material.io import MATERIAL_JSON, pack_arm
+from controlmat.material.io import pack_arm, read_material_json
 from controlmat.material.maps import DEFAULT_DEPTH, MaterialMaps
 
 EXPORT_FORMATS = ("glb", "mtlx", "usda", "zip")
@@ -350,11 +349,8 @@ def export_zip(folder: str | Path, path: str | Path) -> Path:
 
 def _recorded_relief(folder: Path) -> float | None:
     """The displacement scale the folder's material.json records, or None without one."""
-    path = Path(folder) / MATERIAL_JSON
-    try:
-        scale = json.loads(path.read_text(encoding="utf-8"))["height"]["displacement_scale"]
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
+    height = (read_material_json(Path(folder)) or {}).get("height")
+    scale = height.get("displacement_scale") if isinstance(height, dict) else None
     return float(scale) if isinstance(scale, (int, float)) and scale > 0 else None
 
 

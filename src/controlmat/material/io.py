@@ -192,7 +192,7 @@ def _auto_convention(maps: MaterialMaps, info: SourceInfo) -> None:
 
 def _find_files(folder: Path, preset_name: str | None) -> SourceInfo:
     files = image_files(folder)
-    doc = _read_material_json(folder)
+    doc = read_material_json(folder)
     if preset_name is not None and preset_name not in PRESETS:
         raise InputError(f"unknown preset {preset_name!r}; choose one of {', '.join(PRESETS)}")
     if preset_name is None and doc is not None and isinstance(doc.get("maps"), dict):
@@ -234,7 +234,8 @@ def _find_files(folder: Path, preset_name: str | None) -> SourceInfo:
     return info
 
 
-def _read_material_json(folder: Path) -> dict | None:
+def read_material_json(folder: Path) -> dict | None:
+    """The folder's material.json as a dict, None without one; InputError when it is not valid."""
     path = folder / MATERIAL_JSON
     if not path.exists():
         return None
