@@ -276,7 +276,7 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
 # --------------------------------------------------------------------------- training
 TRAIN_FLAGS = ("preset", "init", "val_data", "max_steps", "batch_size", "grad_accum", "lr", "warmup", "size",
                "mixed_precision", "seed", "save_every", "val_every", "log_every", "ema_decay", "gan_start",
-               "lpips", "perceptual", "num_workers", "warm_start", "hue_aug", "noise_offset")
+               "lpips", "perceptual", "num_workers", "warm_start", "hue_aug", "zoom_aug", "noise_offset")
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -544,6 +544,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(offset noise; 0 = the paper's)")
     p.add_argument("--hue-aug", type=float, default=None,
                    help="share of samples whose basecolor and photo are turned by a random hue (0-1)")
+    p.add_argument("--zoom-aug", type=float, default=None,
+                   help="share of samples (material and photo together) halved in size before the crop, for "
+                        "structures as small as in real photos (0-1; data at least twice the crop)")
     p.add_argument("--val-data", default=None, help="held-out shards for validation")
     p.add_argument("--max-steps", type=int, default=None)
     p.add_argument("--batch-size", type=int, default=None)

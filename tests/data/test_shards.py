@@ -200,3 +200,24 @@ def test_a_dataset_records_its_mix_and_refuses_another(tmp_path):
     del doc["mix"]
     (old / "dataset.json").write_text(json.dumps(doc))
     assert synth(old, count=2, size=32, seed=1, per_shard=2) == []
+
+
+def test_zoom_augmentation_halves_material_and_photo_together():
+    """zoom 1 shows the whole 16-px material at 8 px: every map and the photo are the
+    antialiased halving of the rotated/flipped original, still aligned; zoom 0 draws
+    nothing more from the generator, so streams made before it existed are unchanged."""
+    m = random_material(size=(16, 16))
+    img = render(m, [DirectionalLight((0.4, 0.2, 0.9))])
+    for seed in range(4):
+        a, p = augment_pair(m, img, torch.Generator().manual_seed(seed), 8, zoom=1.0)
+        b, q = augment_pair(m, img, torch.Generator().manual_seed(seed), 16)  # same turn and flip, no crop
+        assert a.shape == (8, 8) and p.shape == (3, 8, 8)
+        torch.testing.assert_close(a.basecolor, b.resize(8, 8).basecolor)
+        half = torch.nn.functional.interpolate(q[None], size=(8, 8), mode="bilinear", antialias=True)[0]
+        torch.testing.assert_close(p, half)
+    g0, g1 = torch.Generator().manual_seed(5), torch.Generator().manual_seed(5)
+    augment_pair(m, img, g0, 8)
+    augment_pair(m, img, g1, 8, zoom=0.0)
+    assert torch.equal(g0.get_state(), g1.get_state())
+    a, _ = augment_pair(m, img, torch.Generator().manual_seed(0), 12, zoom=1.0)  # 16 < 2 x 12: not halved
+    assert a.shape == (12, 12)

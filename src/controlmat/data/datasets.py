@@ -32,15 +32,22 @@ def _rank() -> tuple[int, int]:
 
 
 def augment_pair(m: MaterialMaps, photo: torch.Tensor, g: torch.Generator, size: int | None,
-                 hue: float = 0.0) -> tuple[MaterialMaps, torch.Tensor]:
+                 hue: float = 0.0, zoom: float = 0.0) -> tuple[MaterialMaps, torch.Tensor]:
     """The same random crop, rotation and flip for the material and its photo; with
-    probability ``hue``, the same random hue turn of its basecolor and photo (rotate_hue)."""
+    probability ``hue``, the same random hue turn of its basecolor and photo (rotate_hue);
+    with probability ``zoom``, both halved in size before the crop (antialiased), where
+    they are at least twice ``size``: the structures then look as small as in a photo
+    taken from further away. ``zoom`` 0 draws nothing, so older streams are unchanged."""
     k = int(torch.randint(0, 4, (), generator=g))
     flip = bool(torch.randint(0, 2, (), generator=g))
     m = rot90(m, k)
     photo = torch.rot90(photo, k, dims=(-2, -1))
     if flip:
         m, photo = flip_horizontal(m), torch.flip(photo, dims=(-1,))
+    if zoom > 0 and float(torch.rand((), generator=g)) < zoom and size is not None and min(m.shape) >= 2 * size:
+        h, w = m.shape[0] // 2, m.shape[1] // 2
+        m = m.resize(h, w)
+        photo = torch.nn.functional.interpolate(photo[None], size=(h, w), mode="bilinear", antialias=True)[0]
     if size is not None and size < max(m.shape):
         h, w = m.shape
         top = int(torch.randint(0, h - size + 1, (), generator=g))
@@ -58,8 +65,9 @@ class ShardDataset(IterableDataset):
     """Iterate over shard files: split across distributed ranks and DataLoader workers
     (shard j goes to the worker j mod (ranks x workers)), shuffled through a buffer of
     undecoded samples, then decoded and augmented (``hue``: the share of samples whose
-    basecolor and photo are hue-turned; ``normalize_height``: each crop's height stretched
-    to [0, 1]); ``epoch`` reseeds the shard order.
+    basecolor and photo are hue-turned; ``zoom``: the share shown at half size;
+    ``normalize_height``: each crop's height stretched to [0, 1]); ``epoch`` reseeds the
+    shard order.
 
     The stream is a pure function of (seed, epoch, rank, worker): the augmentation of the
     i-th item is seeded from i, so ``start`` (items to skip, a resumed training run's data
@@ -69,13 +77,13 @@ class ShardDataset(IterableDataset):
     def __init__(self, root: str | Path, *, size: int | None = None, shuffle_buffer: int = 256,
                  seed: int = 0, augment: bool = True, loop: bool = False, start: int = 0,
                  start_batches: tuple[int, int] | None = None, hue: float = 0.0,
-                 normalize_height: bool = False):
+                 normalize_height: bool = False, zoom: float = 0.0):
         self.root = Path(root)
         self.shards = sorted(self.root.glob("shard-*.tar")) if self.root.is_dir() else []
         if not self.shards:
             raise InputError(f"{root}: no shard-*.tar files (make them with `controlmat dataset synth`)")
         self.size, self.buffer, self.seed, self.augment, self.loop = size, shuffle_buffer, seed, augment, loop
-        self.epoch, self.start, self.hue = 0, start, hue
+        self.epoch, self.start, self.hue, self.zoom = 0, start, hue, zoom
         self.normalize_height = normalize_height
         #: (batches already consumed, batch size): with DataLoader workers the batches come
         #: from the workers in turn, so worker w skips its own share.
@@ -135,7 +143,7 @@ class ShardDataset(IterableDataset):
             m, photo, meta = decode_sample(files)
             if self.augment:
                 g = torch.Generator().manual_seed((self.seed * 1_000_003 + slot * 7_919 + i) & 0x7FFFFFFFFFFFFFFF)
-                m, photo = augment_pair(m, photo, g, self.size, self.hue)
+                m, photo = augment_pair(m, photo, g, self.size, self.hue, self.zoom)
             if self.normalize_height:
                 m = m.normalized_height()
             yield {"material": m.to_tensor(), "photo": photo, "caption": meta.get("caption", ""),

@@ -43,6 +43,8 @@ class TrainConfig:
     shuffle_buffer: int = 256
     num_workers: int = 0
     hue_aug: float = 0.0  # share of training samples whose basecolor and photo are hue-turned
+    zoom_aug: float = 0.0  # share of training samples halved in size before the crop (smaller structures,
+    #                        as in real photos; data at least twice the crop)
     normalize_height: bool = False  # stretch each training crop's height to [0, 1] before the networks see
     #                                 it: the height the paper's networks infer and its metric compares
     #                                 (Sec. 6.3); a recipe's absolute relief (a marble's +-0.01) is then
@@ -103,8 +105,8 @@ class TrainConfig:
             raise InputError("gradient_weight and latent_noise must be at least 0")
         if self.noise_offset < 0:
             raise InputError("noise_offset must be at least 0")
-        if not 0 <= self.hue_aug <= 1:
-            raise InputError("hue_aug must be in [0, 1]")
+        if not 0 <= self.hue_aug <= 1 or not 0 <= self.zoom_aug <= 1:
+            raise InputError("hue_aug and zoom_aug must be in [0, 1]")
         if self.control_lr_scale <= 0:
             raise InputError("control_lr_scale must be positive")
         return self

@@ -308,7 +308,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
 
     # 3. data: this rank's shards, skipping what the resumed run had consumed
     ds = ShardDataset(data_root, size=size, shuffle_buffer=cfg.shuffle_buffer, seed=cfg.seed, loop=True,
-                      start_batches=(position // cfg.batch_size, cfg.batch_size), hue=cfg.hue_aug,
+                      start_batches=(position // cfg.batch_size, cfg.batch_size), hue=cfg.hue_aug, zoom=cfg.zoom_aug,
                       normalize_height=cfg.normalize_height)
     loader = DataLoader(ds, batch_size=cfg.batch_size, num_workers=cfg.num_workers, drop_last=True)
     batches = iter(loader)
