@@ -32,6 +32,7 @@ SECTIONS = {  # name: (title for a new section, command)
     "conditioning": ("Does the model use the photo? (`bench/conditioning.py`)", ["bench/conditioning.py"]),
     "sampling": ("Sampling settings on held-out procedural samples (`bench/sampling.py`)", ["bench/sampling.py"]),
     "levels": ("How much the overall levels matter (`bench/levels.py`)", ["bench/levels.py"]),
+    "attribution": ("Which map's error costs the renderings (`bench/attribution.py`)", ["bench/attribution.py"]),
     "plots": ("Plots (`bench/plots.py`)", ["bench/plots.py"]),  # last: it reads the tables above
 }
 
