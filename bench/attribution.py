@@ -9,6 +9,9 @@ replaced:
   the drop from the capture's RMSE is what X's error costs.
 - "X level": the predicted X shifted so its mean is the truth's (clamped to the map's
   range), its layout kept; the drop is the share of X's cost that is the overall level.
+- "trivial, true basecolor": the trivial baseline (flat normal, roughness 0.5, no metal)
+  with the truth's basecolor, against "true basecolor": do the captured normal, roughness
+  and metalness beat those constants once the basecolor is right?
 
 One table per capture colour anchoring (--colours; all from the same captures), then the
 mean roughness and metalness of the captures and the truths.
@@ -65,7 +68,8 @@ def main() -> int:
     runs = {c: method_fn(f"{model}@{c}", a.steps, 0) for c in colours}  # one capture per photo, shared
     trivial = method_fn("trivial", a.steps, 0)
     input_light, setups, _ = eval_lights()
-    cols = ["capture", *(f"true {n}" for n in SWAPPED), "basecolor level", "roughness level", "trivial"]
+    cols = ["capture", *(f"true {n}" for n in SWAPPED), "basecolor level", "roughness level", "trivial",
+            "trivial, true basecolor"]
     rows: dict[str, dict[str, list[float]]] = {c: {} for c in colours}
     levels = {}
     for folder in sorted(p for p in MATERIALS.iterdir() if p.is_dir()):
@@ -76,14 +80,14 @@ def main() -> int:
                 pred = run(photo)
                 variants = [pred, *(with_true(pred, target, n) for n in SWAPPED),
                             with_true_level(pred, target, "basecolor"), with_true_level(pred, target, "roughness"),
-                            trivial(photo)]
+                            trivial(photo), with_true(trivial(photo), target, "basecolor")]
                 rows[c][folder.name] = [rerender_rmse(v, target, setups)["mean"] for v in variants]
                 print(f"  {folder.name} ({c}): " + " ".join(f"{x:.3f}" for x in rows[c][folder.name]),
                       file=sys.stderr, flush=True)
         levels[folder.name] = [float(x.mean()) for x in (pred.roughness, target.roughness, pred.metallic, target.metallic)]
     for c in colours:
         n = len(rows[c])
-        print(f"Renderings RMSE of {Path(model).name} (colour {c}) on {n} real materials at {a.size} px, "
+        print(f"Renderings RMSE of {'the shipped model' if a.model is None else Path(model).name} (colour {c}) on {n} real materials at {a.size} px, "
               f"{a.steps} steps, seed 0, with one predicted map replaced:\n")
         print("| material | " + " | ".join(cols) + " |")
         print("|---" * (len(cols) + 1) + "|")
