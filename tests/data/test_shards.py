@@ -221,3 +221,12 @@ def test_zoom_augmentation_halves_material_and_photo_together():
     assert torch.equal(g0.get_state(), g1.get_state())
     a, _ = augment_pair(m, img, torch.Generator().manual_seed(0), 12, zoom=1.0)  # 16 < 2 x 12: not halved
     assert a.shape == (12, 12)
+
+
+def test_an_augmentation_share_outside_0_1_names_the_setting():
+    from controlmat.train.config import make_config
+
+    assert make_config("vae", "d", "o", None, zoom_aug=0.5).zoom_aug == 0.5
+    for name in ("hue_aug", "zoom_aug"):
+        with pytest.raises(InputError, match=f"{name} must be in \\[0, 1\\]"):
+            make_config("vae", "d", "o", None, **{name: 1.5})

@@ -35,8 +35,9 @@ def augment_pair(m: MaterialMaps, photo: torch.Tensor, g: torch.Generator, size:
                  hue: float = 0.0, zoom: float = 0.0) -> tuple[MaterialMaps, torch.Tensor]:
     """The same random crop, rotation and flip for the material and its photo; with
     probability ``hue``, the same random hue turn of its basecolor and photo (rotate_hue);
-    with probability ``zoom``, both halved in size before the crop (antialiased), where
-    they are at least twice ``size``: the structures then look as small as in a photo
+    with probability ``zoom``, both halved in size before the crop (antialiased; the
+    material wraps at its borders, the photo, lit unevenly, does not), where they are at
+    least twice ``size``: the structures then look as small as in a photo
     taken from further away. ``zoom`` 0 draws nothing, so older streams are unchanged."""
     k = int(torch.randint(0, 4, (), generator=g))
     flip = bool(torch.randint(0, 2, (), generator=g))

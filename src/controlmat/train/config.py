@@ -105,8 +105,9 @@ class TrainConfig:
             raise InputError("gradient_weight and latent_noise must be at least 0")
         if self.noise_offset < 0:
             raise InputError("noise_offset must be at least 0")
-        if not 0 <= self.hue_aug <= 1 or not 0 <= self.zoom_aug <= 1:
-            raise InputError("hue_aug and zoom_aug must be in [0, 1]")
+        for name in ("hue_aug", "zoom_aug"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise InputError(f"{name} must be in [0, 1] (a share of the training samples), not {getattr(self, name)}")
         if self.control_lr_scale <= 0:
             raise InputError("control_lr_scale must be positive")
         return self
