@@ -76,12 +76,13 @@ def main() -> int:
         target = load_target(folder, a.size)
         with torch.no_grad():
             photo = to_display(render(target, input_light))
+            plain = trivial(photo)  # the same for every colour anchoring: rendered once
+            baseline = [rerender_rmse(v, target, setups)["mean"] for v in (plain, with_true(plain, target, "basecolor"))]
             for c, run in runs.items():
-                pred = run(photo)
+                pred = run(photo)  # the anchorings share one capture and differ in the basecolor only
                 variants = [pred, *(with_true(pred, target, n) for n in SWAPPED),
-                            with_true_level(pred, target, "basecolor"), with_true_level(pred, target, "roughness"),
-                            trivial(photo), with_true(trivial(photo), target, "basecolor")]
-                rows[c][folder.name] = [rerender_rmse(v, target, setups)["mean"] for v in variants]
+                            with_true_level(pred, target, "basecolor"), with_true_level(pred, target, "roughness")]
+                rows[c][folder.name] = [rerender_rmse(v, target, setups)["mean"] for v in variants] + baseline
                 print(f"  {folder.name} ({c}): " + " ".join(f"{x:.3f}" for x in rows[c][folder.name]),
                       file=sys.stderr, flush=True)
         levels[folder.name] = [float(x.mean()) for x in (pred.roughness, target.roughness, pred.metallic, target.metallic)]
