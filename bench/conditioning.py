@@ -22,6 +22,14 @@ every sample), and the x0 predicted from it is compared with the truth's channel
 across samples (correlation per channel, averaged; RMSE against that of the channel means
 alone). A correlation near 0 means each capture's overall levels come from the start, not
 from the photo.
+A fourth table asks where the networks take what they know at t = T: x_T = sqrt(a_T) s +
+sqrt(1 - a_T) noise with s the truth's latent, only its channel means, its 4 x 4 block
+means, the training means or zero (a_T = 0.0047 on this schedule: the truth is 7% of x_T),
+and the error per map of the one-step x0 estimate decoded against the truth. Rows alike for
+the truth and its channel means, and far better than the training means, say that the
+networks read the overall levels from that 7% (what training teaches them on a schedule
+whose last step is not pure noise), and not from the photo; sampling then has no truth to
+read them from.
 Run: .venv/bin/python bench/conditioning.py [--model DIR] [--val DIR] [--count 32]
 """
 
@@ -72,7 +80,56 @@ def main() -> int:
         print(f"| gain of the right {label} | " + " | ".join(f"{gain[t]:+.1%}" for t in TIMESTEPS) + " |")
     reference_table(bundle)
     levels_table(bundle, mats, photos, (bundle.info.get("sampling") or {}).get("latent_mean"))
+    leak_table(bundle, mats, photos, (bundle.info.get("sampling") or {}).get("latent_mean"))
     return 0
+
+
+def leak_table(bundle, mats, photos, latent_mean, t: int = 999) -> None:
+    import torch
+    import torch.nn.functional as F
+
+    from controlmat.diffusion.schedule import NoiseSchedule
+    from controlmat.eval.metrics import map_rmse
+    from controlmat.material.maps import MaterialMaps
+    from controlmat.models.controlnet import predict_noise
+    from controlmat.models.vae import decode, encode
+    from controlmat.pipeline import mean_latent
+    from controlmat.train.validate import unmasked_condition
+
+    if bundle.controlnet is None or not latent_mean:
+        print("\n(no ControlNet or latent_mean in this model: no table of what x_T gives away)")
+        return
+    keys = ("basecolor", "height", "roughness", "metallic")
+
+    def errors(latents: torch.Tensor) -> list[float]:
+        decoded = decode(bundle.vae, latents)
+        rows = [map_rmse(MaterialMaps.from_tensor(p.float()), MaterialMaps.from_tensor(q.float()))
+                for p, q in zip(decoded, mats, strict=True)]
+        return [sum(r[k] for r in rows) / len(rows) for k in keys]
+
+    schedule = NoiseSchedule.scaled_linear()
+    a = schedule.alpha_bar(t)
+    with torch.no_grad():
+        z0 = encode(bundle.vae, mats, sample=False)
+        noise = torch.randn(z0.shape, generator=torch.Generator().manual_seed(0)).to(z0)
+        tokens = bundle.encoder.tokens(bundle.encoder.embed(photos))
+        spatial = unmasked_condition(photos)
+        blocks = F.interpolate(F.avg_pool2d(z0, 4), scale_factor=4, mode="nearest")
+        signals = [("the truth's latent", z0), ("its channel means", z0.mean((2, 3), keepdim=True).expand_as(z0)),
+                   ("its 4 x 4 block means", blocks), ("the training means", mean_latent(latent_mean, z0).expand_as(z0)),
+                   ("zero", torch.zeros_like(z0))]
+        print(f"\nWhat x_T gives away: the one-step x0 estimate at t = {t} from sqrt(a_T) s + sqrt(1 - a_T) noise "
+              f"(a_T = {a:.4f}), MatGen + ControlNet with the sample's photo; RMSE per map against the truth "
+              f"({len(mats)} samples)\n")
+        print("| s | " + " | ".join(keys) + " |")
+        print("|---" * (len(keys) + 1) + "|")
+        for name, sig in signals:
+            xt = a**0.5 * sig + (1 - a) ** 0.5 * noise
+            eps = predict_noise(bundle.unet, bundle.controlnet, xt, torch.full((len(z0),), t, dtype=torch.long),
+                                tokens, spatial)
+            x0 = (xt - (1 - a) ** 0.5 * eps) / a**0.5
+            print(f"| {name} | " + " | ".join(f"{v:.3f}" for v in errors(x0)) + " |", flush=True)
+        print("| (the VAE's reconstruction of the truth) | " + " | ".join(f"{v:.3f}" for v in errors(z0)) + " |")
 
 
 def levels_table(bundle, mats, photos, latent_mean, timesteps=(400, 600, 800)) -> None:

@@ -239,3 +239,20 @@ def test_sun_extraction_conserves_energy():
     assert spread < math.radians(1.5)
     # a smooth sky has no sun to take out
     assert extract_sun(procedural_sky(64, sun_power=0.0).radiance)[1] == []
+
+
+@pytest.mark.parametrize("height", [32, 48])
+def test_irradiance_by_fft_equals_the_brute_force_sum(height):
+    """The FFT along longitude is a reordering of the double loop's sums, not an
+    approximation: equal to float rounding, for the default and a size that does not divide
+    the source's 128 rows; a uniform sky of radiance L gives E = pi L on every normal."""
+    from controlmat.render.envmap import irradiance_brute_force, irradiance_map
+
+    g = torch.Generator().manual_seed(0)
+    env = torch.rand(3, 96, 192, generator=g) ** 4 * 5  # a few bright texels, as a sky with a sun
+    env[:, 10, 17] = 400.0  # and one very bright texel off the grid's symmetry
+    fast, ref = irradiance_map(env, height), irradiance_brute_force(env, height)
+    assert fast.shape == ref.shape == (3, height, 2 * height)
+    torch.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-5 * float(ref.abs().max()))
+    uniform = irradiance_map(torch.full((3, 64, 128), 0.7), height)
+    torch.testing.assert_close(uniform, torch.full_like(uniform, math.pi * 0.7), rtol=1e-3, atol=0)

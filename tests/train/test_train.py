@@ -4,7 +4,9 @@ and the pieces (masks, degradation, EMA, optimizer states, data skipping) do wha
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import io
 import json
 import os
 import shutil
@@ -12,6 +14,7 @@ import signal
 import subprocess
 import sys
 from pathlib import Path
+from typing import NamedTuple
 
 import pytest
 import torch
@@ -32,8 +35,25 @@ def shards(tmp_path_factory) -> Path:
 
 
 def cli(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
+    """``python -m controlmat.cli ARGS`` in a process of its own: for what needs one (a
+    SIGKILL, a launcher, a bit-for-bit comparison of separate runs)."""
     e = {**os.environ, "OMP_NUM_THREADS": "1", **(env or {})}
     return subprocess.run([PY, "-m", "controlmat.cli", *args], capture_output=True, text=True, env=e, timeout=600)
+
+
+class Ran(NamedTuple):
+    returncode: int
+    stderr: str
+
+
+def run(*args: str) -> Ran:
+    """``controlmat ARGS`` in this process, its exit code and what it wrote to stderr. A run
+    in a process of its own pays about 7 s of imports and, where it validates, 5 s of the
+    renderer's prefiltering before its first step; here both are paid once."""
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        code = main(list(args))
+    return Ran(code, err.getvalue())
 
 
 def losses(run: Path) -> list[tuple[int, str]]:
@@ -57,7 +77,7 @@ def chain(shards, tmp_path_factory) -> dict[str, Path]:
                 "--save-every", "3", "--val-every", "3", *TINY]
         if init:
             args += ["--init", str(runs[init])]
-        r = cli(*args)
+        r = run(*args)
         assert r.returncode == 0, r.stderr
         runs[stage] = out
         parent = out
@@ -167,7 +187,7 @@ def test_two_gloo_processes_keep_identical_weights_and_read_different_samples(sh
 
 def _vae_run(shards: Path, tmp_path: Path) -> Path:
     out = tmp_path / "vae1"
-    r = cli("train", "vae", "--data", str(shards), "--out", str(out), "--max-steps", "1", "--save-every", "1",
+    r = run("train", "vae", "--data", str(shards), "--out", str(out), "--max-steps", "1", "--save-every", "1",
             "--val-every", "100", *TINY)
     assert r.returncode == 0, r.stderr
     return out
@@ -260,7 +280,7 @@ def test_decoder_fine_tuning_keeps_the_latent_space_and_exports_with_the_model(c
     from controlmat.models.bundle import load_bundle
 
     out = tmp_path / "vae-dec"
-    r = cli("train", "vae", "--data", str(shards), "--out", str(out), "--init", str(chain["vae"]), "--decoder-only",
+    r = run("train", "vae", "--data", str(shards), "--out", str(out), "--init", str(chain["vae"]), "--decoder-only",
             "--max-steps", "2", "--save-every", "2", "--val-every", "2", "--lr", "1e-2", *TINY)
     assert r.returncode == 0, r.stderr
     old = load_file(str(chain["vae"] / "state" / "ema.safetensors"))  # --init starts from the EMA weights
@@ -271,7 +291,7 @@ def test_decoder_fine_tuning_keeps_the_latent_space_and_exports_with_the_model(c
     assert all(torch.equal(old[k], new[k]) for k in enc)  # the latent space is untouched
     assert not all(torch.equal(old[k], new[k]) for k in dec)
     dst = tmp_path / "model"
-    r = cli("export-model", str(chain["controlnet"]), "--vae", str(out), "-o", str(dst), "--quiet")
+    r = run("export-model", str(chain["controlnet"]), "--vae", str(out), "-o", str(dst), "--quiet")
     assert r.returncode == 0, r.stderr
     b = load_bundle(dst)
     assert b.vae.config.scaling_factor == pytest.approx(
@@ -281,11 +301,11 @@ def test_decoder_fine_tuning_keeps_the_latent_space_and_exports_with_the_model(c
     got = b.vae.decoder.state_dict()
     assert all(torch.equal(got[k[len("decoder."):]].float(), v.half().float()) for k, v in ref.items())
     # a full (encoder too) VAE run is refused: it would not fit MatGen's latents
-    r = cli("export-model", str(chain["controlnet"]), "--vae", str(chain["vae"]), "-o", str(tmp_path / "bad"))
+    r = run("export-model", str(chain["controlnet"]), "--vae", str(chain["vae"]), "-o", str(tmp_path / "bad"))
     assert r.returncode == 2 and "decoder fine-tuning" in r.stderr
     assert not (tmp_path / "bad").exists()
     # decoder-only needs a vae run to start from
-    r = cli("train", "vae", "--data", str(shards), "--out", str(tmp_path / "x"), "--decoder-only", *TINY)
+    r = run("train", "vae", "--data", str(shards), "--out", str(tmp_path / "x"), "--decoder-only", *TINY)
     assert r.returncode == 2 and "--init" in r.stderr
 
 
@@ -293,7 +313,7 @@ def test_warm_start_begins_from_the_given_runs_weights(chain, shards, tmp_path):
     from safetensors.torch import load_file
 
     out = tmp_path / "mg-warm"
-    r = cli("train", "matgen", "--data", str(shards), "--out", str(out), "--init", str(chain["vae"]),
+    r = run("train", "matgen", "--data", str(shards), "--out", str(out), "--init", str(chain["vae"]),
             "--warm-start", str(chain["matgen"]), "--lr", "0", "--max-steps", "1", "--save-every", "1",
             "--val-every", "100", *TINY)
     assert r.returncode == 0, r.stderr
@@ -303,11 +323,11 @@ def test_warm_start_begins_from_the_given_runs_weights(chain, shards, tmp_path):
     assert all(torch.equal(src[k], got[k]) for k in src)  # lr 0: still the warm start's weights
     # a run of another stage is refused before anything is written
     bad = tmp_path / "mg-bad"
-    r = cli("train", "matgen", "--data", str(shards), "--out", str(bad), "--init", str(chain["vae"]),
+    r = run("train", "matgen", "--data", str(shards), "--out", str(bad), "--init", str(chain["vae"]),
             "--warm-start", str(chain["vae"]), *TINY)
     assert r.returncode == 2 and "--warm-start needs a matgen run" in r.stderr
     assert not bad.exists()
-    r = cli("train", "vae", "--data", str(shards), "--out", str(bad), "--hue-aug", "1.5", *TINY)
+    r = run("train", "vae", "--data", str(shards), "--out", str(bad), "--hue-aug", "1.5", *TINY)
     assert r.returncode == 2 and "hue_aug" in r.stderr
 
 
@@ -352,7 +372,7 @@ def test_warm_start_from_an_exported_model(chain, shards, tmp_path):
     model = tmp_path / "model"
     assert main(["export-model", str(chain["controlnet"]), str(chain["prior"]), "-o", str(model), "--quiet"]) == 0
     out = tmp_path / "cn-warm"
-    r = cli("train", "controlnet", "--data", str(shards), "--out", str(out), "--init", str(chain["matgen"]),
+    r = run("train", "controlnet", "--data", str(shards), "--out", str(out), "--init", str(chain["matgen"]),
             "--warm-start", str(model), "--lr", "0", "--max-steps", "1", "--save-every", "1",
             "--val-every", "100", *TINY)
     assert r.returncode == 0, r.stderr
@@ -366,7 +386,7 @@ def test_warm_start_from_an_exported_model(chain, shards, tmp_path):
     doc["files"] = {k: v for k, v in doc["files"].items() if not k.startswith("prior/")}
     (model / "bundle.json").write_text(json.dumps(doc))
     bad = tmp_path / "prior-bad"
-    r = cli("train", "prior", "--data", str(shards), "--out", str(bad), "--init", str(chain["matgen"]),
+    r = run("train", "prior", "--data", str(shards), "--out", str(bad), "--init", str(chain["matgen"]),
             "--warm-start", str(model), *TINY)
     assert r.returncode == 2 and "has no prior" in r.stderr, r.stderr
     assert not bad.exists()
@@ -417,7 +437,7 @@ def test_export_model_replaces_an_exported_models_decoder(chain, shards, tmp_pat
     assert main(["export-model", str(chain["controlnet"]), str(chain["prior"]), "-o", str(model), "--quiet",
                  "--start", "0.6", "--colour", "local"]) == 0
     dec = tmp_path / "dec"
-    r = cli("train", "vae", "--data", str(shards), "--out", str(dec), "--init", str(chain["vae"]), "--decoder-only",
+    r = run("train", "vae", "--data", str(shards), "--out", str(dec), "--init", str(chain["vae"]), "--decoder-only",
             "--max-steps", "2", "--save-every", "2", "--val-every", "2", "--lr", "1e-2", *TINY)
     assert r.returncode == 0, r.stderr
     out = tmp_path / "model2"
@@ -441,18 +461,18 @@ def test_export_model_replaces_an_exported_models_decoder(chain, shards, tmp_pat
     assert (out / "README.md").read_text() == (model / "README.md").read_text()
     # a decoder run of another VAE is refused, and nothing is written
     other = tmp_path / "vae-other"
-    r = cli("train", "vae", "--data", str(shards), "--out", str(other), "--max-steps", "2", "--save-every", "2",
+    r = run("train", "vae", "--data", str(shards), "--out", str(other), "--max-steps", "2", "--save-every", "2",
             "--val-every", "2", "--seed", "1", *TINY)
     assert r.returncode == 0, r.stderr
     dec2 = tmp_path / "dec2"
-    r = cli("train", "vae", "--data", str(shards), "--out", str(dec2), "--init", str(other), "--decoder-only",
+    r = run("train", "vae", "--data", str(shards), "--out", str(dec2), "--init", str(other), "--decoder-only",
             "--max-steps", "2", "--save-every", "2", "--val-every", "2", *TINY)
     assert r.returncode == 0, r.stderr
-    r = cli("export-model", str(model), "--vae", str(dec2), "-o", str(tmp_path / "bad"))
+    r = run("export-model", str(model), "--vae", str(dec2), "-o", str(tmp_path / "bad"))
     assert r.returncode == 2 and "not this model's" in r.stderr, r.stderr
-    r = cli("export-model", str(model), "--vae", str(chain["vae"]), "-o", str(tmp_path / "bad"))
+    r = run("export-model", str(model), "--vae", str(chain["vae"]), "-o", str(tmp_path / "bad"))
     assert r.returncode == 2 and "decoder fine-tuning run" in r.stderr
-    r = cli("export-model", str(model), "-o", str(tmp_path / "bad"))
+    r = run("export-model", str(model), "-o", str(tmp_path / "bad"))
     assert r.returncode == 2 and "--vae" in r.stderr
     assert not (tmp_path / "bad").exists()
 
@@ -507,13 +527,13 @@ def test_runs_start_from_an_exported_model(chain, shards, tmp_path):
     assert main(["export-model", str(chain["controlnet"]), str(chain["prior"]), "-o", str(model), "--quiet",
                  "--start", "0.6", "--control-scale", "2"]) == 0
     cn = tmp_path / "cn"
-    r = cli("train", "controlnet", "--data", str(shards), "--out", str(cn), "--init", str(model),
+    r = run("train", "controlnet", "--data", str(shards), "--out", str(cn), "--init", str(model),
             "--max-steps", "2", "--save-every", "2", "--val-every", "2", "--lr", "1e-2", *TINY)
     assert r.returncode == 0, r.stderr
     doc = json.loads((cn / "run.json").read_text())
     assert doc["parent"] is None and doc["parent_model"]["path"] == str(model.resolve())
     mg = tmp_path / "mg"  # MatGen from a model keeps the model's latent scale and means
-    r = cli("train", "matgen", "--data", str(shards), "--out", str(mg), "--init", str(model),
+    r = run("train", "matgen", "--data", str(shards), "--out", str(mg), "--init", str(model),
             "--max-steps", "1", "--save-every", "1", "--val-every", "1", *TINY)
     assert r.returncode == 0, r.stderr
     mdoc = json.loads((mg / "run.json").read_text())
@@ -523,7 +543,7 @@ def test_runs_start_from_an_exported_model(chain, shards, tmp_path):
     new = tmp_path / "mix2"  # new data (mix 2): --measure-latent-mean measures its means, the scale stays
     synth(new, count=4, size=64, seed=3, per_shard=4, mix=2)
     mg2 = tmp_path / "mg2"
-    r = cli("train", "matgen", "--data", str(new), "--out", str(mg2), "--init", str(model), "--measure-latent-mean",
+    r = run("train", "matgen", "--data", str(new), "--out", str(mg2), "--init", str(model), "--measure-latent-mean",
             "--max-steps", "1", "--save-every", "1", "--val-every", "1", *TINY)
     assert r.returncode == 0, r.stderr
     m2 = json.loads((mg2 / "run.json").read_text())
@@ -536,11 +556,11 @@ def test_runs_start_from_an_exported_model(chain, shards, tmp_path):
                                                           m2["vae_scaling_factor"]), abs=1e-4)
     assert m2["latent_mean"] != pytest.approx(mdoc["latent_mean"], abs=1e-3)
     dec = tmp_path / "dec"
-    r = cli("train", "vae", "--data", str(shards), "--out", str(dec), "--init", str(model), "--decoder-only",
+    r = run("train", "vae", "--data", str(shards), "--out", str(dec), "--init", str(model), "--decoder-only",
             "--max-steps", "2", "--save-every", "2", "--val-every", "2", "--lr", "1e-2", *TINY)
     assert r.returncode == 0, r.stderr
     pr = tmp_path / "prior"
-    r = cli("train", "prior", "--data", str(shards), "--out", str(pr), "--init", str(model), "--warm-start", str(model),
+    r = run("train", "prior", "--data", str(shards), "--out", str(pr), "--init", str(model), "--warm-start", str(model),
             "--max-steps", "2", "--save-every", "2", "--val-every", "2", "--lr", "1e-2", *TINY)
     assert r.returncode == 0, r.stderr
     out = tmp_path / "model2"
@@ -572,7 +592,7 @@ def test_runs_start_from_an_exported_model(chain, shards, tmp_path):
     info = json.loads((model / "bundle.json").read_text())
     info["sampling"]["start"] = 0.5
     (model / "bundle.json").write_text(json.dumps(info))
-    r = cli("export-model", str(cn), "-o", str(tmp_path / "bad"))
+    r = run("export-model", str(cn), "-o", str(tmp_path / "bad"))
     assert r.returncode == 2 and "has changed since" in r.stderr, r.stderr
     assert not (tmp_path / "bad").exists()
 
@@ -588,7 +608,7 @@ def test_a_levels_run_learns_the_latent_means_and_exports_with_the_model(chain, 
     from controlmat.pipeline import SamplingOptions, capture
 
     lv = tmp_path / "levels"
-    r = cli("train", "levels", "--data", str(shards), "--out", str(lv), "--init", str(chain["matgen"]),
+    r = run("train", "levels", "--data", str(shards), "--out", str(lv), "--init", str(chain["matgen"]),
             "--max-steps", "40", "--save-every", "40", "--val-every", "40", "--lr", "3e-3", *TINY)
     assert r.returncode == 0, r.stderr
     mean = json.loads((chain["matgen"] / "run.json").read_text())["latent_mean"]
@@ -625,21 +645,21 @@ def test_normalised_heights_are_set_on_the_vae_and_kept_by_every_run_over_it(cha
             assert float(b[h].min()) == pytest.approx(-1, abs=1e-6) and float(b[h].max()) == pytest.approx(1, abs=1e-6)
             assert float(a[h].max() - a[h].min()) < 1.99  # the recipes' own relief is narrower
     vae = tmp_path / "vae-h"
-    r = cli("train", "vae", "--data", str(shards), "--out", str(vae), "--init", str(chain["vae"]), "--normalize-height",
+    r = run("train", "vae", "--data", str(shards), "--out", str(vae), "--init", str(chain["vae"]), "--normalize-height",
             "--max-steps", "1", "--save-every", "1", "--val-every", "1", *TINY)
     assert r.returncode == 0, r.stderr
     assert normalizes_height(vae) and not normalizes_height(chain["matgen"]) and not normalizes_height(None)
     args = ["train", "matgen", "--data", str(shards), "--init", str(vae), "--max-steps", "1", "--save-every", "1",
             "--val-every", "1", *TINY]
-    r = cli(*args, "--out", str(tmp_path / "mg-abs"))
+    r = run(*args, "--out", str(tmp_path / "mg-abs"))
     assert r.returncode == 2 and "normalised heights" in r.stderr and "add --normalize-height" in r.stderr
     assert not (tmp_path / "mg-abs").exists()
-    r = cli(*args, "--out", str(tmp_path / "mg-h"), "--normalize-height")
+    r = run(*args, "--out", str(tmp_path / "mg-h"), "--normalize-height")
     assert r.returncode == 0, r.stderr
     assert normalizes_height(tmp_path / "mg-h")
-    r = cli("train", "vae", "--decoder-only", "--data", str(shards), "--init", str(vae), "--out", str(tmp_path / "dec"),
+    r = run("train", "vae", "--decoder-only", "--data", str(shards), "--init", str(vae), "--out", str(tmp_path / "dec"),
             "--max-steps", "1", *TINY)
     assert r.returncode == 2 and "add --normalize-height" in r.stderr
-    r = cli("train", "controlnet", "--data", str(shards), "--init", str(chain["matgen"]), "--normalize-height",
+    r = run("train", "controlnet", "--data", str(shards), "--init", str(chain["matgen"]), "--normalize-height",
             "--out", str(tmp_path / "cn"), "--max-steps", "1", *TINY)
     assert r.returncode == 2 and "absolute heights" in r.stderr

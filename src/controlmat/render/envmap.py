@@ -3,7 +3,7 @@
 1. Split-sum (Karis 2013), fast: the radiance convolved with GGX lobes for a ladder of
    roughness levels (prefiltered with filtered importance sampling, Colbert & Krivanek
    2007), a BRDF lookup table of the scale and bias applied to F0, and a diffuse
-   irradiance map (brute-force cosine convolution of a downsampled map).
+   irradiance map (the exact cosine convolution of a downsampled map, by FFT along longitude).
 2. Monte-Carlo reference, slow and unbiased: per pixel, directions drawn from a mixture of
    GGX (visible normals of the lobe), cosine and environment-luminance sampling, weighted
    by the mixture pdf (one-sample multiple importance sampling, balance heuristic).
@@ -164,28 +164,6 @@ def _trilinear(stack: torch.Tensor, u: torch.Tensor, v: torch.Tensor, z: torch.T
     return out.view(stack.shape[0], *shape)
 
 
-def _convolve(src: torch.Tensor, out_height: int, weight, normalize: bool) -> torch.Tensor:
-    """Brute-force spherical convolution of an equirect map with an isotropic kernel.
-
-    ``weight(c)`` gives the kernel at cosines ``c`` between output and source directions;
-    each source texel counts with its solid angle. ``normalize`` divides by the summed
-    weights (a filtered radiance) instead of returning the integral (an irradiance).
-    """
-    sh = src.shape[-2]
-    dirs = equirect_directions(sh, 2 * sh).reshape(3, -1)
-    sa = equirect_solid_angles(sh, 2 * sh).reshape(1, -1)
-    rad = (src.float().reshape(3, -1) * sa).T  # (P_src, 3)
-    out_dirs = equirect_directions(out_height, 2 * out_height).reshape(3, -1).T
-    chunks = []
-    for block in out_dirs.split(1024):
-        w = weight((block @ dirs).clamp(-1, 1))  # (B, P_src)
-        e = w @ rad
-        if normalize:
-            e = e / (w @ sa.T).clamp_min(1e-30)
-        chunks.append(e)
-    return torch.cat(chunks).T.reshape(3, out_height, 2 * out_height).float()
-
-
 def prefilter(env: torch.Tensor, samples: tuple[int, ...] = PREFILTER_SAMPLES) -> Prefiltered:
     """Split-sum prefiltering of a (3, H, 2H) radiance map (env frame).
 
@@ -228,11 +206,41 @@ def prefilter(env: torch.Tensor, samples: tuple[int, ...] = PREFILTER_SAMPLES) -
 
 
 def irradiance_map(env: torch.Tensor, height: int = IRRADIANCE_HEIGHT) -> torch.Tensor:
-    """Irradiance E(n) = integral of L(l) max(n.l, 0) dl (3, height, 2 height), brute force
-    over a solid-angle-weighted 128-row copy of the map (fine enough for low suns, whose
-    cosine changes fast)."""
-    src = downsample_equirect(env.float(), 128)
-    return _convolve(src, height, lambda c: c.clamp_min(0), normalize=False)
+    """Irradiance E(n) = integral of L(l) max(n.l, 0) dl (3, height, 2 height), summed exactly
+    over every texel of a solid-angle-weighted copy of the map of at least 128 rows (fine
+    enough for low suns, whose cosine changes fast), a multiple of ``height``.
+
+    The cosine between an output direction and a source texel depends on their rows and on
+    the difference of their longitudes only, and the output longitudes fall on the source
+    grid every ``ratio`` texels (at a fixed half-texel offset). So each output row is a
+    circular cross-correlation along longitude, summed over the source rows, and the FFT
+    gives the same sums as the brute-force double loop (:func:`irradiance_brute_force`) in a
+    hundredth of the time.
+    """
+    ratio = -(-128 // height)
+    sh, sw = ratio * height, 2 * ratio * height
+    src = downsample_equirect(env.double(), sh) * equirect_solid_angles(sh, sw, torch.float64)
+    theta_s = (torch.arange(sh, dtype=torch.float64) + 0.5) * (math.pi / sh)
+    theta_o = (torch.arange(height, dtype=torch.float64) + 0.5) * (math.pi / height)
+    # longitude of source texel k minus that of output texel b, at k - ratio b = m (mod sw)
+    dphi = (torch.arange(sw, dtype=torch.float64) - (ratio - 1) / 2) * (2 * math.pi / sw)
+    cos = (theta_o.sin()[:, None, None] * theta_s.sin()[None, :, None] * dphi.cos()
+           + theta_o.cos()[:, None, None] * theta_s.cos()[None, :, None])  # (height, sh, sw)
+    spectrum = torch.fft.rfft(src, dim=-1)[:, None] * torch.fft.rfft(cos.clamp_min(0), dim=-1).conj()
+    corr = torch.fft.irfft(spectrum.sum(-2), n=sw, dim=-1)  # (3, height, sw): shifts 0..sw-1
+    return corr[..., ::ratio].float().contiguous()
+
+
+def irradiance_brute_force(env: torch.Tensor, height: int = IRRADIANCE_HEIGHT) -> torch.Tensor:
+    """:func:`irradiance_map` as the plain double loop over output and source texels (the
+    reference the tests hold the fast one to)."""
+    ratio = -(-128 // height)
+    sh = ratio * height
+    src = downsample_equirect(env.double(), sh)
+    dirs = equirect_directions(sh, 2 * sh, torch.float64).reshape(3, -1)
+    rad = (src.reshape(3, -1) * equirect_solid_angles(sh, 2 * sh, torch.float64).reshape(1, -1)).T
+    out = equirect_directions(height, 2 * height, torch.float64).reshape(3, -1).T
+    return ((out @ dirs).clamp_min(0) @ rad).T.reshape(3, height, 2 * height).float()
 
 
 #: A sun is the compact region (within SUN_RADIUS_DEG of the brightest texel) brighter than
