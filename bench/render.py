@@ -1,4 +1,6 @@
-"""Renderer speed and peak memory at 512, 1K, 2K and 4K on this machine (a table).
+"""Renderer speed and peak memory at 512, 1K, 2K and 4K on this machine (a table), and the
+one-off cost of an environment map's split-sum prefiltering (a second table: the whole
+prefiltering, and its irradiance part by FFT and by the brute-force sum it equals).
 
 Each row runs in its own process so that peak memory (max RSS) is that row's alone; the
 material tensor of a size is 9 x H x W float32. Run: .venv/bin/python bench/render.py
@@ -68,6 +70,34 @@ def main() -> None:
         name = "flash" if r["light"] == "flash" else "environment (split-sum)"
         print(f"| {name} | {r['size']} | {r['seconds']:.2f} | {r['mp_per_s']:.1f} | "
               f"{r['peak_extra_mb']:.0f} | {r['peak_extra_mb'] / r['material_mb']:.2f} |")
+    prefilter_table()
+
+
+def prefilter_table(repeats: int = 3) -> None:
+    """Seconds (best of ``repeats``) of each part of one environment map's prefiltering."""
+    import torch
+
+    from controlmat.render.envmap import extract_sun, irradiance_brute_force, irradiance_map, prefilter
+    from controlmat.render.lights import procedural_sky
+
+    env = procedural_sky(256, sun_elevation=40, sun_azimuth=120).radiance
+    residual, _ = extract_sun(env)
+
+    def best(fn) -> float:
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t)
+        return min(times)
+
+    print(f"\nprefiltering of one environment map (256 x 512 sky), {torch.get_num_threads()} threads, "
+          f"best of {repeats}")
+    print("| part | time (s) |")
+    print("|---|---|")
+    print(f"| whole prefiltering (specular levels + irradiance) | {best(lambda: prefilter(residual)):.2f} |")
+    print(f"| irradiance map, FFT along longitude (used) | {best(lambda: irradiance_map(residual)):.3f} |")
+    print(f"| irradiance map, brute-force sum (reference) | {best(lambda: irradiance_brute_force(residual)):.3f} |")
 
 
 if __name__ == "__main__":
