@@ -77,7 +77,12 @@ def prefilter_table(repeats: int = 3) -> None:
     """Seconds (best of ``repeats``) of each part of one environment map's prefiltering."""
     import torch
 
-    from controlmat.render.envmap import extract_sun, irradiance_brute_force, irradiance_map, prefilter
+    from controlmat.render.envmap import (
+        extract_sun,
+        irradiance_brute_force,
+        irradiance_map,
+        prefilter,
+    )
     from controlmat.render.lights import procedural_sky
 
     env = procedural_sky(256, sun_elevation=40, sun_azimuth=120).radiance

@@ -214,8 +214,8 @@ def irradiance_map(env: torch.Tensor, height: int = IRRADIANCE_HEIGHT) -> torch.
     the difference of their longitudes only, and the output longitudes fall on the source
     grid every ``ratio`` texels (at a fixed half-texel offset). So each output row is a
     circular cross-correlation along longitude, summed over the source rows, and the FFT
-    gives the same sums as the brute-force double loop (:func:`irradiance_brute_force`) in a
-    hundredth of the time.
+    gives the same sums as the brute-force double loop (:func:`irradiance_brute_force`) about
+    20 times faster (bench/render.py).
     """
     ratio = -(-128 // height)
     sh, sw = ratio * height, 2 * ratio * height
@@ -240,7 +240,8 @@ def irradiance_brute_force(env: torch.Tensor, height: int = IRRADIANCE_HEIGHT) -
     dirs = equirect_directions(sh, 2 * sh, torch.float64).reshape(3, -1)
     rad = (src.reshape(3, -1) * equirect_solid_angles(sh, 2 * sh, torch.float64).reshape(1, -1)).T
     out = equirect_directions(height, 2 * height, torch.float64).reshape(3, -1).T
-    return ((out @ dirs).clamp_min(0) @ rad).T.reshape(3, height, 2 * height).float()
+    rows = [(block @ dirs).clamp_min(0) @ rad for block in out.split(256)]  # 256 x P_src at a time
+    return torch.cat(rows).T.reshape(3, height, 2 * height).float()
 
 
 #: A sun is the compact region (within SUN_RADIUS_DEG of the brightest texel) brighter than
