@@ -663,3 +663,42 @@ def test_normalised_heights_are_set_on_the_vae_and_kept_by_every_run_over_it(cha
     r = run("train", "controlnet", "--data", str(shards), "--init", str(chain["matgen"]), "--normalize-height",
             "--out", str(tmp_path / "cn"), "--max-steps", "1", *TINY)
     assert r.returncode == 2 and "absolute heights" in r.stderr
+
+
+def test_level_swap_moves_x_t_to_the_training_levels_and_keeps_the_target_x0():
+    """level_swap: at t >= t_from, x_t is the one around z0 with its channel means replaced by
+    the training means (where sampling starts), and the target noise is the one whose x0
+    estimate from that x_t is z0 itself; below t_from nothing changes."""
+    from controlmat.diffusion.schedule import NoiseSchedule
+    from controlmat.train.stages import swap_levels
+
+    g = torch.Generator().manual_seed(0)
+    sched = NoiseSchedule.scaled_linear()
+    z0 = torch.randn(4, 3, 8, 8, generator=g) + torch.tensor([1.0, -2.0, 0.5]).view(1, 3, 1, 1)
+    noise = torch.randn(4, 3, 8, 8, generator=g)
+    t = torch.tensor([100, 399, 400, 999])
+    a = sched.alphas_cumprod[t].float().view(-1, 1, 1, 1)
+    zt = a.sqrt() * z0 + (1 - a).sqrt() * noise
+    mean = torch.tensor([0.3, 0.2, -0.1])
+    new_zt, new_eps = swap_levels(zt, t, noise, sched, mean, t_from=400)
+    assert torch.equal(new_zt[:2], zt[:2]) and torch.equal(new_eps[:2], noise[:2])
+    around = z0 - z0.mean((2, 3), keepdim=True) + mean.view(1, 3, 1, 1)
+    torch.testing.assert_close(new_zt[2:], (a.sqrt() * around + (1 - a).sqrt() * noise)[2:], rtol=0, atol=1e-5)
+    x0 = (new_zt - (1 - a).sqrt() * new_eps) / a.sqrt()
+    torch.testing.assert_close(x0, z0, rtol=0, atol=2e-4)
+
+
+def test_level_swap_is_a_controlnet_setting_in_0_1(chain, shards, tmp_path):
+    from controlmat.errors import InputError
+    from controlmat.train.config import make_config
+
+    out = tmp_path / "cn-swap"
+    r = run("train", "controlnet", "--data", str(shards), "--out", str(out), "--init", str(chain["matgen"]),
+            "--level-swap", "0.6", "--max-steps", "1", "--save-every", "1", "--val-every", "100", *TINY)
+    assert r.returncode == 0, r.stderr
+    assert json.loads((out / "run.json").read_text())["config"]["level_swap"] == 0.6
+
+    with pytest.raises(InputError, match="level_swap is a controlnet setting"):
+        make_config("matgen", str(shards), str(tmp_path / "o"), None, init="x", level_swap=0.5).check()
+    with pytest.raises(InputError, match="level_swap must be in"):
+        make_config("controlnet", str(shards), str(tmp_path / "o"), None, init="x", level_swap=1.5).check()

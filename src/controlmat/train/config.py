@@ -77,6 +77,9 @@ class TrainConfig:
     p_degrade: float = 0.5  # random downsampling and JPEG of the ControlNet's photo
     val_steps: int = 20  # DDIM steps of the validation samples
     control_lr_scale: float = 1.0  # ControlNet: learning-rate factor of E_c and the zero convolutions
+    level_swap: float = 0.0  # ControlNet: in the top share of the timesteps, x_t sits around the training
+    #                          means' levels (as sampling starts) and the target is still the sample's x_0,
+    #                          so the levels must come from the photo (not in the paper; 0 = off)
     # Prior
     text_encoder: str | None = None  # a local sentence-transformers folder (default: MiniLM)
 
@@ -105,11 +108,13 @@ class TrainConfig:
             raise InputError("gradient_weight and latent_noise must be at least 0")
         if self.noise_offset < 0:
             raise InputError("noise_offset must be at least 0")
-        for name in ("hue_aug", "zoom_aug"):
+        for name in ("hue_aug", "zoom_aug", "level_swap"):
             if not 0 <= getattr(self, name) <= 1:
                 raise InputError(f"{name} must be in [0, 1] (a share of the training samples), not {getattr(self, name)}")
         if self.control_lr_scale <= 0:
             raise InputError("control_lr_scale must be positive")
+        if self.level_swap > 0 and self.stage != "controlnet":
+            raise InputError(f"level_swap is a controlnet setting; the {self.stage} stage does not take it")
         return self
 
     @property

@@ -268,6 +268,9 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
         stage.vae.register_to_config(scaling_factor=run_doc["vae_scaling_factor"])
     # the validation samples start around the latents' channel means, as the pipeline does
     stage.latent_mean = run_doc.get("latent_mean") or inherited_latent_mean(init)
+    if cfg.level_swap > 0 and not stage.latent_mean:
+        raise InputError(f"level_swap needs the latents' channel means, and {init} records none: "
+                         "start from a matgen run or a model made since they are recorded")
     if main:
         run.mkdir(parents=True, exist_ok=True)
         for sub in ("logs", "val"):

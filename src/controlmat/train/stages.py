@@ -225,6 +225,24 @@ def _diffusion_inputs(vae, x: torch.Tensor, g: torch.Generator, schedule: NoiseS
     return a.sqrt() * z0 + (1 - a).sqrt() * noise, t.to(x.device), noise
 
 
+def swap_levels(zt: torch.Tensor, t: torch.Tensor, noise: torch.Tensor, schedule: NoiseSchedule,
+                mean: torch.Tensor, t_from: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(x_t, eps target) with the samples at t >= ``t_from`` moved to the levels sampling
+    starts from: x_t + sqrt(a) (mean - z0's channel means), where ``mean`` (C,) is the
+    latents' training means (pipeline.initial_latent, ``--init mean``). The target is the
+    noise that makes the x_0 estimate the sample's own z0, channel means and all:
+    eps + sqrt(a / (1 - a)) (mean - z0's channel means). Others are returned unchanged.
+
+    Why (bench/conditioning.py, fourth table): with the sample's own levels in x_t, even at
+    t = T where they are 7% of it, the networks read a material's overall colour, roughness
+    and metalness from x_t and not from the photo; a capture starts around the training
+    means and so gets the training levels back."""
+    a = schedule.alphas_cumprod[t].to(device=zt.device, dtype=zt.dtype).view(-1, 1, 1, 1)
+    z0_mean = ((zt - (1 - a).sqrt() * noise) / a.sqrt()).mean(dim=(2, 3), keepdim=True)
+    shift = (mean.to(zt).view(1, -1, 1, 1) - z0_mean) * (t >= t_from).to(zt).view(-1, 1, 1, 1)
+    return zt + a.sqrt() * shift, noise + (a / (1 - a)).sqrt() * shift
+
+
 def dropped_tokens(encoder, photo: torch.Tensor, g: torch.Generator, drop: float) -> torch.Tensor:
     """Global-condition tokens of the photos, each replaced by the empty condition with
     probability ``drop`` (classifier-free guidance training)."""
@@ -344,6 +362,9 @@ class ControlNetStage(nn.Module):
 
         photo = batch["photo"]
         zt, t, noise = _diffusion_inputs(self.vae, batch["material"], g, self.schedule, self.cfg.noise_offset)
+        if self.cfg.level_swap > 0:
+            t_from = round((1 - self.cfg.level_swap) * (self.schedule.num_train_timesteps - 1))
+            zt, noise = swap_levels(zt, t, noise, self.schedule, torch.tensor(self.latent_mean), t_from)
         with torch.no_grad():
             tokens = dropped_tokens(self.encoder, photo, g, self.cfg.cond_drop)
         eps = predict_noise(self.unet, self.controlnet, zt, t, tokens, self.condition(photo, g))
