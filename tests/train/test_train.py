@@ -700,5 +700,5 @@ def test_level_swap_is_a_controlnet_setting_in_0_1(chain, shards, tmp_path):
 
     with pytest.raises(InputError, match="level_swap is a controlnet setting"):
         make_config("matgen", str(shards), str(tmp_path / "o"), None, init="x", level_swap=0.5).check()
-    with pytest.raises(InputError, match="level_swap must be in"):
+    with pytest.raises(InputError, match=r"level_swap must be in \[0, 1\] \(a share of the timesteps\)"):
         make_config("controlnet", str(shards), str(tmp_path / "o"), None, init="x", level_swap=1.5).check()

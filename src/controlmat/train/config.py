@@ -108,9 +108,10 @@ class TrainConfig:
             raise InputError("gradient_weight and latent_noise must be at least 0")
         if self.noise_offset < 0:
             raise InputError("noise_offset must be at least 0")
-        for name in ("hue_aug", "zoom_aug", "level_swap"):
+        for name, share in (("hue_aug", "training samples"), ("zoom_aug", "training samples"),
+                            ("level_swap", "timesteps")):
             if not 0 <= getattr(self, name) <= 1:
-                raise InputError(f"{name} must be in [0, 1] (a share of the training samples), not {getattr(self, name)}")
+                raise InputError(f"{name} must be in [0, 1] (a share of the {share}), not {getattr(self, name)}")
         if self.control_lr_scale <= 0:
             raise InputError("control_lr_scale must be positive")
         if self.level_swap > 0 and self.stage != "controlnet":
