@@ -89,12 +89,10 @@ def leak_table(bundle, mats, photos, latent_mean, t: int = 999) -> None:
     import torch.nn.functional as F
 
     from controlmat.diffusion.schedule import NoiseSchedule
-    from controlmat.eval.metrics import map_rmse
-    from controlmat.material.maps import MaterialMaps
     from controlmat.models.controlnet import predict_noise
     from controlmat.models.vae import decode, encode
     from controlmat.pipeline import mean_latent
-    from controlmat.train.validate import unmasked_condition
+    from controlmat.train.validate import batch_rmse, unmasked_condition
 
     if bundle.controlnet is None or not latent_mean:
         print("\n(no ControlNet or latent_mean in this model: no table of what x_T gives away)")
@@ -102,10 +100,8 @@ def leak_table(bundle, mats, photos, latent_mean, t: int = 999) -> None:
     keys = ("basecolor", "height", "roughness", "metallic")
 
     def errors(latents: torch.Tensor) -> list[float]:
-        decoded = decode(bundle.vae, latents)
-        rows = [map_rmse(MaterialMaps.from_tensor(p.float()), MaterialMaps.from_tensor(q.float()))
-                for p, q in zip(decoded, mats, strict=True)]
-        return [sum(r[k] for r in rows) / len(rows) for k in keys]
+        rmse = batch_rmse(decode(bundle.vae, latents), mats)
+        return [rmse[k] for k in keys]
 
     schedule = NoiseSchedule.scaled_linear()
     a = schedule.alpha_bar(t)
@@ -124,10 +120,10 @@ def leak_table(bundle, mats, photos, latent_mean, t: int = 999) -> None:
         print("| s | " + " | ".join(keys) + " |")
         print("|---" * (len(keys) + 1) + "|")
         for name, sig in signals:
-            xt = a**0.5 * sig + (1 - a) ** 0.5 * noise
+            xt = schedule.add_noise(sig, noise, t)
             eps = predict_noise(bundle.unet, bundle.controlnet, xt, torch.full((len(z0),), t, dtype=torch.long),
                                 tokens, spatial)
-            x0 = (xt - (1 - a) ** 0.5 * eps) / a**0.5
+            x0 = schedule.predict_x0(xt, eps, t)
             print(f"| {name} | " + " | ".join(f"{v:.3f}" for v in errors(x0)) + " |", flush=True)
         print("| (the VAE's reconstruction of the truth) | " + " | ".join(f"{v:.3f}" for v in errors(z0)) + " |")
 
@@ -163,12 +159,11 @@ def levels_table(bundle, mats, photos, latent_mean, timesteps=(400, 600, 800)) -
         for name, cn, scale in nets:
             cells = []
             for t in timesteps:
-                a = schedule.alpha_bar(t)
                 xt = schedule.add_noise(mu.expand_as(z0), noise, t)
                 tt = torch.full((len(z0),), t, dtype=torch.long)
                 eps = predict_noise(bundle.unet, cn, xt, tt, tokens, spatial if cn is not None else None,
                                     control_scale=scale)
-                pred = ((xt - (1 - a) ** 0.5 * eps) / a**0.5).mean(dim=(2, 3))
+                pred = schedule.predict_x0(xt, eps, t).mean(dim=(2, 3))
                 corr = [float(torch.corrcoef(torch.stack([pred[:, k], truth[:, k]]))[0, 1])
                         for k in range(truth.shape[1])]
                 cells.append(f"{sum(corr) / len(corr):+.2f}, {float((pred - truth).pow(2).mean().sqrt()):.3f}")

@@ -36,7 +36,7 @@ def ddim_sample(
         t_prev = timesteps[i + 1] if i + 1 < len(timesteps) else -1
         a, a_prev = schedule.alpha_bar(t), schedule.alpha_bar(t_prev)
         eps = denoise(x, t)
-        x0 = (x - (1 - a) ** 0.5 * eps) / a**0.5
+        x0 = schedule.predict_x0(x, eps, t)
         sigma = eta * ((1 - a_prev) / (1 - a)) ** 0.5 * (1 - a / a_prev) ** 0.5 if t_prev >= 0 else 0.0
         x = a_prev**0.5 * x0 + max(1 - a_prev - sigma**2, 0.0) ** 0.5 * eps
         if sigma > 0:

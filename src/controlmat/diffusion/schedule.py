@@ -37,6 +37,11 @@ class NoiseSchedule:
         a = self.alpha_bar(t)
         return (a**0.5) * x0 + ((1 - a) ** 0.5) * noise
 
+    def predict_x0(self, xt: torch.Tensor, eps: torch.Tensor, t: int) -> torch.Tensor:
+        """The x_0 estimate of a predicted noise: (x_t - sqrt(1 - a) eps) / sqrt(a)."""
+        a = self.alpha_bar(t)
+        return (xt - (1 - a) ** 0.5 * eps) / a**0.5
+
     def timesteps(self, steps: int, strength: float = 1.0) -> list[int]:
         """DDIM timesteps, descending: ``steps`` evenly spaced from T - 1 down to 0 for
         ``strength`` 1; for strength s < 1 (img2img, multiscale re-noising) the last

@@ -53,7 +53,7 @@ def _sheet(path: Path, photos: torch.Tensor, targets: torch.Tensor | None, preds
     write_image(path, np.concatenate(rows, axis=0))
 
 
-def _rmse(preds: torch.Tensor, targets: torch.Tensor) -> dict[str, float]:
+def batch_rmse(preds: torch.Tensor, targets: torch.Tensor) -> dict[str, float]:
     from controlmat.eval.metrics import map_rmse
 
     out: dict[str, float] = {}
@@ -163,7 +163,7 @@ def validate(stage, batch: dict, path: Path, cfg) -> dict[str, float]:
     if stage.name == "vae":
         y = stage.vae.decode(stage.vae.encode(x).latent_dist.mode()).sample
         _sheet(path, photo, x, y)
-        return _rmse(y, x)
+        return batch_rmse(y, x)
     if stage.name == "matgen":
         y = sample_latents(stage, photo, False, cfg.val_steps)
         _sheet(path, photo, None, y)
@@ -171,7 +171,7 @@ def validate(stage, batch: dict, path: Path, cfg) -> dict[str, float]:
     if stage.name == "controlnet":
         y = sample_latents(stage, photo, True, cfg.val_steps)
         _sheet(path, photo, x, y)
-        return _rmse(y, x) | _gains(stage, batch)
+        return batch_rmse(y, x) | _gains(stage, batch)
     if stage.name == "prior":
         import torch.nn.functional as F
 
