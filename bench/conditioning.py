@@ -45,6 +45,7 @@ TIMESTEPS = (100, 300, 500, 700, 900)
 def main() -> int:
     from controlmat.models.bundle import load_bundle
     from controlmat.models.shipped import default_model_dir
+    from controlmat.pipeline import schedule_of
     from controlmat.train.loop import val_batch
     from controlmat.train.validate import condition_errors, condition_gain
 
@@ -63,7 +64,8 @@ def main() -> int:
     for i in range(0, n, a.batch):
         part = condition_errors(bundle.unet, bundle.controlnet, bundle.encoder, bundle.vae, mats[i : i + a.batch],
                                 photos[i : i + a.batch], TIMESTEPS, seed=i,
-                                latent_mean=(bundle.info.get("sampling") or {}).get("latent_mean"))
+                                latent_mean=(bundle.info.get("sampling") or {}).get("latent_mean"),
+                                schedule=schedule_of(bundle))
         w = len(mats[i : i + a.batch]) / n
         for name, r in part.items():
             for t, v in r.items():
@@ -88,10 +90,9 @@ def leak_table(bundle, mats, photos, latent_mean, t: int = 999) -> None:
     import torch
     import torch.nn.functional as F
 
-    from controlmat.diffusion.schedule import NoiseSchedule
     from controlmat.models.controlnet import predict_noise
     from controlmat.models.vae import decode, encode
-    from controlmat.pipeline import mean_latent
+    from controlmat.pipeline import mean_latent, schedule_of
     from controlmat.train.validate import batch_rmse, unmasked_condition
 
     if bundle.controlnet is None or not latent_mean:
@@ -103,7 +104,7 @@ def leak_table(bundle, mats, photos, latent_mean, t: int = 999) -> None:
         rmse = batch_rmse(decode(bundle.vae, latents), mats)
         return [rmse[k] for k in keys]
 
-    schedule = NoiseSchedule.scaled_linear()
+    schedule = schedule_of(bundle)
     a = schedule.alpha_bar(t)
     with torch.no_grad():
         z0 = encode(bundle.vae, mats, sample=False)
@@ -131,16 +132,15 @@ def leak_table(bundle, mats, photos, latent_mean, t: int = 999) -> None:
 def levels_table(bundle, mats, photos, latent_mean, timesteps=(400, 600, 800)) -> None:
     import torch
 
-    from controlmat.diffusion.schedule import NoiseSchedule
     from controlmat.models.controlnet import predict_noise
     from controlmat.models.vae import encode
-    from controlmat.pipeline import mean_latent
+    from controlmat.pipeline import mean_latent, schedule_of
     from controlmat.train.validate import unmasked_condition
 
     if not latent_mean:
         print("\n(no latent_mean in this model: no overall-levels table)")
         return
-    schedule = NoiseSchedule.scaled_linear()
+    schedule = schedule_of(bundle)
     with torch.no_grad():
         z0 = encode(bundle.vae, mats, sample=False)
         truth = z0.mean(dim=(2, 3))

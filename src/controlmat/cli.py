@@ -277,7 +277,7 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
 TRAIN_FLAGS = ("preset", "init", "val_data", "max_steps", "batch_size", "grad_accum", "lr", "warmup", "size",
                "mixed_precision", "seed", "save_every", "val_every", "log_every", "ema_decay", "gan_start",
                "lpips", "perceptual", "num_workers", "warm_start", "hue_aug", "zoom_aug", "noise_offset",
-               "level_swap")
+               "level_swap", "schedule", "prediction")
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -548,6 +548,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--zoom-aug", type=float, default=None,
                    help="share of samples (material and photo together) halved in size before the crop, for "
                         "structures as small as in real photos (0-1; data at least twice the crop)")
+    p.add_argument("--schedule", choices=("scaled_linear", "zero_snr"), default=None,
+                   help="matgen: the noise schedule (default: the warm start's, else scaled_linear, the paper's); "
+                        "zero_snr makes x_T pure noise (Lin et al. 2024) and implies --prediction v. A controlnet or "
+                        "prior run takes its MatGen's")
+    p.add_argument("--prediction", choices=("epsilon", "v"), default=None,
+                   help="matgen: what the networks output, the noise (the paper's) or v (default: see --schedule)")
     p.add_argument("--level-swap", type=float, default=None,
                    help="controlnet: share of the timesteps, from the top, where x_t is moved to the training "
                         "means' levels and the target kept, so the levels are read from the photo (0-1; 0 = off)")

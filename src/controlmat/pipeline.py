@@ -240,7 +240,7 @@ def _denoise_scales(
     """Steps 4-5: the base denoise and the multiscale doublings; returns the final latent.
     ``guess_at(w, h)`` gives the latent of a first guess at (w, h) for the photo inits and levels."""
     device = next(bundle.unet.parameters()).device
-    schedule = NoiseSchedule.scaled_linear()
+    schedule = schedule_of(bundle)
     p = options.patch or bundle.preset.unet.sample_size
     model = guided(_model_fn(bundle, options.control_scale, use_control), options.guidance)
     z = None
@@ -268,6 +268,12 @@ def _denoise_scales(
             x = schedule.add_noise(up, noise, timesteps[0])
         z = ddim_sample(bind(fn, cond), x, schedule, timesteps, eta=options.eta, generator=generator)
     return z
+
+
+def schedule_of(bundle: Bundle) -> NoiseSchedule:
+    """The noise schedule and prediction the bundle's networks were trained with
+    (bundle.json "diffusion"; none recorded: the paper's, as every model made before it)."""
+    return NoiseSchedule.of(bundle.info.get("diffusion"))
 
 
 def initial_latent(bundle: Bundle, noise: torch.Tensor, schedule: NoiseSchedule, t: int) -> torch.Tensor:
@@ -375,7 +381,7 @@ def total_units(bundle: Bundle, sizes: list[tuple[int, int]], options: SamplingO
     """Progress units of one result (its ``average`` draws): model calls over scales x
     steps, and decode batches."""
     p = options.patch or bundle.preset.unet.sample_size
-    schedule = NoiseSchedule.scaled_linear()
+    schedule = schedule_of(bundle)
     units = 0
     for k, (w, h) in enumerate(sizes):
         lh, lw = h // DOWNSAMPLE, w // DOWNSAMPLE

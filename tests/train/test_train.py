@@ -8,6 +8,7 @@ import contextlib
 import csv
 import io
 import json
+import math
 import os
 import shutil
 import signal
@@ -502,10 +503,10 @@ def test_offset_noise_adds_a_constant_per_sample_and_channel():
     vae = build_vae(get_preset("tiny")).eval()
     x = torch.rand(128, 9, 64, 64) * 2 - 1  # 8 x 8 latents
     sched = NoiseSchedule.scaled_linear()
-    _, _, plain = _diffusion_inputs(vae, x, torch.Generator().manual_seed(0), sched)
-    _, _, zero = _diffusion_inputs(vae, x, torch.Generator().manual_seed(0), sched, 0.0)
+    plain = _diffusion_inputs(vae, x, torch.Generator().manual_seed(0), sched).noise
+    zero = _diffusion_inputs(vae, x, torch.Generator().manual_seed(0), sched, 0.0).noise
     assert torch.equal(plain, zero)
-    _, _, off = _diffusion_inputs(vae, x, torch.Generator().manual_seed(0), sched, 0.5)
+    off = _diffusion_inputs(vae, x, torch.Generator().manual_seed(0), sched, 0.5).noise
     extra = off - plain  # the same white noise underneath, one constant per sample and channel on top
     assert torch.allclose(extra, extra[:, :, :1, :1].expand_as(extra), atol=1e-6)
     assert float(extra[:, :, 0, 0].std()) == pytest.approx(0.5, rel=0.1)
@@ -702,3 +703,43 @@ def test_level_swap_is_a_controlnet_setting_in_0_1(chain, shards, tmp_path):
         make_config("matgen", str(shards), str(tmp_path / "o"), None, init="x", level_swap=0.5).check()
     with pytest.raises(InputError, match=r"level_swap must be in \[0, 1\] \(a share of the timesteps\)"):
         make_config("controlnet", str(shards), str(tmp_path / "o"), None, init="x", level_swap=1.5).check()
+
+
+def test_a_zero_snr_v_prediction_chain_trains_exports_and_captures(chain, shards, tmp_path):
+    """--schedule zero_snr on MatGen (v-prediction implied), warm-started from an epsilon
+    MatGen: the run records its convention, the ControlNet over it takes it (and refuses
+    another), the exported bundle carries it and a capture samples from pure noise with it."""
+    from controlmat.models.bundle import load_bundle, verify_bundle
+    from controlmat.pipeline import SamplingOptions, capture, schedule_of
+
+    mg, cn, dst = tmp_path / "mg-v", tmp_path / "cn-v", tmp_path / "model-v"
+    r = run("train", "matgen", "--data", str(shards), "--out", str(mg), "--init", str(chain["vae"]),
+            "--warm-start", str(chain["matgen"]), "--schedule", "zero_snr", "--max-steps", "2", "--save-every", "2",
+            "--val-every", "2", *TINY)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads((mg / "run.json").read_text())
+    assert doc["diffusion"] == {"schedule": "zero_snr", "prediction": "v"}
+    assert all(math.isfinite(float(loss)) for _, loss in losses(mg))
+
+    r = run("train", "controlnet", "--data", str(shards), "--out", str(tmp_path / "bad"), "--init", str(mg),
+            "--prediction", "epsilon", "--max-steps", "1", *TINY)
+    assert r.returncode == 2 and "takes its prediction" in r.stderr
+    r = run("train", "controlnet", "--data", str(shards), "--out", str(tmp_path / "swap"), "--init", str(mg),
+            "--level-swap", "0.5", "--max-steps", "1", *TINY)
+    assert r.returncode == 2 and "zero_snr" in r.stderr
+    r = run("train", "controlnet", "--data", str(shards), "--out", str(cn), "--init", str(mg),
+            "--warm-start", str(chain["controlnet"]), "--max-steps", "2", "--save-every", "2", "--val-every", "2", *TINY)
+    assert r.returncode == 0, r.stderr
+    assert json.loads((cn / "run.json").read_text())["config"]["prediction"] == "v"
+
+    assert main(["export-model", str(cn), "-o", str(dst), "--quiet"]) == 0
+    assert verify_bundle(dst)["diffusion"] == {"schedule": "zero_snr", "prediction": "v"}
+    b = load_bundle(dst)
+    sch = schedule_of(b)
+    assert sch.prediction == "v" and float(sch.alphas_cumprod[-1]) == 0.0
+    out = capture(torch.rand(3, 64, 64), b, SamplingOptions(size=(64, 64), steps=3, seed=0, start=1.0))
+    assert torch.isfinite(out[0].maps.to_tensor()).all()
+    # models made before the record (the chain's own) keep the paper's convention
+    assert main(["export-model", str(chain["controlnet"]), "-o", str(tmp_path / "eps"), "--quiet"]) == 0
+    assert "diffusion" not in verify_bundle(tmp_path / "eps")
+    assert schedule_of(load_bundle(tmp_path / "eps")).prediction == "epsilon"

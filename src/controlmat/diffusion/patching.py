@@ -3,7 +3,10 @@ as wrappers of the denoise callable.
 
 A *model function* ``fn(x, t, cond) -> eps`` takes a latent batch (B, C, h, w), a timestep
 and a :class:`Condition` whose spatial part (photo and mask, (B, 4, 8h, 8w)) lines up with
-the latent. The wrappers below return functions of the same signature:
+the latent, and returns what the networks predict: the noise, or v for a v-prediction model
+(``NoiseSchedule.prediction``). Every wrapper is linear in that output (a guidance mix, a
+mean over windows, a shift), so they hold for both. The wrappers below return functions of
+the same signature:
 
 - :func:`guided`: classifier-free guidance (the condition's tokens against the empty ones);
 - :func:`patched`: split into p x p patches and denoise them in batches of at most

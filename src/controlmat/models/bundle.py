@@ -97,8 +97,10 @@ def _save_module(module: nn.Module, folder: Path, config: dict, dtype: torch.dty
 
 def save_bundle(bundle: Bundle, dst: str | os.PathLike, *, dtype: torch.dtype | None = None,
                 training: dict | None = None, card: str | None = None, overwrite: bool = False,
-                sampling: dict | None = None) -> Path:
-    """Write a bundle folder atomically (fp16 with ``dtype=torch.float16`` for shipping)."""
+                sampling: dict | None = None, diffusion: dict | None = None) -> Path:
+    """Write a bundle folder atomically (fp16 with ``dtype=torch.float16`` for shipping).
+    ``diffusion``: the networks' noise schedule and prediction (default: the bundle's own;
+    none recorded means the paper's, diffusion.schedule.NoiseSchedule.of)."""
     from controlmat import __version__
     from controlmat.material.io import atomic_folder
 
@@ -136,6 +138,8 @@ def save_bundle(bundle: Bundle, dst: str | os.PathLike, *, dtype: torch.dtype | 
             "training": training or bundle.info.get("training", {}),
             "sampling": sampling or bundle.info.get("sampling", {}),
         }
+        if diffusion or bundle.info.get("diffusion"):
+            doc["diffusion"] = dict(diffusion or bundle.info["diffusion"])
         (tmp / "README.md").write_text(card or default_card(doc))  # the model card is hashed too
         doc["files"] = {str(p.relative_to(tmp)): sha256(p) for p in sorted(tmp.rglob("*")) if p.is_file()}
         (tmp / BUNDLE_JSON).write_text(json.dumps(doc, indent=2) + "\n")
@@ -153,6 +157,9 @@ def default_card(doc: dict) -> str:
     lines = [f"# controlmat model ({doc['preset']} preset)", "",
              f"- controlmat {doc['controlmat_version']}, weights in {doc['dtype']}",
              f"- components: {', '.join(doc['components'])}"]
+    d = doc.get("diffusion") or {}
+    lines.append(f"- diffusion: {d.get('schedule', 'scaled_linear')} noise schedule, "
+                 f"{d.get('prediction', 'epsilon')} prediction")
     for key in ("data", "steps", "wall_time", "losses", "metrics", "perceptual_loss"):
         if key in t:
             lines.append(f"- {key.replace('_', ' ')}: {t[key]}")

@@ -37,7 +37,8 @@ def predict_noise(
     *,
     control_scale: float = 1.0,
 ) -> torch.Tensor:
-    """MatGen's eps prediction, guided by the ControlNet when ``condition`` is given.
+    """MatGen's output (the predicted noise, or v for a v-prediction model: bundle.json
+    "diffusion"), guided by the ControlNet when ``condition`` is given.
 
     ``latent`` (B, 14, h, w); ``tokens`` (B, K, D) global condition; ``condition``
     (B, 4, 8h, 8w): photo RGB in [-1, 1] times (1 - mask), and the mask in [0, 1].

@@ -8,6 +8,7 @@ import os
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
+from controlmat.diffusion.schedule import PREDICTIONS, SCHEDULES
 from controlmat.errors import InputError
 
 STAGES = ("vae", "matgen", "controlnet", "prior", "levels")
@@ -77,6 +78,10 @@ class TrainConfig:
     p_degrade: float = 0.5  # random downsampling and JPEG of the ControlNet's photo
     val_steps: int = 20  # DDIM steps of the validation samples
     control_lr_scale: float = 1.0  # ControlNet: learning-rate factor of E_c and the zero convolutions
+    schedule: str | None = None  # scaled_linear (the paper's) | zero_snr (x_T pure noise, Lin et al.
+    #                              2024; with prediction v). MatGen's choice; unset: its warm start's.
+    #                              The ControlNet and prior take their MatGen's
+    prediction: str | None = None  # epsilon | v (what the networks output); unset: see schedule
     level_swap: float = 0.0  # ControlNet: in the top share of the timesteps, x_t sits around the training
     #                          means' levels (as sampling starts) and the target is still the sample's x_0,
     #                          so the levels must come from the photo (not in the paper; 0 = off)
@@ -114,6 +119,15 @@ class TrainConfig:
                 raise InputError(f"{name} must be in [0, 1] (a share of the {share}), not {getattr(self, name)}")
         if self.control_lr_scale <= 0:
             raise InputError("control_lr_scale must be positive")
+        if self.schedule not in (None, *SCHEDULES) or self.prediction not in (None, *PREDICTIONS):
+            raise InputError(f"schedule must be one of {', '.join(SCHEDULES)} and prediction one of "
+                             f"{', '.join(PREDICTIONS)}, not {self.schedule!r} / {self.prediction!r}")
+        if self.schedule == "zero_snr" and self.prediction == "epsilon":
+            raise InputError("schedule zero_snr needs prediction v: at t = T, where x_T is pure noise, a "
+                             "predicted noise says nothing of the material")
+        if self.level_swap > 0 and self.schedule == "zero_snr":
+            raise InputError("level_swap moves the levels x_t keeps of x_0; under the zero_snr schedule x_T "
+                             "keeps none, and the swap is not needed")
         if self.level_swap > 0 and self.stage != "controlnet":
             raise InputError(f"level_swap is a controlnet setting; the {self.stage} stage does not take it")
         return self

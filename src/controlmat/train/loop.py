@@ -31,6 +31,7 @@ from controlmat.train.runs import (
     model_components,
     model_record,
     read_run,
+    resolve_diffusion,
     run_preset,
 )
 
@@ -211,6 +212,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
 
     cfg = cfg.check()
     check_height_convention(cfg, run_dir(cfg.init) if cfg.init else None)
+    cfg = resolve_diffusion(cfg, run_dir(cfg.init) if cfg.init else None)
     run = run_dir(cfg.out)
     # resuming: the architecture the run was made with
     preset = run_preset(read_run(run)) if resume and (run / RUN_JSON).is_file() else get_preset(cfg.preset)
@@ -256,6 +258,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
                    "parent": None if init is None or from_model else str(init.resolve()),
                    **({"parent_model": model_record(init)} if from_model else {}),
                    "config": cfg.to_dict(), "created": time.strftime("%Y-%m-%d %H:%M:%S"),
+                   **({"diffusion": {"schedule": cfg.schedule, "prediction": cfg.prediction}} if cfg.schedule else {}),
                    "data_info": _data_info(data_root), "val_data": cfg.val_data or f"{data_root} (first samples)"}
         if cfg.stage == "matgen":  # from a model: its latent scale and means, as its networks know them
             scale = float(parent["vae"].config.scaling_factor) if from_model else _scaling_factor(stage.vae, val["material"])

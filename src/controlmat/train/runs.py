@@ -132,6 +132,54 @@ def check_height_convention(cfg, init: Path | None) -> None:
                          f"same way: {fix}")
 
 
+#: The diffusion convention of every model and run made before it was recorded (the paper's).
+PAPER_DIFFUSION = {"schedule": "scaled_linear", "prediction": "epsilon"}
+
+
+def diffusion_of(start: str | os.PathLike | None) -> dict:
+    """The noise schedule and prediction (bundle.json / run.json "diffusion") of a model, or
+    of the newest MatGen training in a run chain (its starting model's when none); the
+    paper's for what predates the record and for a chain without MatGen (a VAE run)."""
+    if start is None:
+        return dict(PAPER_DIFFUSION)
+    if is_model(start):
+        return {**PAPER_DIFFUSION, **(_bundle_doc(Path(start)).get("diffusion") or {})}
+    chain = run_chain(start)
+    found = next((d.get("diffusion") or PAPER_DIFFUSION for _, d in reversed(chain) if d["stage"] == "matgen"), None)
+    model = chain_model(chain)
+    if found is None:
+        return diffusion_of(model) if model is not None else dict(PAPER_DIFFUSION)
+    return {**PAPER_DIFFUSION, **found}
+
+
+def resolve_diffusion(cfg, init: Path | None):
+    """``cfg`` with its ``schedule`` and ``prediction`` settled. MatGen chooses them (unset:
+    those of the run or model it warm-starts from, else the paper's; ``zero_snr`` alone means
+    v-prediction); the ControlNet and the other stages over a MatGen learn or use its output,
+    so they take its convention, and a different one asked for is refused."""
+    from dataclasses import replace
+
+    from controlmat.train.config import run_dir
+
+    if cfg.stage == "matgen":
+        base = diffusion_of(run_dir(cfg.warm_start)) if cfg.warm_start else dict(PAPER_DIFFUSION)
+        schedule = cfg.schedule or base["schedule"]
+        kept = base["prediction"] if schedule == base["schedule"] else "epsilon"
+        prediction = cfg.prediction or ("v" if schedule == "zero_snr" else kept)
+        cfg = replace(cfg, schedule=schedule, prediction=prediction)
+    elif cfg.stage == "vae":
+        return cfg
+    else:
+        have = diffusion_of(init)
+        for key in ("schedule", "prediction"):
+            want = getattr(cfg, key)
+            if want and want != have[key]:
+                raise InputError(f"{init}: its MatGen was trained with {key} {have[key]}; a {cfg.stage} run over "
+                                 f"it works with MatGen's output and takes its {key}: leave --{key} out")
+        cfg = replace(cfg, schedule=have["schedule"], prediction=have["prediction"])
+    return cfg.check()
+
+
 def model_components(model: str | os.PathLike) -> tuple[dict[str, nn.Module], list[dict], dict]:
     """An exported model's networks (float32) as a run's parent components, its training
     records (in the form :func:`load_components` gives) and its bundle.json."""
@@ -276,7 +324,13 @@ def export_model(runs: list[str], dst: str | os.PathLike, *, dtype: torch.dtype 
         mean = _latent_mean(runs, comps["vae"])
         if mean is not None:
             sampling["latent_mean"] = mean
-    return save_bundle(bundle, dst, dtype=dtype, training=training, card=card, overwrite=overwrite, sampling=sampling)
+    conventions = {json.dumps(diffusion_of(r), sort_keys=True) for r in runs}
+    if len(conventions) > 1:
+        raise InputError(f"the runs' MatGens predict in different ways ({'; '.join(sorted(conventions))}): "
+                         "export runs over the same MatGen")
+    diffusion = diffusion_of(runs[0])
+    return save_bundle(bundle, dst, dtype=dtype, training=training, card=card, overwrite=overwrite, sampling=sampling,
+                       diffusion=None if diffusion == PAPER_DIFFUSION else diffusion)
 
 
 def replace_decoder(model: str | os.PathLike, vae: str, dst: str | os.PathLike, *,

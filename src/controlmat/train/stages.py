@@ -19,6 +19,7 @@ forward returns the loss, so that the same code runs on one CPU process and unde
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -207,8 +208,24 @@ class VAEStage(nn.Module):
         return loss, logs
 
 
-def _diffusion_inputs(vae, x: torch.Tensor, g: torch.Generator, schedule: NoiseSchedule, offset: float = 0.0):
-    """(x_t, t, eps) of a batch of materials. ``offset`` > 0: eps gets a constant of std
+def stage_schedule(cfg: TrainConfig) -> NoiseSchedule:
+    """The noise schedule and prediction a MatGen or ControlNet run trains with (settled by
+    ``runs.resolve_diffusion``; unset: the paper's)."""
+    return NoiseSchedule.named(cfg.schedule or "scaled_linear", cfg.prediction or "epsilon")
+
+
+class Noised(NamedTuple):
+    """A training batch noised: x_t = sqrt(a_t) z0 + sqrt(1 - a_t) noise."""
+
+    xt: torch.Tensor
+    t: torch.Tensor
+    noise: torch.Tensor
+    z0: torch.Tensor
+
+
+def _diffusion_inputs(vae, x: torch.Tensor, g: torch.Generator, schedule: NoiseSchedule,
+                      offset: float = 0.0) -> Noised:
+    """(x_t, t, eps, z0) of a batch of materials. ``offset`` > 0: eps gets a constant of std
     ``offset`` per sample and channel on top of its white noise ("offset noise"). With white
     noise alone, x_t's mean over a 16 x 16 latent keeps x_0's even at large t (its noise
     averages out), so the networks learn to read a material's overall colour and levels off
@@ -222,7 +239,7 @@ def _diffusion_inputs(vae, x: torch.Tensor, g: torch.Generator, schedule: NoiseS
     noise = randn_like(z0, g)
     if offset > 0:
         noise = noise + offset * randn_like(z0[:, :, :1, :1], g)
-    return a.sqrt() * z0 + (1 - a).sqrt() * noise, t.to(x.device), noise
+    return Noised(a.sqrt() * z0 + (1 - a).sqrt() * noise, t.to(x.device), noise, z0)
 
 
 def swap_levels(zt: torch.Tensor, t: torch.Tensor, noise: torch.Tensor, schedule: NoiseSchedule,
@@ -263,7 +280,7 @@ class MatGenStage(nn.Module):
         self.vae = parent["vae"].requires_grad_(False).eval()
         self.unet = build_unet(preset)
         self.encoder = GlobalCondition(preset.encoder, preset.unet.cross_attention_dim)
-        self.schedule = NoiseSchedule.scaled_linear()
+        self.schedule = stage_schedule(cfg)
 
     def param_groups(self):
         return {"main": list(self.unet.parameters()) + list(self.encoder.parameters())}
@@ -275,10 +292,9 @@ class MatGenStage(nn.Module):
         return dropped_tokens(self.encoder, photo, g, self.cfg.cond_drop)
 
     def forward(self, batch: dict, g: torch.Generator, step: int = 0, phase: str = "main"):
-        zt, t, noise = _diffusion_inputs(self.vae, batch["material"], g, self.schedule, self.cfg.noise_offset)
-        eps = self.unet(zt, t, encoder_hidden_states=self.tokens(batch["photo"], g)).sample
-        loss = F.mse_loss(eps.float(), noise.float())
-        return loss, {}
+        zt, t, noise, z0 = _diffusion_inputs(self.vae, batch["material"], g, self.schedule, self.cfg.noise_offset)
+        out = self.unet(zt, t, encoder_hidden_states=self.tokens(batch["photo"], g)).sample
+        return F.mse_loss(out.float(), self.schedule.target(z0, noise, t).float()), {}
 
 
 def random_masks(b: int, h: int, w: int, g: torch.Generator, p_mask: float, mask_max: float) -> torch.Tensor:
@@ -332,7 +348,7 @@ class ControlNetStage(nn.Module):
         self.unet = parent["unet"].requires_grad_(False).eval()
         self.encoder = parent["encoder"].requires_grad_(False).eval()
         self.controlnet = build_controlnet(self.unet, preset)
-        self.schedule = NoiseSchedule.scaled_linear()
+        self.schedule = stage_schedule(cfg)
 
     #: The parts that carry the photo in: E_c and the zero convolutions. They start at zero,
     #: so the photo's signal grows as a product of small factors (ControlNet's "sudden
@@ -361,14 +377,14 @@ class ControlNetStage(nn.Module):
         from controlmat.models.controlnet import predict_noise
 
         photo = batch["photo"]
-        zt, t, noise = _diffusion_inputs(self.vae, batch["material"], g, self.schedule, self.cfg.noise_offset)
-        if self.cfg.level_swap > 0:
+        zt, t, noise, z0 = _diffusion_inputs(self.vae, batch["material"], g, self.schedule, self.cfg.noise_offset)
+        if self.cfg.level_swap > 0:  # x_t moves, the target x_0 stays z0 (so does v's, from the new noise)
             t_from = round((1 - self.cfg.level_swap) * (self.schedule.num_train_timesteps - 1))
             zt, noise = swap_levels(zt, t, noise, self.schedule, torch.tensor(self.latent_mean), t_from)
         with torch.no_grad():
             tokens = dropped_tokens(self.encoder, photo, g, self.cfg.cond_drop)
-        eps = predict_noise(self.unet, self.controlnet, zt, t, tokens, self.condition(photo, g))
-        return F.mse_loss(eps.float(), noise.float()), {}
+        out = predict_noise(self.unet, self.controlnet, zt, t, tokens, self.condition(photo, g))
+        return F.mse_loss(out.float(), self.schedule.target(z0, noise, t).float()), {}
 
 
 class PriorStage(nn.Module):

@@ -75,13 +75,15 @@ GAIN_TIMESTEPS = (300, 700)
 
 @torch.no_grad()
 def condition_errors(unet, controlnet, encoder, vae, materials: torch.Tensor, photos: torch.Tensor,
-                     timesteps=GAIN_TIMESTEPS, seed: int = 0, latent_mean: list[float] | None = None
-                     ) -> dict[str, dict[int, float]]:
+                     timesteps=GAIN_TIMESTEPS, seed: int = 0, latent_mean: list[float] | None = None,
+                     schedule=None) -> dict[str, dict[int, float]]:
     """Mean epsilon MSE of the materials (B, 9, H, W) noised to each timestep, by condition:
     "empty", "own tokens" / "other tokens" (MatGen with the global condition of the sample's
     own photo or of another's: the batch shifted by one) and, with a ControlNet, "own photo" /
     "other photo" (tokens and spatial condition of the own or another photo). The same noise
-    for every condition. A network that ignores its condition scores own = other.
+    for every condition. A network that ignores its condition scores own = other. A network
+    that predicts v (``schedule``; default the paper's, epsilon) is scored on the noise its
+    output implies, so that both kinds of model read the same.
 
     ``latent_mean`` (the latents' channel means) adds "channel means (no network)": the
     error of predicting x0 as those means everywhere, the floor any denoiser should beat."""
@@ -99,7 +101,7 @@ def condition_errors(unet, controlnet, encoder, vae, materials: torch.Tensor, ph
     if controlnet is not None:
         spatial = unmasked_condition(photos)
         runs |= {"own photo": (own, spatial), "other photo": (oth, spatial[other])}
-    schedule = NoiseSchedule.scaled_linear()
+    schedule = schedule or NoiseSchedule.scaled_linear()
     g = torch.Generator().manual_seed(seed)
     out: dict[str, dict[int, float]] = {k: {} for k in runs}
     for t in timesteps:
@@ -107,7 +109,7 @@ def condition_errors(unet, controlnet, encoder, vae, materials: torch.Tensor, ph
         xt = schedule.add_noise(z0, noise, t)
         tt = torch.full((b,), t, dtype=torch.long, device=z0.device)
         for name, (tokens, sp) in runs.items():
-            eps = predict_noise(unet, controlnet if sp is not None else None, xt, tt, tokens, sp)
+            _, eps = schedule.split(xt, predict_noise(unet, controlnet if sp is not None else None, xt, tt, tokens, sp), t)
             out[name][t] = float((eps.float() - noise.float()).pow(2).mean())
         if latent_mean is not None:
             a = schedule.alpha_bar(t)
@@ -124,7 +126,8 @@ def condition_gain(errors: dict[str, dict[int, float]], kind: str) -> dict[int, 
 
 def _gains(stage, batch: dict) -> dict[str, float]:
     cn = getattr(stage, "controlnet", None)
-    errors = condition_errors(stage.unet, cn, stage.encoder, stage.vae, batch["material"], batch["photo"])
+    errors = condition_errors(stage.unet, cn, stage.encoder, stage.vae, batch["material"], batch["photo"],
+                              schedule=stage.schedule)
     kind = "photo" if cn is not None else "tokens"
     return {f"gain_{kind}_t{t}": round(v, 5) for t, v in condition_gain(errors, kind).items()}
 
