@@ -30,7 +30,10 @@ the truth and its channel means, and far better than the training means, say tha
 networks read the overall levels from that 7% (what training teaches them on a schedule
 whose last step is not pure noise), and not from the photo; sampling then has no truth to
 read them from.
+Under the zero_snr schedule (docs/training.md) a_T = 0 and the rows of the fourth table are
+alike by construction: all a network knows at t = T comes from the photo and the tokens.
 Run: .venv/bin/python bench/conditioning.py [--model DIR] [--val DIR] [--count 32]
+     [--tables errors,reference,levels,leak]
 """
 
 from __future__ import annotations
@@ -40,38 +43,59 @@ import sys
 from pathlib import Path
 
 TIMESTEPS = (100, 300, 500, 700, 900)
+TABLES = ("errors", "reference", "levels", "leak")
 
 
 def main() -> int:
     from controlmat.models.bundle import load_bundle
     from controlmat.models.shipped import default_model_dir
-    from controlmat.pipeline import schedule_of
     from controlmat.train.loop import val_batch
-    from controlmat.train.validate import condition_errors, condition_gain
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--model", default=None)
     ap.add_argument("--val", default=str(Path.home() / ".cache" / "controlmat" / "data" / "val256-s1"))
     ap.add_argument("--count", type=int, default=32)
     ap.add_argument("--batch", type=int, default=16)
+    ap.add_argument("--tables", default="errors,reference,levels,leak",
+                    help="which tables, comma-separated: errors, reference, levels, leak")
     a = ap.parse_args()
+    tables = set(a.tables.split(","))
+    if tables - set(TABLES):
+        print(f"--tables: unknown {', '.join(sorted(tables - set(TABLES)))}; choose from {', '.join(TABLES)}",
+              file=sys.stderr)
+        return 2
     bundle = load_bundle(a.model or default_model_dir())
-    size = bundle.preset.unet.sample_size * 8
-    batch = val_batch(a.val, size, a.count)
+    batch = val_batch(a.val, bundle.preset.unet.sample_size * 8, a.count)
     mats, photos = batch["material"], batch["photo"]
+    latent_mean = (bundle.info.get("sampling") or {}).get("latent_mean")
+    if "errors" in tables:
+        errors_table(bundle, mats, photos, latent_mean, a)
+    if "reference" in tables:
+        reference_table(bundle)
+    if "levels" in tables:
+        levels_table(bundle, mats, photos, latent_mean)
+    if "leak" in tables:
+        leak_table(bundle, mats, photos, latent_mean)
+    return 0
+
+
+def errors_table(bundle, mats, photos, latent_mean, a) -> None:
+    from controlmat.pipeline import schedule_of
+    from controlmat.train.validate import condition_errors, condition_gain
+
     rows: dict[str, dict[int, float]] = {}
     n = len(mats)
     for i in range(0, n, a.batch):
         part = condition_errors(bundle.unet, bundle.controlnet, bundle.encoder, bundle.vae, mats[i : i + a.batch],
                                 photos[i : i + a.batch], TIMESTEPS, seed=i,
-                                latent_mean=(bundle.info.get("sampling") or {}).get("latent_mean"),
-                                schedule=schedule_of(bundle))
+                                latent_mean=latent_mean, schedule=schedule_of(bundle))
         w = len(mats[i : i + a.batch]) / n
         for name, r in part.items():
             for t, v in r.items():
                 rows.setdefault(name, {}).setdefault(t, 0.0)
                 rows[name][t] += v * w
-    print(f"{n} held-out samples ({Path(a.val).name}), {size}-px crops; epsilon MSE per timestep (lower is better)\n")
+    print(f"{n} held-out samples ({Path(a.val).name}), {mats.shape[-1]}-px crops; epsilon MSE per timestep "
+          "(lower is better)\n")
     print("| condition | " + " | ".join(f"t={t}" for t in TIMESTEPS) + " |")
     print("|---" * (len(TIMESTEPS) + 1) + "|")
     for name, r in rows.items():
@@ -80,10 +104,6 @@ def main() -> int:
     for kind, label in kinds:
         gain = condition_gain(rows, kind)
         print(f"| gain of the right {label} | " + " | ".join(f"{gain[t]:+.1%}" for t in TIMESTEPS) + " |")
-    reference_table(bundle)
-    levels_table(bundle, mats, photos, (bundle.info.get("sampling") or {}).get("latent_mean"))
-    leak_table(bundle, mats, photos, (bundle.info.get("sampling") or {}).get("latent_mean"))
-    return 0
 
 
 def leak_table(bundle, mats, photos, latent_mean, t: int = 999) -> None:

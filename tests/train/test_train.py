@@ -743,3 +743,36 @@ def test_a_zero_snr_v_prediction_chain_trains_exports_and_captures(chain, shards
     assert main(["export-model", str(chain["controlnet"]), "-o", str(tmp_path / "eps"), "--quiet"]) == 0
     assert "diffusion" not in verify_bundle(tmp_path / "eps")
     assert schedule_of(load_bundle(tmp_path / "eps")).prediction == "epsilon"
+
+
+def test_a_matgen_run_keeps_its_warm_starts_diffusion_unless_told(tmp_path):
+    """resolve_diffusion: a MatGen run warm-started from a v run stays v; --schedule
+    scaled_linear alone goes back to the paper's epsilon; without a warm start the paper's."""
+    from controlmat.errors import InputError
+    from controlmat.train.config import make_config
+    from controlmat.train.runs import resolve_diffusion
+
+    v_run = tmp_path / "mg-v"
+    v_run.mkdir()
+    (v_run / "run.json").write_text(json.dumps({"stage": "matgen", "preset": "tiny", "parent": None,
+                                                "diffusion": {"schedule": "zero_snr", "prediction": "v"}}))
+
+    def settled(**kw):
+        cfg = resolve_diffusion(make_config("matgen", "d", str(tmp_path / "o"), None, init="x", **kw), None)
+        return cfg.schedule, cfg.prediction
+
+    assert settled(warm_start=str(v_run)) == ("zero_snr", "v")
+    assert settled(warm_start=str(v_run), schedule="scaled_linear") == ("scaled_linear", "epsilon")
+    assert settled() == ("scaled_linear", "epsilon")
+    assert settled(prediction="v") == ("scaled_linear", "v")
+    assert settled(schedule="zero_snr") == ("zero_snr", "v")
+    cn = resolve_diffusion(make_config("controlnet", "d", str(tmp_path / "o"), None, init=str(v_run)), v_run)
+    assert (cn.schedule, cn.prediction) == ("zero_snr", "v")
+    # a resumed run keeps what it trained with, even without the flag; another one is refused
+    doc = json.loads((v_run / "run.json").read_text())
+    cfg = make_config("matgen", "d", str(v_run), None, init="x")
+    assert (resolve_diffusion(cfg, None, doc).schedule, resolve_diffusion(cfg, None, doc).prediction) == ("zero_snr", "v")
+    with pytest.raises(InputError, match="cannot go on with prediction epsilon"):
+        resolve_diffusion(make_config("matgen", "d", str(v_run), None, init="x", prediction="epsilon"), None, doc)
+    old_run = {"stage": "matgen", "preset": "tiny", "parent": None}  # before the record: the paper's
+    assert resolve_diffusion(cfg, None, old_run).prediction == "epsilon"

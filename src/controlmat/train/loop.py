@@ -212,8 +212,9 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
 
     cfg = cfg.check()
     check_height_convention(cfg, run_dir(cfg.init) if cfg.init else None)
-    cfg = resolve_diffusion(cfg, run_dir(cfg.init) if cfg.init else None)
     run = run_dir(cfg.out)
+    cfg = resolve_diffusion(cfg, run_dir(cfg.init) if cfg.init else None,
+                            read_run(run) if (run / RUN_JSON).is_file() else None)
     # resuming: the architecture the run was made with
     preset = run_preset(read_run(run)) if resume and (run / RUN_JSON).is_file() else get_preset(cfg.preset)
     size = cfg.size or preset.patch_pixels

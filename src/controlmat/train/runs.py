@@ -152,15 +152,25 @@ def diffusion_of(start: str | os.PathLike | None) -> dict:
     return {**PAPER_DIFFUSION, **found}
 
 
-def resolve_diffusion(cfg, init: Path | None):
+def resolve_diffusion(cfg, init: Path | None, existing: dict | None = None):
     """``cfg`` with its ``schedule`` and ``prediction`` settled. MatGen chooses them (unset:
     those of the run or model it warm-starts from, else the paper's; ``zero_snr`` alone means
     v-prediction); the ControlNet and the other stages over a MatGen learn or use its output,
-    so they take its convention, and a different one asked for is refused."""
+    so they take its convention, and a different one asked for is refused. ``existing``: the
+    run.json of the run being resumed, whose MatGen convention stays (the paper's where it
+    predates the record)."""
     from dataclasses import replace
 
     from controlmat.train.config import run_dir
 
+    if cfg.stage == "matgen" and existing is not None:
+        have = {**PAPER_DIFFUSION, **(existing.get("diffusion") or {})}
+        for key in ("schedule", "prediction"):
+            want = getattr(cfg, key)
+            if want and want != have[key]:
+                raise InputError(f"{cfg.out}: this run trains with {key} {have[key]}; it cannot go on with "
+                                 f"{key} {want}: leave --{key} out, or start another run (--warm-start it)")
+        return replace(cfg, **have).check()
     if cfg.stage == "matgen":
         base = diffusion_of(run_dir(cfg.warm_start)) if cfg.warm_start else dict(PAPER_DIFFUSION)
         schedule = cfg.schedule or base["schedule"]
