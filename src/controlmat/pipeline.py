@@ -285,7 +285,8 @@ def initial_latent(bundle: Bundle, noise: torch.Tensor, schedule: NoiseSchedule,
     N(0, I) misleads it (the shipped small model then painted metal almost everywhere).
     Drawing x_T from q(x_T) with the data's channel means (bundle.json "sampling",
     "latent_mean", measured on the training data when the model was exported) fixes the
-    start; without them it is the usual N(0, I).
+    start; without them it is the usual N(0, I). Under the zero_snr schedule (bundle.json
+    "diffusion") a_T = 0 and x_T is pure noise whatever the means.
 
     With ``start`` s < 1 the base scale starts at t = s T from the same q(x_t | mean): the
     steps above it, where an undertrained network predicts the noise worse than the channel

@@ -163,31 +163,27 @@ def resolve_diffusion(cfg, init: Path | None, existing: dict | None = None):
 
     from controlmat.train.config import run_dir
 
-    if cfg.stage == "matgen" and existing is not None:
-        have = {**PAPER_DIFFUSION, **(existing.get("diffusion") or {})}
+    def kept(have: dict, refusal: str):
         for key in ("schedule", "prediction"):
             want = getattr(cfg, key)
             if want and want != have[key]:
-                raise InputError(f"{cfg.out}: this run trains with {key} {have[key]}; it cannot go on with "
-                                 f"{key} {want}: leave --{key} out, or start another run (--warm-start it)")
-        return replace(cfg, **have).check()
+                raise InputError(refusal.format(key=key, have=have[key], want=want))
+        return replace(cfg, schedule=have["schedule"], prediction=have["prediction"]).check()
+
+    if cfg.stage == "vae":
+        return cfg
+    if cfg.stage == "matgen" and existing is not None:
+        return kept({**PAPER_DIFFUSION, **(existing.get("diffusion") or {})},
+                    f"{cfg.out}: this run trains with {{key}} {{have}}; it cannot go on with {{key}} {{want}}: "
+                    "leave --{key} out, or start another run (--warm-start it)")
     if cfg.stage == "matgen":
         base = diffusion_of(run_dir(cfg.warm_start)) if cfg.warm_start else dict(PAPER_DIFFUSION)
         schedule = cfg.schedule or base["schedule"]
-        kept = base["prediction"] if schedule == base["schedule"] else "epsilon"
-        prediction = cfg.prediction or ("v" if schedule == "zero_snr" else kept)
-        cfg = replace(cfg, schedule=schedule, prediction=prediction)
-    elif cfg.stage == "vae":
-        return cfg
-    else:
-        have = diffusion_of(init)
-        for key in ("schedule", "prediction"):
-            want = getattr(cfg, key)
-            if want and want != have[key]:
-                raise InputError(f"{init}: its MatGen was trained with {key} {have[key]}; a {cfg.stage} run over "
-                                 f"it works with MatGen's output and takes its {key}: leave --{key} out")
-        cfg = replace(cfg, schedule=have["schedule"], prediction=have["prediction"])
-    return cfg.check()
+        same = base["prediction"] if schedule == base["schedule"] else "epsilon"
+        prediction = cfg.prediction or ("v" if schedule == "zero_snr" else same)
+        return replace(cfg, schedule=schedule, prediction=prediction).check()
+    return kept(diffusion_of(init), f"{init}: its MatGen was trained with {{key}} {{have}}; a {cfg.stage} run over "
+                                    "it works with MatGen's output and takes its {key}: leave --{key} out")
 
 
 def model_components(model: str | os.PathLike) -> tuple[dict[str, nn.Module], list[dict], dict]:
