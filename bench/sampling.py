@@ -2,7 +2,7 @@
 with another seed than the training data): the place to choose sampling defaults, so that
 the real materials of bench/quality.py stay a test set nobody tuned on.
 
-Each variant is a set of SamplingOptions fields; the table gives the mean RMSE per map
+Each variant is a set of SamplingOptions fields (``steps`` among them overrides --steps); the table gives the mean RMSE per map
 (normal: cosine distance) and of re-renderings under the evaluation lights, beside the
 trivial baseline (basecolor = photo, flat, roughness 0.5, no metal) and the heuristic one on
 the same photos, and
@@ -73,7 +73,7 @@ def main() -> int:
                 if kw is None:
                     pred = (trivial if name == "trivial" else heuristic)(photo)
                 else:
-                    options = SamplingOptions(size=(a.size, a.size), steps=a.steps, seed=0, **kw)
+                    options = SamplingOptions(**{"size": (a.size, a.size), "steps": a.steps, "seed": 0, **kw})
                     pred = capture(photo, bundle, options)[0].maps
             colours.append(pred.basecolor)
             scores = map_rmse(pred, target)

@@ -467,3 +467,35 @@ def test_a_levels_init_starts_around_the_heads_prediction(tmp_path):
     # a model without a head
     with pytest.raises(InputError, match="levels head"):
         capture(p, build_bundle("tiny", seed=0), replace(opts, init="levels"))
+
+
+def test_the_estimate_init_starts_around_the_networks_own_x0_at_T(tiny):
+    """--init estimate: x_t around the one-step x0 estimate at t = T. Under zero_snr x_T is
+    pure noise and the estimate's eps is x_T itself, so at start 1 it is plain sampling, bit
+    for bit; at a lower start it is the DDIM jump from T to there (one extra network call,
+    counted in the progress units)."""
+    import copy
+
+    from controlmat.pipeline import estimate_start, schedule_of, total_units
+
+    model = copy.copy(tiny)
+    model.info = {**tiny.info, "diffusion": {"schedule": "zero_snr", "prediction": "v"}}
+    opts = SamplingOptions(size=(64, 64), seed=3, steps=4, guidance=1.0, rolling=False, multiscale=False)
+    plain = capture(photo(64, 64), model, replace(opts, init="noise", start=1.0))[0].maps
+    est = capture(photo(64, 64), model, replace(opts, init="estimate", start=1.0))[0].maps
+    assert torch.equal(plain.basecolor, est.basecolor) and torch.equal(plain.roughness, est.roughness)
+
+    calls = []
+    r = capture(photo(64, 64), model, replace(opts, init="estimate", start=0.5), progress=calls.append)[0]
+    assert r.meta["options"]["init"] == "estimate"
+    assert sum(calls) == total_units(model, [(64, 64)], replace(opts, init="estimate", start=0.5))
+
+    sch = schedule_of(model)
+    noise = torch.randn(1, 14, 8, 8, generator=torch.Generator().manual_seed(0))
+    x0 = torch.randn(1, 14, 8, 8, generator=torch.Generator().manual_seed(1))
+
+    def oracle(x, t):  # knows x0: the estimate at T is x0 and the start is q(x_t | x0) with that noise
+        a = sch.alpha_bar(t)
+        return sch.target(x0, (x - a**0.5 * x0) / (1 - a) ** 0.5, torch.tensor([t]))
+
+    torch.testing.assert_close(estimate_start(oracle, model, noise, sch, 500), sch.add_noise(x0, noise, 500))

@@ -241,11 +241,13 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
                    help="classifier-free guidance scale (default: the model's recommended, else 3.0)")
     p.add_argument("--start", type=float, default=None,
                    help="start the denoising at t = START x T (default: the model's recommended, else 1: pure noise)")
-    p.add_argument("--init", choices=["mean", "noise", "photo", "heuristic", "levels"], default=None,
+    p.add_argument("--init", choices=["mean", "noise", "photo", "heuristic", "levels", "estimate"], default=None,
                    help="what the denoising starts from, noised to t = START x T: the latents' channel means, "
                         "pure noise, (capture) a first guess from the photo: the photo as basecolor with "
                         "flat maps, or the classical heuristic, or the channel means the model's levels head "
-                        "predicts from the photo or --image (default: the model's recommended, else mean)")
+                        "predicts from the photo or --image, or the networks' own x0 estimate at t = T "
+                        "(estimate; for a zero_snr model, read from the photo alone) (default: the model's "
+                        "recommended, else mean)")
     p.add_argument("--control-scale", type=float, default=None,
                    help="capture: scale of the ControlNet's residuals, how strongly the photo steers "
                         "(default: the model's recommended, else 1)")
@@ -590,7 +592,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--guidance", type=float, default=None, help="the guidance scale to recommend in bundle.json")
     p.add_argument("--start", type=float, default=None,
                    help="the start (fraction of T) to recommend in bundle.json (bench/sampling.py measures it)")
-    p.add_argument("--init", choices=["mean", "noise", "photo", "heuristic", "levels"], default=None,
+    p.add_argument("--init", choices=["mean", "noise", "photo", "heuristic", "levels", "estimate"], default=None,
                    help="the capture init to recommend in bundle.json (bench/sampling.py measures it)")
     p.add_argument("--control-scale", type=float, default=None,
                    help="the ControlNet scale to recommend in bundle.json (bench/sampling.py measures it)")

@@ -63,7 +63,7 @@ UPSAMPLE_MODES = ("latent", "decode")
 #: - levels: q(x_t) around the channel means that the model's levels head predicts from the
 #:   photo (capture) or the reference image (generate --image; the training means without
 #:   one). Only the overall levels come from the photo, not its layout (see LevelsHead).
-INIT_MODES = ("mean", "noise", "photo", "heuristic", "levels")
+INIT_MODES = ("mean", "noise", "photo", "heuristic", "levels", "estimate")
 GUESS_INITS = ("photo", "heuristic")
 
 
@@ -89,7 +89,7 @@ class SamplingOptions:
     strength: float = 0.5  # re-noising strength of each doubling (fraction of T)
     refine_steps: int | None = None  # DDIM steps of a doubling at strength 1 (default: steps)
     start: float | None = None  # the base scale starts at t = start x T; None: the model's recommended (1.0 if none)
-    init: str | None = None  # the base scale's start: mean | noise | photo | heuristic | levels (INIT_MODES); None: the model's recommended (mean if none)
+    init: str | None = None  # the base scale's start: mean | noise | photo | heuristic | levels | estimate (INIT_MODES); None: the model's recommended (mean if none)
     decode_mode: str = "mean-match"  # full | naive | overlap | mean-match
     control_scale: float | None = None  # ControlNet residual scale; None: the model's recommended (1.0 if none)
     square: bool = False  # centre-crop non-square photos instead of keeping the aspect
@@ -258,6 +258,8 @@ def _denoise_scales(
             timesteps = schedule.timesteps(options.steps, options.start or 1.0)
             if options.init in (*GUESS_INITS, "levels"):  # photo inits: capture only; levels: a photo or image
                 x = schedule.add_noise(guess_at(w, h).to(noise.dtype), noise, timesteps[0])
+            elif options.init == "estimate":
+                x = estimate_start(bind(fn, cond), bundle, noise, schedule, timesteps[0])
             elif options.init == "mean":
                 x = initial_latent(bundle, noise, schedule, timesteps[0])
             else:
@@ -268,6 +270,19 @@ def _denoise_scales(
             x = schedule.add_noise(up, noise, timesteps[0])
         z = ddim_sample(bind(fn, cond), x, schedule, timesteps, eta=options.eta, generator=generator)
     return z
+
+
+def estimate_start(denoise: Callable[[torch.Tensor, int], torch.Tensor], bundle: Bundle, noise: torch.Tensor,
+                   schedule: NoiseSchedule, t: int) -> torch.Tensor:
+    """``--init estimate``: x_t around the networks' own x_0 estimate at t = T, from the x_T
+    of ``--init mean`` (pure noise under zero_snr, where that estimate can only come from the
+    photo and the global condition). Under zero_snr the estimate's noise is x_T itself, so
+    this is the deterministic DDIM step from T straight to t, and ``start`` 1 is plain
+    sampling; a lower start spends one network call at T, then the steps below t. For the
+    paper's schedule, x_t keeps the same noise around that estimate."""
+    top = schedule.num_train_timesteps - 1
+    x_top = initial_latent(bundle, noise, schedule, top)
+    return schedule.add_noise(schedule.predict_x0(x_top, denoise(x_top, top), top), noise, t)
 
 
 def schedule_of(bundle: Bundle) -> NoiseSchedule:
@@ -387,8 +402,8 @@ def total_units(bundle: Bundle, sizes: list[tuple[int, int]], options: SamplingO
     for k, (w, h) in enumerate(sizes):
         lh, lw = h // DOWNSAMPLE, w // DOWNSAMPLE
         mode = "full" if (lh <= p and lw <= p) else options.patch_mode
-        steps = len(schedule.timesteps(options.steps, options.start or 1.0)) if k == 0 else len(
-            schedule.timesteps(options.refine_steps or options.steps, options.strength))
+        steps = len(schedule.timesteps(options.steps, options.start or 1.0)) + (options.init == "estimate") if k == 0 \
+            else len(schedule.timesteps(options.refine_steps or options.steps, options.strength))
         units += steps * count_batches(lh, lw, p, mode, options.max_batch)
     w, h = sizes[-1]
     lh, lw = h // DOWNSAMPLE, w // DOWNSAMPLE
