@@ -62,7 +62,9 @@ UPSAMPLE_MODES = ("latent", "decode")
 #:   the diffusion then only has to correct it, from t = start x T down;
 #: - levels: q(x_t) around the channel means that the model's levels head predicts from the
 #:   photo (capture) or the reference image (generate --image; the training means without
-#:   one). Only the overall levels come from the photo, not its layout (see LevelsHead).
+#:   one). Only the overall levels come from the photo, not its layout (see LevelsHead);
+#: - estimate: q(x_t) around the networks' own one-step x_0 estimate at t = T (see
+#:   estimate_start; for a zero_snr model, made from the photo and condition alone).
 INIT_MODES = ("mean", "noise", "photo", "heuristic", "levels", "estimate")
 GUESS_INITS = ("photo", "heuristic")
 
