@@ -681,7 +681,7 @@ def test_level_swap_moves_x_t_to_the_training_levels_and_keeps_the_target_x0():
     a = sched.alphas_cumprod[t].float().view(-1, 1, 1, 1)
     zt = a.sqrt() * z0 + (1 - a).sqrt() * noise
     mean = torch.tensor([0.3, 0.2, -0.1])
-    new_zt, new_eps = swap_levels(zt, t, noise, sched, mean, t_from=400)
+    new_zt, new_eps = swap_levels(zt, t, noise, z0, sched, mean, t_from=400)
     assert torch.equal(new_zt[:2], zt[:2]) and torch.equal(new_eps[:2], noise[:2])
     around = z0 - z0.mean((2, 3), keepdim=True) + mean.view(1, 3, 1, 1)
     torch.testing.assert_close(new_zt[2:], (a.sqrt() * around + (1 - a).sqrt() * noise)[2:], rtol=0, atol=1e-5)

@@ -23,6 +23,8 @@ BETA_START = 0.00085
 BETA_END = 0.012
 SCHEDULES = ("scaled_linear", "zero_snr")
 PREDICTIONS = ("epsilon", "v")
+#: The convention of every model and run made before it was recorded (the paper's).
+PAPER_DIFFUSION = {"schedule": "scaled_linear", "prediction": "epsilon"}
 
 
 @dataclass(frozen=True)
@@ -67,8 +69,8 @@ class NoiseSchedule:
     def of(cls, diffusion: dict | None) -> NoiseSchedule:
         """The schedule of a bundle.json / run "diffusion" record; none: the paper's
         (scaled_linear, epsilon), as every model made before the record existed."""
-        d = diffusion or {}
-        return cls.named(d.get("schedule", "scaled_linear"), d.get("prediction", "epsilon"))
+        d = {**PAPER_DIFFUSION, **(diffusion or {})}
+        return cls.named(d["schedule"], d["prediction"])
 
     @property
     def num_train_timesteps(self) -> int:

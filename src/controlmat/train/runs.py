@@ -18,6 +18,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from controlmat.diffusion.schedule import PAPER_DIFFUSION
 from controlmat.errors import InputError
 from controlmat.models.presets import Preset, get_preset
 from controlmat.train.state import find_state
@@ -130,10 +131,6 @@ def check_height_convention(cfg, init: Path | None) -> None:
         fix = "add --normalize-height" if parent else "leave --normalize-height off"
         raise InputError(f"{init}: its VAE was trained on {have}; a {cfg.stage} run over it must see them the "
                          f"same way: {fix}")
-
-
-#: The diffusion convention of every model and run made before it was recorded (the paper's).
-PAPER_DIFFUSION = {"schedule": "scaled_linear", "prediction": "epsilon"}
 
 
 def diffusion_of(start: str | os.PathLike | None) -> dict:

@@ -211,7 +211,7 @@ class VAEStage(nn.Module):
 def stage_schedule(cfg: TrainConfig) -> NoiseSchedule:
     """The noise schedule and prediction a MatGen or ControlNet run trains with (settled by
     ``runs.resolve_diffusion``; unset: the paper's)."""
-    return NoiseSchedule.named(cfg.schedule or "scaled_linear", cfg.prediction or "epsilon")
+    return NoiseSchedule.of({k: v for k, v in (("schedule", cfg.schedule), ("prediction", cfg.prediction)) if v})
 
 
 class Noised(NamedTuple):
@@ -242,7 +242,7 @@ def _diffusion_inputs(vae, x: torch.Tensor, g: torch.Generator, schedule: NoiseS
     return Noised(a.sqrt() * z0 + (1 - a).sqrt() * noise, t.to(x.device), noise, z0)
 
 
-def swap_levels(zt: torch.Tensor, t: torch.Tensor, noise: torch.Tensor, schedule: NoiseSchedule,
+def swap_levels(zt: torch.Tensor, t: torch.Tensor, noise: torch.Tensor, z0: torch.Tensor, schedule: NoiseSchedule,
                 mean: torch.Tensor, t_from: int) -> tuple[torch.Tensor, torch.Tensor]:
     """(x_t, eps target) with the samples at t >= ``t_from`` moved to the levels sampling
     starts from: x_t + sqrt(a) (mean - z0's channel means), where ``mean`` (C,) is the
@@ -255,8 +255,7 @@ def swap_levels(zt: torch.Tensor, t: torch.Tensor, noise: torch.Tensor, schedule
     and metalness from x_t and not from the photo; a capture starts around the training
     means and so gets the training levels back."""
     a = schedule.alphas_cumprod[t].to(device=zt.device, dtype=zt.dtype).view(-1, 1, 1, 1)
-    z0_mean = ((zt - (1 - a).sqrt() * noise) / a.sqrt()).mean(dim=(2, 3), keepdim=True)
-    shift = (mean.to(zt).view(1, -1, 1, 1) - z0_mean) * (t >= t_from).to(zt).view(-1, 1, 1, 1)
+    shift = (mean.to(zt).view(1, -1, 1, 1) - z0.mean(dim=(2, 3), keepdim=True)) * (t >= t_from).to(zt).view(-1, 1, 1, 1)
     return zt + a.sqrt() * shift, noise + (a / (1 - a)).sqrt() * shift
 
 
@@ -380,7 +379,7 @@ class ControlNetStage(nn.Module):
         zt, t, noise, z0 = _diffusion_inputs(self.vae, batch["material"], g, self.schedule, self.cfg.noise_offset)
         if self.cfg.level_swap > 0:  # x_t moves, the target x_0 stays z0 (so does v's, from the new noise)
             t_from = round((1 - self.cfg.level_swap) * (self.schedule.num_train_timesteps - 1))
-            zt, noise = swap_levels(zt, t, noise, self.schedule, torch.tensor(self.latent_mean), t_from)
+            zt, noise = swap_levels(zt, t, noise, z0, self.schedule, torch.tensor(self.latent_mean), t_from)
         with torch.no_grad():
             tokens = dropped_tokens(self.encoder, photo, g, self.cfg.cond_drop)
         out = predict_noise(self.unet, self.controlnet, zt, t, tokens, self.condition(photo, g))
