@@ -420,6 +420,23 @@ def test_colour_anchoring_is_off_unless_asked_or_recommended(tmp_path):
     assert generate(rec, opts)[0].meta["options"]["colour"] == "off"
 
 
+def test_a_recommended_photo_pixel_colour_mode_gives_way_to_local_for_a_tileable_capture(tmp_path):
+    from controlmat.material.colour import match_photo_colour
+    from controlmat.models.bundle import load_bundle
+
+    save_bundle(build_bundle("tiny", seed=0), tmp_path / "m", sampling={"colour": "detail"})
+    rec = load_bundle(tmp_path / "m")
+    p = 0.2 + 0.6 * torch.rand(3, 64, 64, generator=torch.Generator().manual_seed(1))
+    opts = SamplingOptions(size=(64, 64), steps=1, seed=0)
+    r = capture(p, rec, opts)[0]
+    off = capture(p, rec, replace(opts, colour="off"))[0]
+    assert r.meta["options"]["colour"] == "detail"
+    assert torch.equal(r.maps.basecolor, match_photo_colour(off.maps.basecolor, p, "detail"))
+    assert capture(p, rec, replace(opts, tileable=True))[0].meta["options"]["colour"] == "local"
+    with pytest.raises(InputError, match="do not tile"):  # asked for by name: refused before any sampling
+        SamplingOptions(colour="photo", tileable=True).check()
+
+
 def test_a_levels_init_starts_around_the_heads_prediction(tmp_path):
     """--init levels: an untrained head predicts the training means, so it equals --init
     mean bit-exactly (capture and generate --image); a head that predicts other levels moves

@@ -13,6 +13,8 @@ from pathlib import Path
 
 from controlmat.errors import InputError
 
+COLOUR_CHOICES = ("off", "mean", "local", "detail", "photo")  # material.colour.COLOUR_MODES, without importing torch
+
 EXIT_OK, EXIT_INTERNAL, EXIT_INPUT = 0, 1, 2
 
 
@@ -503,10 +505,11 @@ def build_parser() -> argparse.ArgumentParser:
     _sampling_args(p)
     p.add_argument("--tileable", action="store_true", help="border inpainting + rolling: a material that tiles")
     p.add_argument("--square", action="store_true", help="centre-crop non-square photos")
-    p.add_argument("--colour", choices=["off", "mean", "local"], default=None,
-                   help="anchor the basecolor to the photo's colour (a post-process, not in the paper): one "
-                        "gain per channel (mean) or a smooth gain field (local); for evenly lit photos "
-                        "(default: the model's recommended, else off)")
+    p.add_argument("--colour", choices=COLOUR_CHOICES, default=None,
+                   help="anchor the basecolor to the photo (a post-process, not in the paper): its colour, by "
+                        "one gain per channel (mean) or a smooth gain field (local); or its pixels, at the "
+                        "capture's colour (detail) or brightness (photo), not with --tileable; for evenly lit "
+                        "photos (default: the model's recommended, else off)")
     p.set_defaults(func=cmd_capture)
 
     p = sub.add_parser("generate", help="generate a tileable material from text, an image, or nothing")
@@ -596,7 +599,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the capture init to recommend in bundle.json (bench/sampling.py measures it)")
     p.add_argument("--control-scale", type=float, default=None,
                    help="the ControlNet scale to recommend in bundle.json (bench/sampling.py measures it)")
-    p.add_argument("--colour", choices=["off", "mean", "local"], default=None,
+    p.add_argument("--colour", choices=COLOUR_CHOICES, default=None,
                    help="the capture colour anchoring to recommend in bundle.json (bench/sampling.py measures it)")
     p.add_argument("--vae", default=None, help="a decoder fine-tuning run whose decoder replaces the runs' own")
     p.add_argument("--overwrite", action="store_true")

@@ -40,7 +40,7 @@ from controlmat.diffusion.patching import (
 from controlmat.diffusion.sampler import ddim_sample
 from controlmat.diffusion.schedule import NoiseSchedule
 from controlmat.errors import ControlmatError, InputError
-from controlmat.material.colour import COLOUR_MODES, match_photo_colour
+from controlmat.material.colour import COLOUR_MODES, PHOTO_MODES, match_photo_colour
 from controlmat.material.maps import MaterialMaps, MaterialMean
 from controlmat.models.bundle import Bundle
 from controlmat.models.controlnet import predict_noise
@@ -95,7 +95,7 @@ class SamplingOptions:
     decode_mode: str = "mean-match"  # full | naive | overlap | mean-match
     control_scale: float | None = None  # ControlNet residual scale; None: the model's recommended (1.0 if none)
     square: bool = False  # centre-crop non-square photos instead of keeping the aspect
-    colour: str | None = None  # capture: anchor the basecolor to the photo's colour, off | mean | local (material.colour); None: the model's recommended (off if none)
+    colour: str | None = None  # capture: anchor the basecolor to the photo, off | mean | local | detail | photo (material.colour); None: the model's recommended (off if none; local for a tileable capture when it is detail or photo)
 
     def check(self) -> SamplingOptions:
         if self.guidance is not None and not 0 <= self.guidance <= 50:
@@ -124,6 +124,9 @@ class SamplingOptions:
             raise InputError(f"--init must be one of {', '.join(INIT_MODES)}, got {self.init!r}")
         if self.colour is not None and self.colour not in COLOUR_MODES:
             raise InputError(f"--colour must be one of {', '.join(COLOUR_MODES)}, got {self.colour!r}")
+        if self.colour in PHOTO_MODES and self.tileable:
+            raise InputError(f"--colour {self.colour} takes the photo's pixels, which do not tile: "
+                             "use --colour local or mean with --tileable")
         if self.init == "noise" and self.start not in (None, 1.0):
             raise InputError("--init noise starts at t = T: it takes no --start below 1")
         if self.size is not None:
@@ -461,7 +464,10 @@ def model_defaults(options: SamplingOptions, bundle: Bundle, *, photo: bool = Tr
     if options.start is None:
         options = replace(options, start=1.0 if options.init == "noise" else float(rec.get("start", 1.0)))
     if options.colour is None:
-        options = replace(options, colour=str(rec.get("colour", "off")) if photo else "off")
+        colour = str(rec.get("colour", "off")) if photo else "off"
+        if colour in PHOTO_MODES and options.tileable:  # the photo's pixels do not tile: its colour still can
+            colour = "local"
+        options = replace(options, colour=colour)
     if options.init == "levels" and bundle.levels is None:
         raise InputError("--init levels needs a model with a levels head (levels/), and this one has none: "
                          "use --init mean, or export the model with a levels run")

@@ -66,3 +66,47 @@ def test_local_follows_colour_regions_and_stays_tileable():
         inner = (g[..., 1:] - g[..., :-1]).abs().max()
         assert (wrap <= inner * 1.01) if periodic else (wrap > 4 * inner)
     assert seam_score(match_photo_colour(tileable, ramp, "local", tileable=True)) < 2  # no step at the wrap
+
+
+def texture(h, w, seed):
+    """A fine random texture in [0.2, 1] (its own layout below any cell)."""
+    return 0.2 + 0.8 * torch.rand(3, h, w, generator=torch.Generator().manual_seed(seed))
+
+
+def test_detail_takes_the_photos_layout_at_the_estimates_colour():
+    h = w = 64
+    estimate = torch.tensor([0.5, 0.5, 0.3]).view(3, 1, 1).expand(3, h, w).contiguous()  # smooth: levels only
+    tex = texture(h, w, 0).mean(0, keepdim=True).expand(3, -1, -1)
+    photo = tex * torch.tensor([0.6, 0.7, 0.9]).view(3, 1, 1)  # the photo's texture, under a blue cast (gains within max_gain)
+    out = match_photo_colour(estimate, photo, "detail", grid=1)
+    lo, lp, le = srgb_to_linear(out), srgb_to_linear(photo), srgb_to_linear(estimate)
+    ratio = lo / lp  # one gain per channel: every pixel's layout is the photo's
+    assert torch.allclose(ratio, ratio[:, :1, :1].expand_as(ratio), rtol=1e-3)
+    assert torch.allclose(lo.mean((1, 2)), le.mean((1, 2)), rtol=1e-3)  # the estimate's colour, not the photo's
+    # finer cells: the estimate's levels per region, the photo's layout within them
+    half = estimate.clone()
+    half[:, :, w // 2 :] *= 0.5
+    out = srgb_to_linear(match_photo_colour(half, photo, "detail", grid=8))
+    assert out[:, :, : w // 4].mean() > 1.7 * out[:, :, -w // 4 :].mean()
+    corr = torch.corrcoef(torch.stack([out[1, :, :8].flatten(), lp[1, :, :8].flatten()]))[0, 1]
+    assert corr > 0.99
+
+
+def test_photo_keeps_the_photos_colour_at_the_estimates_brightness():
+    h = w = 48
+    estimate = field(h, w, 4, 0.3, 0.5)
+    photo = texture(h, w, 1) * torch.tensor([0.9, 0.6, 0.3]).view(3, 1, 1)
+    out = match_photo_colour(estimate, photo, "photo", grid=1)
+    lo, lp, le = srgb_to_linear(out), srgb_to_linear(photo), srgb_to_linear(estimate)
+    ratio = lo / lp  # one gain for all three channels and every pixel: the photo's chromaticity
+    assert torch.allclose(ratio, ratio[:1, :1, :1].expand_as(ratio), rtol=1e-3)
+    assert torch.allclose(lo.mean(), le.mean(), rtol=1e-3)  # brightness: the estimate's
+    # a photo of another size is resampled to the estimate's
+    assert match_photo_colour(estimate, photo[:, ::2, ::2], "photo").shape == estimate.shape
+
+
+def test_the_photo_pixel_modes_refuse_a_tileable_material():
+    bc, ph = field(32, 32, 0), field(32, 32, 1)
+    for mode in ("detail", "photo"):
+        with pytest.raises(InputError, match="do not tile"):
+            match_photo_colour(bc, ph, mode, tileable=True)

@@ -6,7 +6,7 @@ Endpoints (JSON unless said; errors are ``{"error": message}`` with a 4xx/5xx st
 - ``POST /api/jobs``: multipart form: ``task`` (capture | generate), ``photo`` (file, for
   capture or as generate's reference image), ``prompt``, ``size``, ``tileable``, ``seed``,
   ``samples``, ``average`` (draws averaged into each result, 1-8), ``steps``, ``guidance``,
-  ``colour`` (capture colour anchoring: off | mean | local, empty for the model's choice). Returns the job with its queue position.
+  ``colour`` (capture colour anchoring: off | mean | local | detail | photo, empty for the model's choice). Returns the job with its queue position.
 - ``GET /api/jobs``: every job, newest first (the history, finished ones kept on disk).
 - ``GET /api/jobs/{id}``, ``POST /api/jobs/{id}/cancel``, ``DELETE /api/jobs/{id}``.
 - ``GET /api/jobs/{id}/events``: server-sent events, one JSON job per change, until done.

@@ -12,6 +12,16 @@ per-channel gain that gives it the photo's chromaticity:
   cells on the longer side), interpolated bilinearly (periodically for tileable materials,
   so that a tileable basecolor stays tileable).
 
+``detail`` and ``photo`` go the other way: the basecolor is the photo, brought to the
+estimate's levels. The photo's linear colour is multiplied by a smooth field (as ``local``'s)
+of the ratio of the estimate's cell means to the photo's: per channel for ``detail`` (the
+estimate's colour and brightness), or one ratio of the channel means for ``photo`` (the
+estimate's brightness, the photo's colour). Below the cell size every pixel's layout is the
+photo's, which an estimate made through an 8-px latent blurs or redraws; above it the
+brightness (and for ``detail`` the colour) is the estimate's, its delighting. Shading finer
+than a cell (a relief's shadows, a highlight) stays in the basecolor, as it is in the photo.
+They take the photo's pixels, which do not tile, so a tileable capture refuses them.
+
 A photo under strongly coloured light (a sunset, a tungsten lamp) passes that light's colour
 on: white-balance such photos first, or leave this off.
 """
@@ -24,7 +34,8 @@ import torch.nn.functional as F
 from controlmat.errors import InputError
 from controlmat.material.maps import linear_to_srgb, srgb_to_linear
 
-COLOUR_MODES = ("off", "mean", "local")
+COLOUR_MODES = ("off", "mean", "local", "detail", "photo")
+PHOTO_MODES = ("detail", "photo")  # the modes that take the photo's pixels
 EPS = 1e-4
 
 
@@ -33,20 +44,30 @@ def _chromaticity(x: torch.Tensor) -> torch.Tensor:
     return x / x.mean(0, keepdim=True).clamp_min(EPS)
 
 
-def _cell_gains(bc: torch.Tensor, ph: torch.Tensor, cells: tuple[int, int], max_gain: float) -> torch.Tensor:
-    """(3, *cells) gains from the mean linear colours of each cell of basecolor and photo."""
+def _cell_gains(bc: torch.Tensor, ph: torch.Tensor, cells: tuple[int, int], max_gain: float,
+                mode: str) -> torch.Tensor:
+    """(3, *cells) gains from the mean linear colours of each cell of basecolor and photo: of the
+    basecolor towards the photo's chromaticity ("mean", "local"), or of the photo towards the
+    basecolor's colour ("detail") or brightness ("photo")."""
     cb = F.adaptive_avg_pool2d(bc[None], cells)[0] + EPS
     cp = F.adaptive_avg_pool2d(ph[None], cells)[0] + EPS
-    return (_chromaticity(cp) / _chromaticity(cb)).clamp(1 / max_gain, max_gain)
+    if mode == "detail":
+        gain = cb / cp
+    elif mode == "photo":
+        gain = (cb.mean(0, keepdim=True) / cp.mean(0, keepdim=True)).expand(3, -1, -1)
+    else:
+        gain = _chromaticity(cp) / _chromaticity(cb)
+    return gain.clamp(1 / max_gain, max_gain)
 
 
 def _gain(bc: torch.Tensor, ph: torch.Tensor, mode: str, grid: int, tileable: bool, max_gain: float) -> torch.Tensor:
-    """The gain of linear basecolor ``bc`` towards linear photo ``ph`` ("mean" or "local")."""
+    """The gain of linear basecolor ``bc`` towards linear photo ``ph`` ("mean" or "local"), or of
+    the photo towards the basecolor ("detail", "photo")."""
     if mode == "mean":
-        return _cell_gains(bc, ph, (1, 1), max_gain)
+        return _cell_gains(bc, ph, (1, 1), max_gain, mode)
     h, w = bc.shape[-2:]
     cells = (max(1, round(grid * h / max(h, w))), max(1, round(grid * w / max(h, w))))
-    g = _cell_gains(bc, ph, cells, max_gain)
+    g = _cell_gains(bc, ph, cells, max_gain, mode)
     # one cell of padding (the opposite edge's cells when tileable), then bilinear
     # interpolation at the pixel centres: a smooth field, periodic when tileable
     g = F.pad(g[None], (1, 1, 1, 1), mode="circular" if tileable else "replicate")[0]
@@ -84,8 +105,21 @@ def match_photo_colour(basecolor: torch.Tensor, photo: torch.Tensor, mode: str =
     if photo.dim() != 3 or photo.shape[0] != 3:
         raise InputError(f"a photo must be (3, H, W), got {tuple(photo.shape)}")
     bc = srgb_to_linear(basecolor.float())  # once, for the gain and for its product
-    gain = _gain(bc, srgb_to_linear(photo.float()), mode, grid, tileable, max_gain)
-    return linear_to_srgb(bc * gain).to(basecolor.dtype)
+    ph = srgb_to_linear(photo.float())
+    if mode in PHOTO_MODES:
+        if tileable:
+            raise InputError(f"colour mode {mode!r} takes the photo's pixels, which do not tile: "
+                             "use 'local' or 'mean' for a tileable material")
+        if ph.shape[-2:] != bc.shape[-2:]:  # the photo's pixels, at the basecolor's size
+            ph = _resize(ph, tuple(bc.shape[-2:]))
+    gain = _gain(bc, ph, mode, grid, tileable, max_gain)
+    out = ph * gain if mode in PHOTO_MODES else bc * gain
+    return linear_to_srgb(out).to(basecolor.dtype)
 
 
-__all__ = ["COLOUR_MODES", "colour_gain", "match_photo_colour"]
+def _resize(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """(3, h, w) -> (3, *size), bilinear, antialiased when it shrinks (as the pipeline resizes photos)."""
+    return F.interpolate(x[None], size=size, mode="bilinear", align_corners=False, antialias=True)[0]
+
+
+__all__ = ["COLOUR_MODES", "PHOTO_MODES", "colour_gain", "match_photo_colour"]
