@@ -7,8 +7,11 @@ Each variant is a set of SamplingOptions fields (``steps`` among them overrides 
 trivial baseline (basecolor = photo, flat, roughness 0.5, no metal) and the heuristic one on
 the same photos, and
 how much of the basecolors' colour the estimates keep (eval.metrics.chroma_kept).
+With --tints the photos are seen under light of other colours: sample i's linear photo is
+multiplied by the white point of TINTS[i mod 5] (3000 to 8000 K against the renders' 6500 K,
+normalised to a mean gain of 1), which tests what a colour anchoring assumes about the light.
 Run: .venv/bin/python bench/sampling.py [--model DIR] [--count 24] [--size 128] [--steps 25]
-     [--variants '{"name": {"start": 0.7}, ...}']
+     [--variants '{"name": {"start": 0.7}, ...}'] [--tints]
 """
 
 from __future__ import annotations
@@ -29,10 +32,27 @@ DEFAULT_VARIANTS = {  # explicit: a field left out takes the model's recommended
     "start 0.8, control x3, colour local": {"init": "mean", "start": 0.8, "control_scale": 3.0, "colour": "local"},
     "start 0.4, control x3, colour local": {"init": "mean", "start": 0.4, "control_scale": 3.0, "colour": "local"},
     "photo init, start 0.3, control x3, colour off": {"init": "photo", "start": 0.3, "control_scale": 3.0, "colour": "off"},
+    "start 0.6, control x3, colour detail": {"init": "mean", "start": 0.6, "control_scale": 3.0, "colour": "detail"},
+    "start 0.6, control x3, colour photo": {"init": "mean", "start": 0.6, "control_scale": 3.0, "colour": "photo"},
     "start 0.6, control x3, colour local, average 4": {"init": "mean", "start": 0.6, "control_scale": 3.0, "colour": "local",
                                                        "average": 4},
 }
 BASELINES = ("trivial", "heuristic")
+#: White points (linear sRGB, relative to 6500 K) of blackbody light at these temperatures.
+TINTS = {"3000 K": (1.0, 0.71, 0.42), "4000 K": (1.0, 0.82, 0.64), "5000 K": (1.0, 0.90, 0.81),
+         "6500 K": (1.0, 1.0, 1.0), "8000 K": (0.88, 0.93, 1.0)}
+
+
+def tinted(photos):
+    """The photos (N, 3, H, W sRGB) under the TINTS in turn (see the module)."""
+    import torch
+
+    from controlmat.material.maps import linear_to_srgb, srgb_to_linear
+
+    gains = torch.tensor(list(TINTS.values()))
+    gains = gains / gains.mean(1, keepdim=True)
+    g = gains[torch.arange(len(photos)) % len(gains)].view(-1, 3, 1, 1)
+    return linear_to_srgb(srgb_to_linear(photos) * g)
 
 
 def main() -> int:
@@ -54,14 +74,18 @@ def main() -> int:
     ap.add_argument("--size", type=int, default=128)
     ap.add_argument("--steps", type=int, default=25)
     ap.add_argument("--variants", default=None, help="JSON: name -> SamplingOptions fields")
+    ap.add_argument("--tints", action="store_true", help="photos under light of other colours (TINTS)")
     a = ap.parse_args()
     variants = json.loads(a.variants) if a.variants else DEFAULT_VARIANTS
     bundle = load_bundle(a.model or default_model_dir()).channels_last()
     batch = val_batch(a.val, a.size, a.count)
+    if a.tints:
+        batch["photo"] = tinted(batch["photo"])
     _, setups, _ = eval_lights(None)
     targets = [MaterialMaps.from_tensor(x) for x in batch["material"]]
     methods = {**dict.fromkeys(BASELINES), **variants}
-    print(f"{len(targets)} held-out procedural samples ({Path(a.val).name}), {a.size} px, {a.steps} DDIM steps, seed 0\n")
+    print(f"{len(targets)} held-out procedural samples ({Path(a.val).name}), {a.size} px, {a.steps} DDIM steps, seed 0"
+          + (", photos under tinted light (" + ", ".join(TINTS) + " in turn)" if a.tints else "") + "\n")
     print("| sampling | " + " | ".join(KEYS) + " | basecolor chroma kept | time (s) |")
     print("|---" * (len(KEYS) + 3) + "|")
     for name, kw in methods.items():

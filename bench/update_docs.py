@@ -24,7 +24,7 @@ SECTIONS = {  # name: (title for a new section, command)
     "data": ("Training data (`bench/data.py`)", ["bench/data.py"]),
     "training": ("Training cost (`bench/training.py`)", ["bench/training.py"]),
     "vae_recon": ("VAE reconstruction (`bench/vae_recon.py`)", ["bench/vae_recon.py"]),
-    "quality": ("Quality on the real materials (`bench/quality.py`)", ["bench/quality.py", "--colours", "off,mean,local"]),
+    "quality": ("Quality on the real materials (`bench/quality.py`)", ["bench/quality.py", "--colours", "off,detail,photo,local"]),
     "ablations": ("Ablations of Sec. 6.4 (`bench/ablations.py`)", ["bench/ablations.py"]),
     "tileability": ("Tileability of the outputs (`bench/tileability.py`)", ["bench/tileability.py"]),
     "categories": ("Contact sheet of the training data (`bench/categories.py`)", ["bench/categories.py"]),
