@@ -96,6 +96,8 @@ def test_bad_requests_are_json_errors(tiny_model, tmp_path):
         ({"task": "capture", "average": "9"}, {"photo": ("a.png", png(), "image/png")}, "average"),
         ({"task": "capture", "steps": "x"}, {"photo": ("a.png", png(), "image/png")}, "whole number"),
         ({"task": "capture", "colour": "sepia"}, {"photo": ("a.png", png(), "image/png")}, "colour must be one of"),
+        ({"task": "capture", "colour": "detail", "tileable": "true"}, {"photo": ("a.png", png(), "image/png")},
+         "do not tile"),
         ({"task": "explode"}, None, "task"),
     ]
     for data, files, words in cases:

@@ -110,3 +110,10 @@ def test_the_photo_pixel_modes_refuse_a_tileable_material():
     for mode in ("detail", "photo"):
         with pytest.raises(InputError, match="do not tile"):
             match_photo_colour(bc, ph, mode, tileable=True)
+
+
+def test_the_cli_offers_every_colour_mode():
+    from controlmat.cli import COLOUR_CHOICES
+    from controlmat.material.colour import COLOUR_MODES
+
+    assert COLOUR_CHOICES == COLOUR_MODES  # the CLI spells them out so that --help needs no torch

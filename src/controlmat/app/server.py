@@ -28,7 +28,7 @@ from pathlib import Path
 
 from controlmat.app.jobs import Job, JobStore, valid_id
 from controlmat.errors import InputError
-from controlmat.material.colour import COLOUR_MODES
+from controlmat.material.colour import COLOUR_MODES, PHOTO_MODES
 
 STATIC = Path(__file__).resolve().parent / "static"
 REPO_NODE_MODULES = Path(__file__).resolve().parents[3] / "node_modules"
@@ -76,9 +76,13 @@ def parse_options(form: dict) -> dict:
     colour = form.get("colour") or None  # None: the model's recommended
     if colour is not None and colour not in COLOUR_MODES:
         raise InputError(f"colour must be one of {', '.join(COLOUR_MODES)}, or empty for the model's choice")
+    tileable = str(form.get("tileable", "false")).lower() in ("1", "true", "on", "yes")
+    if colour in PHOTO_MODES and tileable:
+        raise InputError(f"colour {colour!r} takes the photo's pixels, which do not tile: "
+                         "choose 'local' or 'mean', or untick Tileable")
     return {
         "size": size,
-        "tileable": str(form.get("tileable", "false")).lower() in ("1", "true", "on", "yes"),
+        "tileable": tileable,
         "seed": _int(form.get("seed"), "seed", 0, 2**31 - 1, None),
         "samples": _int(form.get("samples"), "samples", 1, MAX_SAMPLES, 1),
         "average": _int(form.get("average"), "average", 1, MAX_AVERAGE, 1),

@@ -98,7 +98,9 @@ def colour_gain(basecolor: torch.Tensor, photo: torch.Tensor, mode: str = "mean"
 def match_photo_colour(basecolor: torch.Tensor, photo: torch.Tensor, mode: str = "mean", *, grid: int = 8,
                        tileable: bool = False, max_gain: float = 4.0) -> torch.Tensor:
     """(3, H, W) sRGB basecolor -> the same with the chromaticity of ``photo`` ((3, h, w) sRGB,
-    any size of the same aspect): see the module. ``mode`` "off" returns ``basecolor``."""
+    any size of the same aspect; "mean", "local"), or ``photo`` resampled to (H, W) and brought
+    to the basecolor's colour ("detail") or brightness ("photo"): see the module. ``mode``
+    "off" returns ``basecolor``."""
     if mode == "off":
         return basecolor
     _check_mode(mode)
