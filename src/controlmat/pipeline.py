@@ -40,7 +40,7 @@ from controlmat.diffusion.patching import (
 from controlmat.diffusion.sampler import ddim_sample
 from controlmat.diffusion.schedule import NoiseSchedule
 from controlmat.errors import ControlmatError, InputError
-from controlmat.material.colour import COLOUR_MODES, PHOTO_MODES, match_photo_colour
+from controlmat.material.colour import COLOUR_MODES, PHOTO_MODES, check_tileable, match_photo_colour
 from controlmat.material.maps import MaterialMaps, MaterialMean
 from controlmat.models.bundle import Bundle
 from controlmat.models.controlnet import predict_noise
@@ -124,9 +124,7 @@ class SamplingOptions:
             raise InputError(f"--init must be one of {', '.join(INIT_MODES)}, got {self.init!r}")
         if self.colour is not None and self.colour not in COLOUR_MODES:
             raise InputError(f"--colour must be one of {', '.join(COLOUR_MODES)}, got {self.colour!r}")
-        if self.colour in PHOTO_MODES and self.tileable:
-            raise InputError(f"--colour {self.colour} takes the photo's pixels, which do not tile: "
-                             "use --colour local or mean with --tileable")
+        check_tileable(self.colour, self.tileable)
         if self.init == "noise" and self.start not in (None, 1.0):
             raise InputError("--init noise starts at t = T: it takes no --start below 1")
         if self.size is not None:

@@ -28,7 +28,7 @@ from pathlib import Path
 
 from controlmat.app.jobs import Job, JobStore, valid_id
 from controlmat.errors import InputError
-from controlmat.material.colour import COLOUR_MODES, PHOTO_MODES
+from controlmat.material.colour import COLOUR_MODES, check_tileable
 
 STATIC = Path(__file__).resolve().parent / "static"
 REPO_NODE_MODULES = Path(__file__).resolve().parents[3] / "node_modules"
@@ -77,9 +77,7 @@ def parse_options(form: dict) -> dict:
     if colour is not None and colour not in COLOUR_MODES:
         raise InputError(f"colour must be one of {', '.join(COLOUR_MODES)}, or empty for the model's choice")
     tileable = str(form.get("tileable", "false")).lower() in ("1", "true", "on", "yes")
-    if colour in PHOTO_MODES and tileable:
-        raise InputError(f"colour {colour!r} takes the photo's pixels, which do not tile: "
-                         "choose 'local' or 'mean', or untick Tileable")
+    check_tileable(colour, tileable)
     return {
         "size": size,
         "tileable": tileable,

@@ -85,6 +85,13 @@ def _check_mode(mode: str) -> None:
         raise InputError(f"colour mode must be one of {', '.join(COLOUR_MODES)}, got {mode!r}")
 
 
+def check_tileable(mode: str | None, tileable: bool) -> None:
+    """Refuse a mode that takes the photo's pixels (PHOTO_MODES) for a tileable material."""
+    if tileable and mode in PHOTO_MODES:
+        raise InputError(f"colour mode {mode!r} takes the photo's pixels, which do not tile: "
+                         "use 'local' or 'mean' for a tileable material")
+
+
 def colour_gain(basecolor: torch.Tensor, photo: torch.Tensor, mode: str = "mean", *, grid: int = 8,
                 tileable: bool = False, max_gain: float = 4.0) -> torch.Tensor:
     """The per-channel linear gain (3, 1, 1) or gain field (3, H, W) of :func:`match_photo_colour`."""
@@ -108,12 +115,9 @@ def match_photo_colour(basecolor: torch.Tensor, photo: torch.Tensor, mode: str =
         raise InputError(f"a photo must be (3, H, W), got {tuple(photo.shape)}")
     bc = srgb_to_linear(basecolor.float())  # once, for the gain and for its product
     ph = srgb_to_linear(photo.float())
-    if mode in PHOTO_MODES:
-        if tileable:
-            raise InputError(f"colour mode {mode!r} takes the photo's pixels, which do not tile: "
-                             "use 'local' or 'mean' for a tileable material")
-        if ph.shape[-2:] != bc.shape[-2:]:  # the photo's pixels, at the basecolor's size
-            ph = _resize(ph, tuple(bc.shape[-2:]))
+    check_tileable(mode, tileable)
+    if mode in PHOTO_MODES and ph.shape[-2:] != bc.shape[-2:]:  # the photo's pixels, at the basecolor's size
+        ph = _resize(ph, tuple(bc.shape[-2:]))
     gain = _gain(bc, ph, mode, grid, tileable, max_gain)
     out = ph * gain if mode in PHOTO_MODES else bc * gain
     return linear_to_srgb(out).to(basecolor.dtype)
@@ -124,4 +128,4 @@ def _resize(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     return F.interpolate(x[None], size=size, mode="bilinear", align_corners=False, antialias=True)[0]
 
 
-__all__ = ["COLOUR_MODES", "PHOTO_MODES", "colour_gain", "match_photo_colour"]
+__all__ = ["COLOUR_MODES", "PHOTO_MODES", "check_tileable", "colour_gain", "match_photo_colour"]
