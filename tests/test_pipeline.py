@@ -313,6 +313,25 @@ def test_a_truncated_start_defaults_to_the_models_and_skips_the_top_steps(tmp_pa
         SamplingOptions(start=0.0).check()
 
 
+def test_progress_units_count_the_steps_the_models_recommended_start_leaves(tmp_path):
+    """A progress bar is made before the call, from options that leave the start to the model:
+    total_units fills it as capture and generate do, so the bar's total is what is counted."""
+    from controlmat.models.bundle import build_bundle, load_bundle, save_bundle
+    from controlmat.pipeline import generate, plan_sizes, total_units
+
+    save_bundle(build_bundle("tiny", seed=0), tmp_path / "m", sampling={"start": 0.5, "init": "photo"})
+    b = load_bundle(tmp_path / "m")
+    photo = torch.rand(3, 64, 64, generator=torch.Generator().manual_seed(0))
+    opts = SamplingOptions(size=(64, 64), steps=8, seed=0, guidance=1.0)
+    sizes = plan_sizes((64, 64), b.preset.unet.sample_size * 8, opts.multiscale)
+    calls = []
+    capture(photo, b, opts, progress=calls.append)
+    assert sum(calls) == total_units(b, sizes, opts) < total_units(b, sizes, replace(opts, start=1.0))
+    calls.clear()  # a generation has no photo: the photo init falls back to the means, from t = T
+    generate(b, opts, progress=calls.append)
+    assert sum(calls) == total_units(b, sizes, opts, photo=False) == total_units(b, sizes, replace(opts, start=1.0))
+
+
 def test_the_start_latent_carries_the_models_latent_mean(tiny):
     """With bundle.json's sampling.latent_mean, x_T is drawn from q(x_T) around the
     channel means (not N(0, I)); without it, the start is the noise itself; and the option

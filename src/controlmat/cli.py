@@ -207,7 +207,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
             raise InputError(f"{out / name}: already exists; pass --overwrite to replace it")
     w, h = options.size or (512, 512)
     sizes = plan_sizes(target_size((w, h), options), bundle.preset.unet.sample_size * 8, options.multiscale)
-    bar = _Bar(total_units(bundle, sizes, options) * options.samples, "generate", args.quiet)
+    bar = _Bar(total_units(bundle, sizes, options, photo=False) * options.samples, "generate", args.quiet)
     try:
         results = generate(bundle, options, prompt=args.prompt, image=image, progress=bar)
     finally:

@@ -396,9 +396,13 @@ def _decode(bundle: Bundle, z: torch.Tensor, options: SamplingOptions, progress:
                           on_batch=(lambda: progress(1)) if progress else None, whole=whole)
 
 
-def total_units(bundle: Bundle, sizes: list[tuple[int, int]], options: SamplingOptions, cfg_batch: int = 1) -> int:
+def total_units(bundle: Bundle, sizes: list[tuple[int, int]], options: SamplingOptions, cfg_batch: int = 1, *,
+                photo: bool = True) -> int:
     """Progress units of one result (its ``average`` draws): model calls over scales x
-    steps, and decode batches."""
+    steps, and decode batches. What ``options`` leave to the model is filled as
+    :func:`capture` (``photo``) or :func:`generate` fills it, so that a progress bar made
+    before the call counts the steps the call will run."""
+    options = model_defaults(options, bundle, photo=photo)
     p = options.patch or bundle.preset.unet.sample_size
     schedule = schedule_of(bundle)
     units = 0

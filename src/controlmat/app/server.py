@@ -151,7 +151,8 @@ class Runner:
             target = target_size((photo.shape[-1], photo.shape[-2]), opts)
         else:
             target = target_size(opts.size, opts)
-        total = max(1, total_units(bundle, plan_sizes(target, base, opts.multiscale), opts) * opts.samples)
+        total = max(1, total_units(bundle, plan_sizes(target, base, opts.multiscale), opts,
+                                   photo=job.task == "capture") * opts.samples)
         done = [0]
 
         def units(n: int) -> None:
