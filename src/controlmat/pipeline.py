@@ -396,7 +396,7 @@ def _decode(bundle: Bundle, z: torch.Tensor, options: SamplingOptions, progress:
                           on_batch=(lambda: progress(1)) if progress else None, whole=whole)
 
 
-def total_units(bundle: Bundle, sizes: list[tuple[int, int]], options: SamplingOptions, cfg_batch: int = 1, *,
+def total_units(bundle: Bundle, sizes: list[tuple[int, int]], options: SamplingOptions, *,
                 photo: bool = True) -> int:
     """Progress units of one result (its ``average`` draws): model calls over scales x
     steps, and decode batches. What ``options`` leave to the model is filled as
