@@ -332,6 +332,32 @@ def test_progress_units_count_the_steps_the_models_recommended_start_leaves(tmp_
     assert sum(calls) == total_units(b, sizes, opts, photo=False) == total_units(b, sizes, replace(opts, start=1.0))
 
 
+def test_the_ladders_base_defaults_to_the_models_and_the_bar_counts_its_scales(tmp_path):
+    """--base sets where the multiscale ladder starts; a model may recommend one (bundle.json
+    "sampling" "base"), else it is the training size; the progress total follows it."""
+    from controlmat.errors import InputError
+    from controlmat.models.bundle import build_bundle, load_bundle, save_bundle
+    from controlmat.pipeline import scales, total_units
+
+    save_bundle(build_bundle("tiny", seed=0), tmp_path / "plain")
+    save_bundle(build_bundle("tiny", seed=0), tmp_path / "m", sampling={"base": 128})
+    plain, b = load_bundle(tmp_path / "plain"), load_bundle(tmp_path / "m")
+    train_px = plain.preset.unet.sample_size * 8
+    photo = torch.rand(3, 128, 128, generator=torch.Generator().manual_seed(0))
+    opts = SamplingOptions(size=(128, 128), steps=2, seed=0, guidance=1.0)
+    assert scales(plain, (128, 128), opts) == plan_sizes((128, 128), train_px, True) != [(128, 128)]
+    assert scales(b, (128, 128), opts) == [(128, 128)]  # the recommended base: no halving
+    assert scales(b, (128, 128), replace(opts, base=64)) == [(64, 64), (128, 128)]
+    for model, base in ((plain, None), (b, None), (b, 64)):
+        o = replace(opts, base=base)
+        calls = []
+        r = capture(photo, model, o, progress=calls.append)[0]
+        assert r.meta["options"]["base"] == (base or (train_px if model is plain else 128))
+        assert sum(calls) == total_units(model, scales(model, (128, 128), o), o)
+    with pytest.raises(InputError, match="--base"):
+        SamplingOptions(base=8).check()
+
+
 def test_the_start_latent_carries_the_models_latent_mean(tiny):
     """With bundle.json's sampling.latent_mean, x_T is drawn from q(x_T) around the
     channel means (not N(0, I)); without it, the start is the noise itself; and the option

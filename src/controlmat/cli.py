@@ -120,7 +120,7 @@ def _options(args: argparse.Namespace):
     return SamplingOptions(
         size=_size(args.size), steps=args.steps, guidance=args.guidance, seed=args.seed,
         samples=args.samples, average=args.average, tileable=getattr(args, "tileable", False), patch_mode=args.patch_mode,
-        rolling=not args.no_rolling, max_batch=args.max_batch, multiscale=not args.no_multiscale,
+        rolling=not args.no_rolling, max_batch=args.max_batch, multiscale=not args.no_multiscale, base=args.base,
         upsample=args.upsample, decode_mode=args.decode_mode, square=getattr(args, "square", False),
         start=args.start, init=args.init, control_scale=getattr(args, "control_scale", None),
         colour=getattr(args, "colour", None),
@@ -148,7 +148,7 @@ def cmd_capture(args: argparse.Namespace) -> int:
     from controlmat.material.export import parse_exports
     from controlmat.material.io import load_photo
     from controlmat.outputs import output_name, write_result
-    from controlmat.pipeline import capture, plan_sizes, target_size, total_units
+    from controlmat.pipeline import capture, scales, target_size, total_units
 
     exports = parse_exports(args.export)
     options = _options(args)
@@ -164,7 +164,7 @@ def cmd_capture(args: argparse.Namespace) -> int:
                 if (out / name).exists() and not args.overwrite:
                     raise InputError(f"{out / name}: already exists; pass --overwrite to replace it")
             target = target_size((photo.shape[-1], photo.shape[-2]), options)
-            sizes = plan_sizes(target, bundle.preset.unet.sample_size * 8, options.multiscale)
+            sizes = scales(bundle, target, options)
             bar = _Bar(total_units(bundle, sizes, options) * options.samples, path.name, args.quiet)
             try:
                 results = capture(photo, bundle, options, progress=bar)
@@ -193,7 +193,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
     from controlmat.material.export import parse_exports
     from controlmat.material.io import load_photo
     from controlmat.outputs import output_name, write_result
-    from controlmat.pipeline import generate, plan_sizes, target_size, total_units
+    from controlmat.pipeline import generate, scales, target_size, total_units
 
     exports = parse_exports(args.export)
     options = _options(args)
@@ -206,7 +206,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
         if (out / name).exists() and not args.overwrite:
             raise InputError(f"{out / name}: already exists; pass --overwrite to replace it")
     w, h = options.size or (512, 512)
-    sizes = plan_sizes(target_size((w, h), options), bundle.preset.unet.sample_size * 8, options.multiscale)
+    sizes = scales(bundle, target_size((w, h), options), options, photo=False)
     bar = _Bar(total_units(bundle, sizes, options, photo=False) * options.samples, "generate", args.quiet)
     try:
         results = generate(bundle, options, prompt=args.prompt, image=image, progress=bar)
@@ -268,6 +268,9 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-rolling", action="store_true", help="turn noise rolling off (ablation)")
     p.add_argument("--max-batch", type=int, default=8, help="patches per model call (memory)")
     p.add_argument("--no-multiscale", action="store_true", help="denoise at the target size directly")
+    p.add_argument("--base", type=int, default=None, metavar="PX",
+                   help="multiscale: start at the first halving of the output whose longer side is at most PX "
+                        "(default: the model's recommended, else its training size)")
     p.add_argument("--upsample", choices=["latent", "decode"], default="latent",
                    help="multiscale upsampling of latents or of decoded maps")
     p.add_argument("--decode-mode", choices=list(DECODE_MODES), default="mean-match",
@@ -317,7 +320,8 @@ def cmd_export_model(args: argparse.Namespace) -> int:
     card = Path(args.card).read_text(encoding="utf-8") if args.card else None
     dtype = {"fp16": torch.float16, "fp32": None}[args.dtype]
     sampling = {k: v for k, v in (("guidance", args.guidance), ("start", args.start), ("init", args.init),
-                                  ("control_scale", args.control_scale), ("colour", args.colour))
+                                  ("control_scale", args.control_scale), ("colour", args.colour),
+                                  ("base", args.base))
                 if v is not None} or None
     if args.start is not None and not 0 < args.start <= 1:
         raise InputError(f"--start must be in (0, 1], got {args.start}")
@@ -601,6 +605,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the ControlNet scale to recommend in bundle.json (bench/sampling.py measures it)")
     p.add_argument("--colour", choices=COLOUR_CHOICES, default=None,
                    help="the capture colour anchoring to recommend in bundle.json (bench/sampling.py measures it)")
+    p.add_argument("--base", type=int, default=None, metavar="PX",
+                   help="the multiscale ladder's base size to recommend in bundle.json (bench/sampling.py measures it)")
     p.add_argument("--vae", default=None, help="a decoder fine-tuning run whose decoder replaces the runs' own")
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--quiet", action="store_true")

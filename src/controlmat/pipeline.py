@@ -87,6 +87,7 @@ class SamplingOptions:
     rolling: bool = True  # noise rolling (Alg. 1)
     max_batch: int = 8  # patches per model call
     multiscale: bool = True  # Sec. 5.3; False: denoise at the target size directly
+    base: int | None = None  # px: the ladder starts at the first halving of the target whose longer side is at most this; None: the model's recommended (its training size if none)
     upsample: str = "latent"  # latent | decode (decode, upsample the maps, re-encode)
     strength: float = 0.5  # re-noising strength of each doubling (fraction of T)
     refine_steps: int | None = None  # DDIM steps of a doubling at strength 1 (default: steps)
@@ -114,6 +115,8 @@ class SamplingOptions:
             raise InputError(f"--average must be between 1 and {MAX_AVERAGE}, got {self.average}")
         if self.max_batch < 1:
             raise InputError("max_batch must be at least 1")
+        if self.base is not None and not MIN_SIZE <= self.base <= MAX_SIZE:
+            raise InputError(f"--base must be between {MIN_SIZE} and {MAX_SIZE} pixels, got {self.base}")
         if not 0 < self.strength <= 1:
             raise InputError(f"strength must be in (0, 1], got {self.strength}")
         if self.start is not None and not 0 < self.start <= 1:
@@ -160,6 +163,13 @@ def plan_sizes(target: tuple[int, int], base_px: int, multiscale: bool) -> list[
         sh = max(DOWNSAMPLE, round(h / 2**k / DOWNSAMPLE) * DOWNSAMPLE)
         sizes.append((sw, sh))
     return sizes
+
+
+def scales(bundle: Bundle, target: tuple[int, int], options: SamplingOptions, *, photo: bool = True) -> list[tuple[int, int]]:
+    """The ladder :func:`capture` (``photo``) or :func:`generate` runs for ``target``, with
+    what ``options`` leave to the model filled (the base size)."""
+    options = model_defaults(options, bundle, photo=photo)
+    return plan_sizes(target, options.base, options.multiscale)
 
 
 #: Output sides are multiples of this (8 x 8: three halvings of multiscale stay on the
@@ -470,6 +480,8 @@ def model_defaults(options: SamplingOptions, bundle: Bundle, *, photo: bool = Tr
         if colour in PHOTO_MODES and options.tileable:  # the photo's pixels do not tile: its colour still can
             colour = "local"
         options = replace(options, colour=colour)
+    if options.base is None:
+        options = replace(options, base=int(rec.get("base", bundle.preset.unet.sample_size * DOWNSAMPLE)))
     if options.init == "levels" and bundle.levels is None:
         raise InputError("--init levels needs a model with a levels head (levels/), and this one has none: "
                          "use --init mean, or export the model with a levels run")
@@ -506,13 +518,12 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
     photo = photo.to(device=device, dtype=torch.float32)
     if photo.min() < 0 or photo.max() > 1:  # a copy only when needed: at 4K a photo is 200 MB
         photo = photo.clamp(0, 1)
-    base_px = bundle.preset.unet.sample_size * DOWNSAMPLE
     # 2. sizes: the target rounded to the patch grid, and the multiscale ladder
     target = target_size((photo.shape[-1], photo.shape[-2]), options)
     if photo.shape[-1] < target[0] or photo.shape[-2] < target[1]:
         warnings.warn(f"the photo ({photo.shape[-1]}x{photo.shape[-2]}) is smaller than the output "
                       f"({target[0]}x{target[1]}): it is upscaled, so fine detail is invented", stacklevel=2)
-    sizes = plan_sizes(target, base_px, options.multiscale)
+    sizes = plan_sizes(target, options.base, options.multiscale)
     # 3. condition: global tokens from the whole photo; spatial condition per scale
     with torch.no_grad():
         emb = bundle.encoder.embed(photo[None])
@@ -572,7 +583,7 @@ def generate(bundle: Bundle, options: SamplingOptions | None = None, *, prompt: 
         options = replace(options, guidance=1.0)
     w, h = options.size or (512, 512)
     target = target_size((w, h), replace(options, size=(w, h)))
-    sizes = plan_sizes(target, bundle.preset.unet.sample_size * DOWNSAMPLE, options.multiscale)
+    sizes = plan_sizes(target, options.base, options.multiscale)
 
     def cond_at(w: int, h: int) -> Condition:
         return Condition(tokens, null, None)

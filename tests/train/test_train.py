@@ -436,7 +436,7 @@ def test_export_model_replaces_an_exported_models_decoder(chain, shards, tmp_pat
 
     model = tmp_path / "model"
     assert main(["export-model", str(chain["controlnet"]), str(chain["prior"]), "-o", str(model), "--quiet",
-                 "--start", "0.6", "--colour", "local"]) == 0
+                 "--start", "0.6", "--colour", "local", "--base", "256"]) == 0
     dec = tmp_path / "dec"
     r = run("train", "vae", "--data", str(shards), "--out", str(dec), "--init", str(chain["vae"]), "--decoder-only",
             "--max-steps", "2", "--save-every", "2", "--val-every", "2", "--lr", "1e-2", *TINY)
@@ -454,7 +454,7 @@ def test_export_model_replaces_an_exported_models_decoder(chain, shards, tmp_pat
     assert all(torch.equal(got[k], v) for k, v in a.vae.state_dict().items() if k.startswith(("encoder.", "quant_conv.")))
     assert b.vae.config.scaling_factor == a.vae.config.scaling_factor
     rec = b.info["sampling"]
-    assert rec["start"] == 0.6 and rec["colour"] == "local" and rec["guidance"] == 1.5
+    assert rec["start"] == 0.6 and rec["colour"] == "local" and rec["guidance"] == 1.5 and rec["base"] == 256
     assert rec["latent_mean"] == a.info["sampling"]["latent_mean"]
     stages = b.info["training"]["stages"]
     assert stages[:-1] == a.info["training"]["stages"] and stages[-1]["run"] == str(dec)

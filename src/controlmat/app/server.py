@@ -135,7 +135,7 @@ class Runner:
             SamplingOptions,
             capture,
             generate,
-            plan_sizes,
+            scales,
             target_size,
             total_units,
         )
@@ -146,13 +146,13 @@ class Runner:
                                colour=o.get("colour")).check()
         bundle = self.bundle
         photo = load_photo(folder / job.photo) if job.photo else None
-        base = bundle.preset.unet.sample_size * 8
         if job.task == "capture":
             target = target_size((photo.shape[-1], photo.shape[-2]), opts)
         else:
             target = target_size(opts.size, opts)
-        total = max(1, total_units(bundle, plan_sizes(target, base, opts.multiscale), opts,
-                                   photo=job.task == "capture") * opts.samples)
+        is_capture = job.task == "capture"
+        total = max(1, total_units(bundle, scales(bundle, target, opts, photo=is_capture), opts,
+                                   photo=is_capture) * opts.samples)
         done = [0]
 
         def units(n: int) -> None:
