@@ -333,8 +333,8 @@ def test_progress_units_count_the_steps_the_models_recommended_start_leaves(tmp_
 
 
 def test_the_ladders_base_defaults_to_the_models_and_the_bar_counts_its_scales(tmp_path):
-    """--base sets where the multiscale ladder starts; a model may recommend one (bundle.json
-    "sampling" "base"), else it is the training size; the progress total follows it."""
+    """--base sets where the multiscale ladder starts; a model may recommend one for captures
+    (bundle.json "sampling" "base"), else it is the training size; the progress total follows it."""
     from controlmat.errors import InputError
     from controlmat.models.bundle import build_bundle, load_bundle, save_bundle
     from controlmat.pipeline import scales, total_units
@@ -348,6 +348,7 @@ def test_the_ladders_base_defaults_to_the_models_and_the_bar_counts_its_scales(t
     assert scales(plain, (128, 128), opts) == plan_sizes((128, 128), train_px, True) != [(128, 128)]
     assert scales(b, (128, 128), opts) == [(128, 128)]  # the recommended base: no halving
     assert scales(b, (128, 128), replace(opts, base=64)) == [(64, 64), (128, 128)]
+    assert scales(b, (128, 128), opts, photo=False) == scales(plain, (128, 128), opts)  # measured on captures only
     for model, base in ((plain, None), (b, None), (b, 64)):
         o = replace(opts, base=base)
         calls = []

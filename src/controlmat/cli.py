@@ -270,7 +270,7 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-multiscale", action="store_true", help="denoise at the target size directly")
     p.add_argument("--base", type=int, default=None, metavar="PX",
                    help="multiscale: start at the first halving of the output whose longer side is at most PX "
-                        "(default: the model's recommended, else its training size)")
+                        "(default: the model's training size, or for a capture the size it recommends)")
     p.add_argument("--upsample", choices=["latent", "decode"], default="latent",
                    help="multiscale upsampling of latents or of decoded maps")
     p.add_argument("--decode-mode", choices=list(DECODE_MODES), default="mean-match",

@@ -87,7 +87,7 @@ class SamplingOptions:
     rolling: bool = True  # noise rolling (Alg. 1)
     max_batch: int = 8  # patches per model call
     multiscale: bool = True  # Sec. 5.3; False: denoise at the target size directly
-    base: int | None = None  # px: the ladder starts at the first halving of the target whose longer side is at most this; None: the model's recommended (its training size if none)
+    base: int | None = None  # px: the ladder starts at the first halving of the target whose longer side is at most this; None: the model's recommended for a capture, else its training size
     upsample: str = "latent"  # latent | decode (decode, upsample the maps, re-encode)
     strength: float = 0.5  # re-noising strength of each doubling (fraction of T)
     refine_steps: int | None = None  # DDIM steps of a doubling at strength 1 (default: steps)
@@ -480,8 +480,9 @@ def model_defaults(options: SamplingOptions, bundle: Bundle, *, photo: bool = Tr
         if colour in PHOTO_MODES and options.tileable:  # the photo's pixels do not tile: its colour still can
             colour = "local"
         options = replace(options, colour=colour)
-    if options.base is None:
-        options = replace(options, base=int(rec.get("base", bundle.preset.unet.sample_size * DOWNSAMPLE)))
+    if options.base is None:  # a recommended base was measured on captures; a generation starts at the training size
+        train_px = bundle.preset.unet.sample_size * DOWNSAMPLE
+        options = replace(options, base=int(rec.get("base", train_px)) if photo else train_px)
     if options.init == "levels" and bundle.levels is None:
         raise InputError("--init levels needs a model with a levels head (levels/), and this one has none: "
                          "use --init mean, or export the model with a levels run")
