@@ -359,6 +359,18 @@ def test_the_ladders_base_defaults_to_the_models_and_the_bar_counts_its_scales(t
         SamplingOptions(base=8).check()
 
 
+def test_decoded_opacity_near_opaque_or_clear_is_snapped(tiny):
+    """A capture's and a generation's opacity has no value within OPACITY_SNAP of 0 or 1 but
+    those two (the tiny model's raw decode has some), so near-opaque exports as opaque."""
+    from controlmat.material.maps import OPACITY_SNAP
+
+    for r in (capture(photo(64, 64), tiny, SamplingOptions(size=(64, 64), steps=2, seed=0))[0],
+              capture(photo(64, 64), tiny, SamplingOptions(size=(64, 64), steps=2, seed=0, average=2))[0],
+              generate(tiny, SamplingOptions(size=(64, 64), steps=2, seed=0))[0]):
+        o = r.maps.opacity
+        assert not ((o > 0) & (o < OPACITY_SNAP)).any() and not ((o < 1) & (o > 1 - OPACITY_SNAP)).any()
+
+
 def test_the_start_latent_carries_the_models_latent_mean(tiny):
     """With bundle.json's sampling.latent_mean, x_T is drawn from q(x_T) around the
     channel means (not N(0, I)); without it, the start is the noise itself; and the option

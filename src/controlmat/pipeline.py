@@ -41,7 +41,7 @@ from controlmat.diffusion.sampler import ddim_sample
 from controlmat.diffusion.schedule import NoiseSchedule
 from controlmat.errors import ControlmatError, InputError
 from controlmat.material.colour import COLOUR_MODES, PHOTO_MODES, check_tileable, match_photo_colour
-from controlmat.material.maps import MaterialMaps, MaterialMean
+from controlmat.material.maps import MaterialMaps, MaterialMean, snap_opacity
 from controlmat.models.bundle import Bundle
 from controlmat.models.controlnet import predict_noise
 from controlmat.models.presets import DOWNSAMPLE, LATENT_CHANNELS
@@ -618,6 +618,7 @@ def mean_of_draws(bundle, sizes, cond_at, options, k, use_control, progress, met
         info = d.meta
         del d
     maps = mean.result()
+    maps = replace(maps, opacity=snap_opacity(maps.opacity))
     maps.meta.update(average=mean.count, draws=draws)
     info = {**info, "sample": k, "draws": draws, "seconds": round(seconds, 3), "patches_denoised": patches,
             "spread": {n: round(v, 5) for n, v in mean.spread().items()}}
@@ -634,6 +635,7 @@ def _sample(bundle, sizes, cond_at, options, k, use_control, progress, meta, gue
         x = _decode(bundle, z, opts, progress)
         # 7. maps and metadata
         maps = MaterialMaps.from_tensor(x[0].cpu(), inplace=True)
+        maps = replace(maps, opacity=snap_opacity(maps.opacity))
         del x
         info = {
             **meta,

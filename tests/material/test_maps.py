@@ -295,3 +295,10 @@ def test_material_mean_is_the_mean_of_the_maps_and_of_the_normal_directions():
         acc.add(MaterialMaps.from_maps(torch.rand(3, 4, 4)))
     with pytest.raises(ValueError, match="no material"):
         MaterialMean().result()
+
+
+def test_snap_opacity_makes_near_opaque_and_near_clear_exact():
+    from controlmat.material.maps import OPACITY_SNAP, snap_opacity
+
+    o = torch.tensor([0.0, 0.5 * OPACITY_SNAP, 0.01, 0.5, 0.99, 1 - 0.5 * OPACITY_SNAP, 1.0])
+    assert snap_opacity(o).tolist() == pytest.approx([0.0, 0.0, 0.01, 0.5, 0.99, 1.0, 1.0])

@@ -55,6 +55,16 @@ COLORSPACE: dict[str, str] = {
 }
 #: Value of a map that a material does not have.
 DEFAULTS: dict[str, float] = {"metallic": 0.0, "opacity": 1.0, "roughness": 0.5, "height": 0.5}
+#: Decoded opacity within this of 1 (or 0) is made exactly 1 (or 0): two 8-bit steps, below
+#: what the VAE resolves, so that a material a network decodes as 0.996 opaque is opaque
+#: (PNG alpha dropped, glTF alphaMode OPAQUE) rather than blended.
+OPACITY_SNAP = 2 / 255
+
+
+def snap_opacity(opacity: torch.Tensor, tol: float = OPACITY_SNAP) -> torch.Tensor:
+    """Opacity with the values within ``tol`` of 1 or of 0 set to exactly 1 or 0."""
+    return torch.where(opacity >= 1 - tol, torch.ones_like(opacity),
+                       torch.where(opacity <= tol, torch.zeros_like(opacity), opacity))
 #: Number of channels of the network tensor.
 NUM_CHANNELS = sum(CHANNELS.values())  # 9
 
