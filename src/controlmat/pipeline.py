@@ -17,7 +17,6 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 
 import torch
-import torch.nn.functional as F
 
 from controlmat.diffusion.decode import (
     DECODE_MODES,
@@ -41,7 +40,7 @@ from controlmat.diffusion.sampler import ddim_sample
 from controlmat.diffusion.schedule import NoiseSchedule
 from controlmat.errors import ControlmatError, InputError
 from controlmat.material.colour import COLOUR_MODES, PHOTO_MODES, check_tileable, match_photo_colour
-from controlmat.material.maps import MaterialMaps, MaterialMean, snap_opacity
+from controlmat.material.maps import MaterialMaps, MaterialMean, resize_image, snap_opacity
 from controlmat.models.bundle import Bundle
 from controlmat.models.controlnet import predict_noise
 from controlmat.models.presets import DOWNSAMPLE, LATENT_CHANNELS
@@ -194,12 +193,6 @@ def target_size(photo_wh: tuple[int, int], options: SamplingOptions) -> tuple[in
     return rnd(w), rnd(h)
 
 
-def _resize(img: torch.Tensor, w: int, h: int) -> torch.Tensor:
-    if img.shape[-2:] == (h, w):
-        return img
-    return F.interpolate(img[None], size=(h, w), mode="bilinear", align_corners=False, antialias=True)[0]
-
-
 def centre_square(photo: torch.Tensor) -> torch.Tensor:
     h, w = photo.shape[-2:]
     s = min(h, w)
@@ -230,7 +223,7 @@ SPATIAL_DTYPE = torch.float16
 def spatial_condition(photo: torch.Tensor, w: int, h: int, tileable: bool, border: float) -> PhotoCondition:
     """The spatial condition at (w, h) (Sec. 5.2): the photo resized (no copy when it has
     that size already), cut into patches on demand."""
-    return PhotoCondition(_resize(photo, w, h), tileable, border, dtype=SPATIAL_DTYPE)
+    return PhotoCondition(resize_image(photo, w, h), tileable, border, dtype=SPATIAL_DTYPE)
 
 
 def _spatial(photo: torch.Tensor, w: int, h: int, tileable: bool, border: float) -> torch.Tensor:
@@ -366,7 +359,7 @@ def guess_latent(bundle: Bundle, photo: torch.Tensor, w: int, h: int, options: S
     from controlmat.eval.baselines import heuristic, trivial
 
     device = next(bundle.unet.parameters()).device
-    small = _resize(photo, w, h).float().cpu()
+    small = resize_image(photo, w, h).float().cpu()
     maps = trivial(small) if options.init == "photo" else heuristic(small)
     z = _encode(bundle, maps.to_tensor()[None].to(device), options)
     if options.tileable:

@@ -146,11 +146,11 @@ class Runner:
                                colour=o.get("colour")).check()
         bundle = self.bundle
         photo = load_photo(folder / job.photo) if job.photo else None
-        if job.task == "capture":
+        is_capture = job.task == "capture"
+        if is_capture:
             target = target_size((photo.shape[-1], photo.shape[-2]), opts)
         else:
             target = target_size(opts.size, opts)
-        is_capture = job.task == "capture"
         total = max(1, total_units(bundle, scales(bundle, target, opts, photo=is_capture), opts,
                                    photo=is_capture) * opts.samples)
         done = [0]

@@ -32,7 +32,7 @@ import torch
 import torch.nn.functional as F
 
 from controlmat.errors import InputError
-from controlmat.material.maps import linear_to_srgb, srgb_to_linear
+from controlmat.material.maps import linear_to_srgb, resize_image, srgb_to_linear
 
 COLOUR_MODES = ("off", "mean", "local", "detail", "photo")
 PHOTO_MODES = ("detail", "photo")  # the modes that take the photo's pixels
@@ -116,16 +116,11 @@ def match_photo_colour(basecolor: torch.Tensor, photo: torch.Tensor, mode: str =
     bc = srgb_to_linear(basecolor.float())  # once, for the gain and for its product
     ph = srgb_to_linear(photo.float())
     check_tileable(mode, tileable)
-    if mode in PHOTO_MODES and ph.shape[-2:] != bc.shape[-2:]:  # the photo's pixels, at the basecolor's size
-        ph = _resize(ph, tuple(bc.shape[-2:]))
+    if mode in PHOTO_MODES:  # the photo's pixels, at the basecolor's size
+        ph = resize_image(ph, bc.shape[-1], bc.shape[-2])
     gain = _gain(bc, ph, mode, grid, tileable, max_gain)
     out = ph * gain if mode in PHOTO_MODES else bc * gain
     return linear_to_srgb(out).to(basecolor.dtype)
-
-
-def _resize(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
-    """(3, h, w) -> (3, *size), bilinear, antialiased when it shrinks (as the pipeline resizes photos)."""
-    return F.interpolate(x[None], size=size, mode="bilinear", align_corners=False, antialias=True)[0]
 
 
 __all__ = ["COLOUR_MODES", "PHOTO_MODES", "check_tileable", "colour_gain", "match_photo_colour"]

@@ -61,6 +61,14 @@ DEFAULTS: dict[str, float] = {"metallic": 0.0, "opacity": 1.0, "roughness": 0.5,
 OPACITY_SNAP = 2 / 255
 
 
+def resize_image(img: torch.Tensor, w: int, h: int) -> torch.Tensor:
+    """(C, H, W) -> (C, h, w), bilinear, antialiased when it shrinks (how photos are resampled
+    for the condition and the colour anchoring); ``img`` itself when it is that size."""
+    if img.shape[-2:] == (h, w):
+        return img
+    return F.interpolate(img[None], size=(h, w), mode="bilinear", align_corners=False, antialias=True)[0]
+
+
 def snap_opacity(opacity: torch.Tensor, tol: float = OPACITY_SNAP) -> torch.Tensor:
     """Opacity with the values within ``tol`` of 1 or of 0 set to exactly 1 or 0."""
     return torch.where(opacity >= 1 - tol, torch.ones_like(opacity),
