@@ -632,9 +632,10 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--per-shard", type=int, default=100, help="samples per shard")
     q.add_argument("--envmaps", default=None, help="folder of training HDRs (held-out ones are skipped)")
     q.add_argument("--photo-format", choices=["png", "jpg"], default="png")
-    q.add_argument("--mix", type=int, choices=[1, 2], default=1,
+    q.add_argument("--mix", type=int, choices=[1, 2, 3], default=1,
                    help="data mix: 1, the recipes' own levels (default); 2, more metal and overall levels "
-                        "(brightness, chroma, roughness, relief) drawn independently of the category")
+                        "(brightness, chroma, roughness, relief) drawn independently of the category; "
+                        "3, mix 1 with the relief scaled by a log-uniform draw from 0.5 to 4")
     q.add_argument("--quiet", action="store_true")
     q.set_defaults(func=cmd_dataset_synth)
     q = dsub.add_parser("preview", help="contact sheet of a dataset (photo and maps per row)")

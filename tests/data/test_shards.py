@@ -183,6 +183,36 @@ def test_mix_2_levels_no_longer_come_with_the_category():
     assert min(lum) < 0.3 and max(lum) > 0.6
 
 
+def test_mix_3_is_mix_1_with_the_relief_scaled_by_its_recorded_draw():
+    """Mix 3 keeps mix 1's category, layout and levels and scales the normals' slopes by
+    the drawn factor, which spans RELIEF_WIDE log-uniformly: as steep as the height's
+    normals at that many times the recipe's depth."""
+    from controlmat.data.procedural.mixes import RELIEF_WIDE, widen_relief
+    from controlmat.data.shards import make_material
+    from controlmat.material.maps import MaterialMaps
+
+    factors = []
+    for k in range(40):
+        _, c1, m1, cap1, _ = make_material(5, k, 32, mix=1)
+        _, c3, m3, cap3, p3 = make_material(5, k, 32, mix=3)
+        assert (c1, cap1) == (c3, cap3)
+        for name in ("basecolor", "height", "roughness", "metallic"):
+            assert torch.equal(getattr(m1, name), getattr(m3, name))
+        f = p3["levels"]["relief"]
+        slopes1 = m1.normal[:2] / m1.normal[2:]
+        slopes3 = m3.normal[:2] / m3.normal[2:]
+        assert torch.allclose(slopes3, f * slopes1, rtol=1e-3, atol=1e-3 * f)
+        factors.append(f)
+    lo, hi = RELIEF_WIDE
+    assert lo <= min(factors) and max(factors) <= hi
+    assert min(factors) < 1 < 2 < max(factors)  # both ways: flatter and (much) steeper than the recipes
+
+    height = 0.5 + 0.1 * torch.rand(1, 32, 32, generator=torch.Generator().manual_seed(1))
+    m = MaterialMaps.from_maps(basecolor=torch.full((3, 32, 32), 0.5), height=height, depth=0.02)
+    out, draws = widen_relief(m, torch.Generator().manual_seed(2))
+    assert torch.allclose(out.normal, normal_from_height(height, 0.02 * draws["relief"]), atol=1e-4)
+
+
 def test_a_dataset_records_its_mix_and_refuses_another(tmp_path):
     import json
 
@@ -193,7 +223,7 @@ def test_a_dataset_records_its_mix_and_refuses_another(tmp_path):
     with pytest.raises(InputError, match="mix"):
         synth(tmp_path / "d", count=2, size=32, seed=1, per_shard=2, mix=1)
     with pytest.raises(InputError, match="mix"):
-        synth(tmp_path / "e", count=2, size=32, seed=1, per_shard=2, mix=3)
+        synth(tmp_path / "e", count=2, size=32, seed=1, per_shard=2, mix=4)
     old = tmp_path / "old"  # a dataset made before mixes existed is mix 1
     synth(old, count=2, size=32, seed=1, per_shard=2)
     doc = json.loads((old / "dataset.json").read_text())

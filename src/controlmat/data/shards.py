@@ -28,7 +28,7 @@ import torch
 from PIL import Image
 
 from controlmat.data.photos import PhotoConfig, synthesize
-from controlmat.data.procedural.mixes import check_mix, draw_category, recorded_mix, redraw_levels
+from controlmat.data.procedural.mixes import check_mix, draw_category, recorded_mix, redraw_levels, widen_relief
 from controlmat.data.procedural.recipes import CATEGORIES, make
 from controlmat.errors import InputError
 from controlmat.material.images import read_image, write_image
@@ -49,8 +49,10 @@ def make_material(seed: int, k: int, size: int, categories: tuple[str, ...] = CA
     g = sample_generator(seed, k)
     category = draw_category(categories, g, mix)
     maps, caption, params = make(category, size, g)
-    if mix >= 2:
+    if mix == 2:
         maps, params["levels"] = redraw_levels(maps, g)
+    elif mix == 3:
+        maps, params["levels"] = widen_relief(maps, g)
     return g, category, maps, caption, params
 
 

@@ -16,6 +16,15 @@ photo is rendered from the result:
 - relief: the normals' slopes scaled by U(0.35, 1.0), the same as a recipe depth scaled by
   that factor (the height map, normalised to [0, 1], is unchanged).
 
+Mix 3 is mix 1 with the relief widened: each sample's normals' slopes are scaled by a
+log-uniform draw from RELIEF_WIDE, (0.5, 4.0), the same as its recipe depth scaled by that
+factor (the height map, normalised to [0, 1], is unchanged). The recipes' depths reach 0.04
+(bark) and most are at or below 0.03, while rock walls and rough masonry have a relief of a
+tenth of the texture's width and more (depth 0.10: the height range spans 51 px of a 512-px
+texture); mix 3 covers 0.001 to 0.16, so that a network sees such strong shading. Category
+and other levels are mix 1's, and the draw comes after the recipe's, so a mix-3 sample has
+the same layout, colours and roughness as the mix-1 sample of the same seed and index.
+
 The layouts, patterns and captions are the recipes' own. A mix is recorded in dataset.json;
 mix 1 draws nothing more from a sample's generator, so its samples stay bit-identical.
 """
@@ -29,7 +38,7 @@ import torch
 from controlmat.material.maps import MaterialMaps
 from controlmat.render.tonemap import luminance
 
-MIXES = (1, 2)
+MIXES = (1, 2, 3)
 METAL_WEIGHT = 4.0
 ALBEDO_LUMINANCE = (0.15, 0.80)
 ALBEDO_GAIN = (0.5, 2.5)
@@ -37,6 +46,7 @@ CHROMA = (0.5, 1.5)
 ROUGHNESS_MEAN = (0.10, 0.90)
 ROUGHNESS_SPREAD = (0.5, 1.25)
 RELIEF = (0.35, 1.0)
+RELIEF_WIDE = (0.5, 4.0)  # mix 3, log-uniform
 
 
 def check_mix(mix: int) -> int:
@@ -53,8 +63,8 @@ def recorded_mix(dataset_doc: dict) -> int:
 
 
 def draw_category(categories: tuple[str, ...], g: torch.Generator, mix: int = 1) -> str:
-    """A sample's category: uniform for mix 1; for mix 2, metal METAL_WEIGHT times as likely."""
-    if mix == 1:
+    """A sample's category: uniform for mixes 1 and 3; for mix 2, metal METAL_WEIGHT times as likely."""
+    if mix != 2:
         return categories[int(torch.randint(0, len(categories), (), generator=g))]
     weights = torch.tensor([METAL_WEIGHT if c == "metal" else 1.0 for c in categories], dtype=torch.float64)
     return categories[int(torch.multinomial(weights, 1, generator=g))]
@@ -75,9 +85,22 @@ def redraw_levels(m: MaterialMaps, g: torch.Generator) -> tuple[MaterialMaps, di
     base = ((lum + chroma * (m.basecolor - lum)) * gain).clamp(0, 1)
     rough = m.roughness
     rough = (r_mean + r_spread * (rough - rough.mean())).clamp(0.02, 1)
-    n = m.normal
-    normal = torch.cat([n[..., :2, :, :] * relief, n[..., 2:, :, :]], dim=-3)
-    normal = normal / normal.norm(dim=-3, keepdim=True).clamp_min(1e-8)
+    normal = scale_relief(m.normal, relief)
     draws = {"albedo_luminance": round(target, 4), "chroma": round(chroma, 4), "roughness_mean": round(r_mean, 4),
              "roughness_spread": round(r_spread, 4), "relief": round(relief, 4), "albedo_gain": round(gain, 4)}
     return dataclasses.replace(m, basecolor=base, roughness=rough, normal=normal), draws
+
+
+def scale_relief(normal: torch.Tensor, factor: float) -> torch.Tensor:
+    """(..., 3, H, W) unit normals whose slopes are ``factor`` times as steep: the normals of
+    the same height map at ``factor`` times its depth."""
+    out = torch.cat([normal[..., :2, :, :] * factor, normal[..., 2:, :, :]], dim=-3)
+    return out / out.norm(dim=-3, keepdim=True).clamp_min(1e-8)
+
+
+def widen_relief(m: MaterialMaps, g: torch.Generator) -> tuple[MaterialMaps, dict]:
+    """Mix 3's relief for one material (see the module's docstring); returns the material
+    and the draw, for the sample's metadata."""
+    lo, hi = RELIEF_WIDE
+    factor = lo * (hi / lo) ** float(torch.rand((), generator=g))
+    return dataclasses.replace(m, normal=scale_relief(m.normal, factor)), {"relief": round(factor, 4)}
