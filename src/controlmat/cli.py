@@ -366,7 +366,8 @@ def cmd_dataset_synth(args: argparse.Namespace) -> int:
             print(f"shard {j}: {args.per_shard / seconds:.2f} samples/s", flush=True)
 
     written = synth(args.out, args.count, args.size, args.seed, shard=(i, n), per_shard=args.per_shard,
-                    envmap_dir=args.envmaps, photo_format=args.photo_format, progress=progress, mix=args.mix)
+                    envmap_dir=args.envmaps, photo_format=args.photo_format, progress=progress, mix=args.mix,
+                    jobs=args.jobs)
     if not args.quiet:
         print(f"{args.out}: {len(written)} shards written (finished ones are kept and skipped)")
     return EXIT_OK
@@ -632,6 +633,9 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--per-shard", type=int, default=100, help="samples per shard")
     q.add_argument("--envmaps", default=None, help="folder of training HDRs (held-out ones are skipped)")
     q.add_argument("--photo-format", choices=["png", "jpg"], default="png")
+    q.add_argument("--jobs", type=int, default=1,
+                   help="write this many shards at once, in worker processes of one thread each (e.g. the "
+                        "number of cores; default 1); the shards are the same whatever it is")
     q.add_argument("--mix", type=int, choices=[1, 2, 3], default=1,
                    help="data mix: 1, the recipes' own levels (default); 2, more metal and overall levels "
                         "(brightness, chroma, roughness, relief) drawn independently of the category; "

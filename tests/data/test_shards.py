@@ -64,6 +64,20 @@ def test_sharding_is_deterministic_and_resumable(tmp_path):
         synth(tmp_path / "a", count=6, size=32, seed=2, per_shard=2)
 
 
+def test_parallel_jobs_write_the_same_shards_as_one(tmp_path):
+    """--jobs N writes the shards in N one-thread worker processes: byte for byte the
+    shards one process writes, all of them, and each reported once."""
+    seen = []
+    one = synth(tmp_path / "one", count=5, size=32, seed=3, per_shard=1)
+    many = synth(tmp_path / "many", count=5, size=32, seed=3, per_shard=1, jobs=3,
+                 progress=lambda j, seconds: seen.append(j))
+    assert [p.name for p in many] == [p.name for p in one] and sorted(seen) == [0, 1, 2, 3, 4]
+    for a, b in zip(one, many, strict=True):
+        assert a.read_bytes() == b.read_bytes()
+    with pytest.raises(InputError, match="--jobs"):
+        synth(tmp_path / "none", count=2, size=32, jobs=0)
+
+
 def test_interrupted_shard_leaves_no_file(tmp_path, monkeypatch):
     import controlmat.data.shards as shards
 

@@ -137,12 +137,20 @@ def write_shard(out: Path, j: int, seed: int, per_shard: int, count: int, size: 
 
 def synth(out: str | os.PathLike, count: int, size: int = 256, seed: int = 0, *, shard: tuple[int, int] = (0, 1),
           per_shard: int = 100, envmap_dir: str | None = None, photo_format: str = "png",
-          progress=None, mix: int = 1) -> list[Path]:
+          progress=None, mix: int = 1, jobs: int = 1) -> list[Path]:
     """Generate the shards of a dataset of ``count`` samples that belong to ``shard``
     (I, N): every shard j with j % N == I; finished shards are skipped (resume). ``mix``
-    (1 or 2) is the data mix, data.procedural.mixes."""
+    is the data mix, data.procedural.mixes.
+
+    ``jobs`` > 1 writes that many shards at once, each in a worker process of one thread.
+    A sample's ops are too small to gain from several threads, and processes of several
+    threads each on the same cores spin against each other: two such processes on two
+    cores ran 7x slower a sample than one thread alone. The shards are the same whatever
+    ``jobs`` is (sample k depends on (seed, k) only)."""
     if count < 1:
         raise InputError("--count must be at least 1")
+    if jobs < 1:
+        raise InputError(f"--jobs must be at least 1, got {jobs}")
     if not 16 <= size <= 2048 or size % 8:
         raise InputError(f"--size must be a multiple of 8 between 16 and 2048, got {size}")
     check_mix(mix)
@@ -171,13 +179,35 @@ def synth(out: str | os.PathLike, count: int, size: int = 256, seed: int = 0, *,
         from controlmat.data.photos import warm_up
 
         warm_up(config)  # the one-off prefiltering, before the first shard
+    tasks = [(out, j, seed, per_shard, count, size, config, photo_format, mix) for j in shards]
     written = []
-    for j in shards:
-        t = time.perf_counter()
-        written.append(write_shard(out, j, seed, per_shard, count, size, config, photo_format, mix))
-        if progress:
-            progress(j, time.perf_counter() - t)
-    return written
+    if jobs == 1 or len(tasks) <= 1:
+        for task in tasks:
+            path, j, seconds = _timed_shard(task)
+            written.append(path)
+            if progress:
+                progress(j, seconds)
+        return written
+    import multiprocessing
+
+    # fork where there is one: the workers inherit the environments prefiltered above
+    ctx = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
+    with ctx.Pool(min(jobs, len(tasks)), initializer=_one_thread) as pool:
+        for path, j, seconds in pool.imap_unordered(_timed_shard, tasks):
+            written.append(path)
+            if progress:
+                progress(j, seconds)
+    return sorted(written)
+
+
+def _one_thread() -> None:
+    torch.set_num_threads(1)
+
+
+def _timed_shard(task: tuple) -> tuple[Path, int, float]:
+    t = time.perf_counter()
+    path = write_shard(*task)
+    return path, task[1], time.perf_counter() - t
 
 
 def iter_shard(path: Path) -> Iterator[dict[str, bytes]]:
