@@ -65,15 +65,20 @@ def test_sharding_is_deterministic_and_resumable(tmp_path):
 
 
 def test_parallel_jobs_write_the_same_shards_as_one(tmp_path):
-    """--jobs N writes the shards in N one-thread worker processes: byte for byte the
-    shards one process writes, all of them, and each reported once."""
+    """--jobs N writes the shards in N one-thread worker processes: every shard one process
+    writes, each reported once, with the same materials and metadata byte for byte and the
+    same photos but for float rounding (a thread count orders the renderer's sums)."""
     seen = []
     one = synth(tmp_path / "one", count=5, size=32, seed=3, per_shard=1)
     many = synth(tmp_path / "many", count=5, size=32, seed=3, per_shard=1, jobs=3,
                  progress=lambda j, seconds: seen.append(j))
     assert [p.name for p in many] == [p.name for p in one] and sorted(seen) == [0, 1, 2, 3, 4]
     for a, b in zip(one, many, strict=True):
-        assert a.read_bytes() == b.read_bytes()
+        (sa,), (sb,) = list(iter_shard(a)), list(iter_shard(b))
+        assert sorted(sa) == sorted(sb)
+        assert all(sa[k] == sb[k] for k in sa if not k.startswith("photo"))
+        pa, pb = decode_sample(sa)[1], decode_sample(sb)[1]
+        assert float((pa - pb).abs().max()) <= 2 / 255 + 1e-6
     with pytest.raises(InputError, match="--jobs"):
         synth(tmp_path / "none", count=2, size=32, jobs=0)
 

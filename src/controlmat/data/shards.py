@@ -143,10 +143,12 @@ def synth(out: str | os.PathLike, count: int, size: int = 256, seed: int = 0, *,
     is the data mix, data.procedural.mixes.
 
     ``jobs`` > 1 writes that many shards at once, each in a worker process of one thread.
-    A sample's ops are too small to gain from several threads, and processes of several
-    threads each on the same cores spin against each other: two such processes on two
-    cores ran 7x slower a sample than one thread alone. The shards are the same whatever
-    ``jobs`` is (sample k depends on (seed, k) only)."""
+    A sample's ops are small, so one thread each uses the cores best, while processes of
+    several threads each on the same cores spin against each other (beside a two-thread
+    job on two cores, a sample took 7-9 s at two threads and 1.1 s at one). Whatever
+    ``jobs`` is, the materials, metadata and captions are the same byte for byte (sample k
+    depends on (seed, k) only); a photo can differ by an 8-bit step or two, because the
+    renderer's float sums run in another order at another thread count."""
     if count < 1:
         raise InputError("--count must be at least 1")
     if jobs < 1:
