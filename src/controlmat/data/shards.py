@@ -28,7 +28,13 @@ import torch
 from PIL import Image
 
 from controlmat.data.photos import PhotoConfig, synthesize
-from controlmat.data.procedural.mixes import check_mix, draw_category, recorded_mix, redraw_levels, widen_relief
+from controlmat.data.procedural.mixes import (
+    check_mix,
+    draw_category,
+    recorded_mix,
+    redraw_levels,
+    widen_relief,
+)
 from controlmat.data.procedural.recipes import CATEGORIES, make
 from controlmat.errors import InputError
 from controlmat.material.images import read_image, write_image
