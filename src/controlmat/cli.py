@@ -635,7 +635,8 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--photo-format", choices=["png", "jpg"], default="png")
     q.add_argument("--jobs", type=int, default=1,
                    help="write this many shards at once, in worker processes of one thread each (e.g. the "
-                        "number of cores; default 1); the shards are the same whatever it is")
+                        "number of cores; default 1); the materials are the same whatever it is, the photos "
+                        "within float rounding")
     q.add_argument("--mix", type=int, choices=[1, 2, 3], default=1,
                    help="data mix: 1, the recipes' own levels (default); 2, more metal and overall levels "
                         "(brightness, chroma, roughness, relief) drawn independently of the category; "
