@@ -189,23 +189,25 @@ def synth(out: str | os.PathLike, count: int, size: int = 256, seed: int = 0, *,
         warm_up(config)  # the one-off prefiltering, before the first shard
     tasks = [(out, j, seed, per_shard, count, size, config, photo_format, mix) for j in shards]
     written = []
-    if jobs == 1 or len(tasks) <= 1:
-        for task in tasks:
-            path, j, seconds = _timed_shard(task)
-            written.append(path)
-            if progress:
-                progress(j, seconds)
-        return written
-    import multiprocessing
-
-    # fork where there is one: the workers inherit the environments prefiltered above
-    ctx = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
-    with ctx.Pool(min(jobs, len(tasks)), initializer=_one_thread) as pool:
-        for path, j, seconds in pool.imap_unordered(_timed_shard, tasks):
+    with _shard_pool(min(jobs, len(tasks))) as pool:
+        for path, j, seconds in (pool.imap_unordered if pool else map)(_timed_shard, tasks):
             written.append(path)
             if progress:
                 progress(j, seconds)
     return sorted(written)
+
+
+def _shard_pool(workers: int):
+    """A pool of ``workers`` one-thread processes, or (for one) no pool: the caller maps in
+    this process."""
+    import contextlib
+    import multiprocessing
+
+    if workers <= 1:
+        return contextlib.nullcontext(None)
+    # fork where there is one: the workers inherit the environments prefiltered before
+    ctx = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
+    return ctx.Pool(workers, initializer=_one_thread)
 
 
 def _one_thread() -> None:
