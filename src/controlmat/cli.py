@@ -637,10 +637,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write this many shards at once, in worker processes of one thread each (e.g. the "
                         "number of cores; default 1); the materials are the same whatever it is, the photos "
                         "within float rounding")
-    q.add_argument("--mix", type=int, choices=[1, 2, 3], default=1,
+    q.add_argument("--mix", type=int, choices=[1, 2, 3, 4], default=1,
                    help="data mix: 1, the recipes' own levels (default); 2, more metal and overall levels "
                         "(brightness, chroma, roughness, relief) drawn independently of the category; "
-                        "3, mix 1 with the relief scaled by a log-uniform draw from 0.5 to 4")
+                        "3, mix 1 with the relief scaled by a log-uniform draw from 0.5 to 4; "
+                        "4, mix 3 with natural rock faces added (a 14th category)")
     q.add_argument("--quiet", action="store_true")
     q.set_defaults(func=cmd_dataset_synth)
     q = dsub.add_parser("preview", help="contact sheet of a dataset (photo and maps per row)")

@@ -5,7 +5,7 @@ import torch
 
 from controlmat.data.procedural import noise as N
 from controlmat.data.procedural import patterns as P
-from controlmat.data.procedural.recipes import CATEGORIES, make
+from controlmat.data.procedural.recipes import ALL_CATEGORIES, make
 
 
 def shifted_grid(dy: float, dx: float):
@@ -18,7 +18,7 @@ def shifted_grid(dy: float, dx: float):
     return grid
 
 
-@pytest.mark.parametrize("category", CATEGORIES)
+@pytest.mark.parametrize("category", ALL_CATEGORIES)
 def test_every_category_is_periodic(category, monkeypatch):
     """Exact periodicity: evaluating the generator one whole period away (coordinates
     shifted by integers) gives the same material. A seam at the tile border would differ."""
@@ -33,7 +33,7 @@ def test_every_category_is_periodic(category, monkeypatch):
         assert float(close.float().mean()) > 0.999, (category, name, float(close.float().mean()))
 
 
-@pytest.mark.parametrize("category", CATEGORIES)
+@pytest.mark.parametrize("category", ALL_CATEGORIES)
 def test_category_samples_are_complete_and_varied(category):
     a, cap_a, params_a = make(category, 64, torch.Generator().manual_seed(0))
     b, cap_b, params_b = make(category, 64, torch.Generator().manual_seed(1))
@@ -113,3 +113,38 @@ def test_herringbone_recipes_are_periodic(category, key, monkeypatch):
     moved, _, _ = make(category, 64, torch.Generator().manual_seed(seed))
     for name, value in ref.maps().items():
         assert float(((value - getattr(moved, name)).abs() < 1e-3).float().mean()) > 0.999, name
+
+
+def test_the_rock_has_large_irregular_relief():
+    """The rock recipe's reason to be: relief at the scale of the texture, not grain. Its
+    slopes survive averaging the normals over 8-px cells (as the latent grid does) as the
+    fine-grained recipes' do not, are at least as steep there as the masonry's, and do not
+    repeat inside the tile (the height half a tile away is unrelated), unlike bricks."""
+    import torch.nn.functional as F
+
+    def slope(n: torch.Tensor) -> float:
+        return float((n[:2].norm(dim=0) / n[2]).mean())
+
+    def coarse(m) -> float:
+        return slope(F.avg_pool2d(m.normal[None], 8)[0])
+
+    def half_shift_corr(h: torch.Tensor) -> float:
+        a = h - h.mean()
+        b = torch.roll(a, (h.shape[-2] // 2, h.shape[-1] // 2), dims=(-2, -1))
+        return float((a * b).sum() / (a * a).sum())
+
+    def mean(xs) -> float:
+        xs = list(xs)
+        return sum(xs) / len(xs)
+
+    def draws(c: str, n: int) -> list:
+        return [make(c, 128, torch.Generator().manual_seed(k))[0] for k in range(n)]
+
+    rocks = draws("rock", 6)
+    walls = [m for c in ("brick", "stone_wall", "paving") for m in draws(c, 3)]
+    grain = [m for c in ("fabric", "leather", "concrete") for m in draws(c, 3)]
+    assert min(coarse(m) for m in rocks) > 0.05
+    assert mean(map(coarse, rocks)) >= mean(map(coarse, walls))
+    assert mean(coarse(m) / slope(m.normal) for m in rocks) > 2 * mean(coarse(m) / slope(m.normal) for m in grain)
+    assert max(abs(half_shift_corr(m.height)) for m in rocks) < 0.5
+    assert len({m.meta["caption"] for m in rocks}) > 2

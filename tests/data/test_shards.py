@@ -232,6 +232,38 @@ def test_mix_3_is_mix_1_with_the_relief_scaled_by_its_recorded_draw():
     assert torch.allclose(out.normal, normal_from_height(height, 0.02 * draws["relief"]), atol=1e-4)
 
 
+def test_mix_4_adds_the_rock_and_widens_the_relief(tmp_path):
+    """Mix 4 draws from the 13 recipes and the rock, uniformly, and widens every sample's
+    relief as mix 3 does; mixes 1-3 never draw the rock, and a mix-4 dataset records its
+    14 categories."""
+    import json
+
+    from controlmat.data.procedural.mixes import RELIEF_WIDE, draw_category, mix_categories
+    from controlmat.data.procedural.recipes import ALL_CATEGORIES, CATEGORIES, make
+    from controlmat.data.shards import make_material, sample_generator
+
+    assert "rock" not in CATEGORIES and ALL_CATEGORIES == CATEGORIES + ("rock",)
+    assert mix_categories(1) == mix_categories(2) == mix_categories(3) == CATEGORIES
+    assert mix_categories(4) == ALL_CATEGORIES
+    drawn = {mix: [draw_category(mix_categories(mix), sample_generator(3, k), mix) for k in range(700)]
+             for mix in (1, 3, 4)}
+    assert "rock" not in drawn[1] + drawn[3]
+    assert 25 < drawn[4].count("rock") < 75  # 1 in 14 of 700: 50
+    k = drawn[4].index("rock")
+    g, c, m4, cap, p4 = make_material(3, k, 32, mix=4)
+    assert c == "rock" and "rock face" in cap
+    lo, hi = RELIEF_WIDE
+    assert lo <= p4["levels"]["relief"] <= hi
+    g = sample_generator(3, k)
+    draw_category(ALL_CATEGORIES, g, 4)
+    own, _, _ = make("rock", 32, g)
+    f = p4["levels"]["relief"]
+    assert torch.equal(own.height, m4.height)
+    assert torch.allclose(m4.normal[:2] / m4.normal[2:], f * own.normal[:2] / own.normal[2:], rtol=1e-3, atol=1e-3 * f)
+    synth(tmp_path / "d", count=2, size=32, seed=1, per_shard=2, mix=4)
+    assert json.loads((tmp_path / "d" / "dataset.json").read_text())["categories"] == list(ALL_CATEGORIES)
+
+
 def test_a_dataset_records_its_mix_and_refuses_another(tmp_path):
     import json
 
@@ -242,7 +274,7 @@ def test_a_dataset_records_its_mix_and_refuses_another(tmp_path):
     with pytest.raises(InputError, match="mix"):
         synth(tmp_path / "d", count=2, size=32, seed=1, per_shard=2, mix=1)
     with pytest.raises(InputError, match="mix"):
-        synth(tmp_path / "e", count=2, size=32, seed=1, per_shard=2, mix=4)
+        synth(tmp_path / "e", count=2, size=32, seed=1, per_shard=2, mix=5)
     old = tmp_path / "old"  # a dataset made before mixes existed is mix 1
     synth(old, count=2, size=32, seed=1, per_shard=2)
     doc = json.loads((old / "dataset.json").read_text())

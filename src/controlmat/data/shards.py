@@ -31,11 +31,12 @@ from controlmat.data.photos import PhotoConfig, synthesize
 from controlmat.data.procedural.mixes import (
     check_mix,
     draw_category,
+    mix_categories,
     recorded_mix,
     redraw_levels,
     widen_relief,
 )
-from controlmat.data.procedural.recipes import CATEGORIES, make
+from controlmat.data.procedural.recipes import make
 from controlmat.errors import InputError
 from controlmat.material.images import read_image, write_image
 from controlmat.material.maps import MaterialMaps
@@ -49,21 +50,22 @@ def sample_generator(seed: int, k: int) -> torch.Generator:
     return torch.Generator().manual_seed(int.from_bytes(digest[:8], "little") & ((1 << 63) - 1))
 
 
-def make_material(seed: int, k: int, size: int, categories: tuple[str, ...] = CATEGORIES, mix: int = 1):
+def make_material(seed: int, k: int, size: int, categories: tuple[str, ...] | None = None, mix: int = 1):
     """Sample k's material without its photo: (generator, category, maps, caption,
-    parameters), the generator left where the photo's draws begin."""
+    parameters), the generator left where the photo's draws begin. ``categories``
+    defaults to the mix's (mixes.mix_categories)."""
     g = sample_generator(seed, k)
-    category = draw_category(categories, g, mix)
+    category = draw_category(categories or mix_categories(mix), g, mix)
     maps, caption, params = make(category, size, g)
     if mix == 2:
         maps, params["levels"] = redraw_levels(maps, g)
-    elif mix == 3:
+    elif mix in (3, 4):
         maps, params["levels"] = widen_relief(maps, g)
     return g, category, maps, caption, params
 
 
 def make_sample(seed: int, k: int, size: int, config: PhotoConfig | None = None,
-                categories: tuple[str, ...] = CATEGORIES, mix: int = 1) -> tuple[MaterialMaps, torch.Tensor, dict]:
+                categories: tuple[str, ...] | None = None, mix: int = 1) -> tuple[MaterialMaps, torch.Tensor, dict]:
     """Sample k: a procedural material, its photo and metadata; ``mix`` picks how the
     category and the overall levels are drawn (data.procedural.mixes)."""
     g, category, maps, caption, params = make_material(seed, k, size, categories, mix)
@@ -169,7 +171,7 @@ def synth(out: str | os.PathLike, count: int, size: int = 256, seed: int = 0, *,
     out.mkdir(parents=True, exist_ok=True)
     info_path = out / "dataset.json"
     info = {"format": "controlmat-shards", "version": 1, "count": count, "size": size, "seed": seed,
-            "per_shard": per_shard, "mix": mix, "categories": list(CATEGORIES), "envmap_dir": envmap_dir}
+            "per_shard": per_shard, "mix": mix, "categories": list(mix_categories(mix)), "envmap_dir": envmap_dir}
     if info_path.exists():
         old = json.loads(info_path.read_text())
         old["mix"] = recorded_mix(old)

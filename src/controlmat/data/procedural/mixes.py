@@ -25,6 +25,14 @@ texture); mix 3 covers 0.001 to 0.16, so that a network sees such strong shading
 and other levels are mix 1's, and the draw comes after the recipe's, so a mix-3 sample has
 the same layout, colours and roughness as the mix-1 sample of the same seed and index.
 
+Mix 4 is mix 3 with one more category, ``rock`` (recipes.rock): natural rock faces whose
+relief is large and irregular (folds, flaking facets, layered ledges), as the real rock wall
+of the evaluation set is. Mix 3's stronger relief was all the recipes' own shapes scaled
+(bricks, paving, leather grain); the small VAE learnt from it to keep edges and kept
+flattening the rock's irregular relief to a tenth of its slope, while the same VAE trained
+on such relief keeps it (docs/benchmarks.md, "VAE reconstruction", session 21). The
+category is drawn uniformly from all 14, then the relief is widened as in mix 3.
+
 The layouts, patterns and captions are the recipes' own. A mix is recorded in dataset.json;
 mix 1 draws nothing more from a sample's generator, so its samples stay bit-identical.
 """
@@ -38,7 +46,7 @@ import torch
 from controlmat.material.maps import MaterialMaps
 from controlmat.render.tonemap import luminance
 
-MIXES = (1, 2, 3)
+MIXES = (1, 2, 3, 4)
 METAL_WEIGHT = 4.0
 ALBEDO_LUMINANCE = (0.15, 0.80)
 ALBEDO_GAIN = (0.5, 2.5)
@@ -62,8 +70,15 @@ def recorded_mix(dataset_doc: dict) -> int:
     return int(dataset_doc.get("mix", 1))
 
 
+def mix_categories(mix: int) -> tuple[str, ...]:
+    """The categories a mix draws from: the original 13, and the rock too for mix 4."""
+    from controlmat.data.procedural.recipes import ALL_CATEGORIES, CATEGORIES
+
+    return ALL_CATEGORIES if mix == 4 else CATEGORIES
+
+
 def draw_category(categories: tuple[str, ...], g: torch.Generator, mix: int = 1) -> str:
-    """A sample's category: uniform for mixes 1 and 3; for mix 2, metal METAL_WEIGHT times as likely."""
+    """A sample's category: uniform for mixes 1, 3 and 4; for mix 2, metal METAL_WEIGHT times as likely."""
     if mix != 2:
         return categories[int(torch.randint(0, len(categories), (), generator=g))]
     weights = torch.tensor([METAL_WEIGHT if c == "metal" else 1.0 for c in categories], dtype=torch.float64)

@@ -482,6 +482,45 @@ def plastic(s: int, d: Draw):
     return height, base, rough, None, 0.008, f"{texture} {'glossy' if rough0 < 0.3 else 'matte'} plastic"
 
 
+def rock(s: int, d: Draw):
+    """A natural rock face: large irregular relief (folds, angular facets, layered ledges
+    and a few cracks) of several hundredths of the texture's width and more, the scale of
+    the real rock walls the other recipes lack (data.procedural.mixes, mix 4)."""
+    g = d.g
+    kind = d.choice("kind", ["sandstone", "granite", "slate", "limestone", "basalt"])
+    h0, s0, v0 = {"sandstone": (0.06, 0.5, 0.7), "granite": (0.05, 0.08, 0.55), "slate": (0.6, 0.08, 0.3),
+                  "limestone": (0.12, 0.15, 0.75), "basalt": (0.08, 0.05, 0.22)}[kind]
+    scale = d.integer("form_period", 1, 3)  # lattice cells of the largest forms per side
+    facets = d.uniform("facets", 0.0, 1.0)  # angular, flaking relief against rounded folds
+    layers = d.integer("layers", 3, 10)
+    strata = d.uniform("strata", 0.0, 1.0)
+    crack = d.uniform("cracks", 0.0, 1.0)
+    tone_var = d.uniform("tone_variation", 0.1, 0.4)
+    lichen = d.uniform("lichen", 0.0, 0.6)
+    rough0 = d.uniform("roughness", 0.45, 0.9)
+    depth = d.uniform("depth", 0.04, 0.12)
+    wy, wx = N.warp(s, 0.25, 2, g)
+    forms = N.fbm(s, scale, 7, gain=0.55, generator=g, coords=(wy, wx))
+    flakes = N.ridged(N.fbm(s, 2 * scale, 6, gain=0.6, generator=g, coords=(wy, wx))) ** 2
+    # ledges: a sawtooth across warped layers, each a sloping shelf ending in a sharp drop
+    saw = torch.frac(layers * wy.float() + 1.5 * forms + 16.0)
+    ledge = N.remap(saw, 0.0, 0.9) - N.remap(saw, 0.9, 1.0)
+    f1, f2, _ = N.worley(s, d.integer("crack_cells", 2, 5), g, coords=(wy, wx))
+    cracks = (1 - N.remap(f2 - f1, 0.0, 0.03)) * N.remap(torch.tensor(crack), 0.5, 1.0)
+    fine = N.fbm(s, 16, 4, generator=g)
+    height = 0.6 * forms + 0.5 * facets * flakes + 0.4 * strata * ledge - 0.3 * cracks + 0.05 * fine
+    height = _norm(height) * 0.9 + 0.05
+    tone = N.fbm(s, 4, 5, generator=g)
+    rgb = hsv(h0 + 0.03 * (float(torch.rand((), generator=g)) - 0.5), s0, v0)
+    shade = (1 - tone_var) + tone_var * (0.5 * tone + 0.5 * height) + 0.1 * (fine - 0.5)
+    base = colour(rgb, shade) * (1 - 0.4 * cracks)[None]
+    lich = N.remap(N.fbm(s, 8, 4, generator=g) * (1 - 0.5 * cracks), 1 - lichen * 0.5, 1.0)
+    base = mix(base, colour(hsv(0.2, 0.3, 0.5), 0.8 + 0.4 * fine), lich)
+    rough = rough0 + 0.12 * (0.5 - height) + 0.08 * (fine - 0.5) + 0.05 * lich
+    shape = "flaking" if facets > 0.5 else "weathered"
+    cap = f"{shape} {kind} rock face{' in layers' if strata > 0.5 else ''}{' with cracks' if crack > 0.7 else ''}"
+    return height, base, rough, None, depth, cap
+
 RECIPES: dict[str, Callable] = {
     "brick": brick,
     "stone_wall": stone_wall,
@@ -496,8 +535,11 @@ RECIPES: dict[str, Callable] = {
     "concrete": concrete,
     "marble": marble,
     "plastic": plastic,
+    "rock": rock,
 }
-CATEGORIES = tuple(RECIPES)
+#: What mixes 1-3 draw from (their datasets stay as they were made); mix 4 adds the rock.
+CATEGORIES = tuple(c for c in RECIPES if c != "rock")
+ALL_CATEGORIES = tuple(RECIPES)
 
 
 def make(category: str, size: int = 256, generator: torch.Generator | None = None) -> tuple[MaterialMaps, str, dict]:
@@ -505,7 +547,7 @@ def make(category: str, size: int = 256, generator: torch.Generator | None = Non
     from controlmat.errors import InputError
 
     if category not in RECIPES:
-        raise InputError(f"unknown category {category!r}; choose from {', '.join(CATEGORIES)}")
+        raise InputError(f"unknown category {category!r}; choose from {', '.join(ALL_CATEGORIES)}")
     d = Draw(generator if generator is not None else torch.Generator().manual_seed(torch.seed()))
     height, base, rough, metallic, depth, caption = RECIPES[category](size, d)
     meta = {"category": category, "caption": caption, "params": d.params, "tileable": True}
