@@ -1,6 +1,7 @@
 """A contact sheet of the procedural training data: one row per category, 4 samples each
 (photo under a sky | basecolor | normal | roughness), 128 px tiles, written to
-docs/img/categories.png (the category order is printed). Look at it before trusting the data.
+docs/img/categories.png (the category order is printed; the last, the rock, is mix 4's
+alone). Look at it before trusting the data.
 Run: .venv/bin/python bench/categories.py [--size 128] [--out docs/img/categories.png]
 """
 
@@ -16,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def main() -> None:
-    from controlmat.data.procedural.recipes import CATEGORIES, make
+    from controlmat.data.procedural.recipes import ALL_CATEGORIES, make
     from controlmat.demo import _photo
     from controlmat.material.images import write_image
 
@@ -26,7 +27,7 @@ def main() -> None:
     ap.add_argument("--out", default=str(ROOT / "docs" / "img" / "categories.png"))
     a = ap.parse_args()
     rows = []
-    for ci, cat in enumerate(CATEGORIES):
+    for ci, cat in enumerate(ALL_CATEGORIES):
         tiles = []
         for k in range(a.samples):
             m, caption, _ = make(cat, a.size, torch.Generator().manual_seed(1000 * ci + k))
@@ -36,7 +37,7 @@ def main() -> None:
         rows.append(np.concatenate([t.clamp(0, 1).numpy().transpose(1, 2, 0) for t in tiles], axis=1))
     write_image(a.out, np.concatenate(rows, axis=0))
     print(f"\nwrote {Path(a.out).relative_to(ROOT) if Path(a.out).is_relative_to(ROOT) else a.out}: "
-          f"{len(CATEGORIES)} categories x {a.samples} samples (photo | basecolor | normal | roughness)")
+          f"{len(ALL_CATEGORIES)} categories x {a.samples} samples (photo | basecolor | normal | roughness)")
 
 
 if __name__ == "__main__":

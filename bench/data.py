@@ -12,7 +12,7 @@ from pathlib import Path
 import torch
 
 from controlmat.data.procedural.mixes import MIXES
-from controlmat.data.procedural.recipes import CATEGORIES, make
+from controlmat.data.procedural.recipes import ALL_CATEGORIES, CATEGORIES, make
 from controlmat.data.shards import make_material, make_sample
 
 MIX_SAMPLES = 130
@@ -54,11 +54,12 @@ def main() -> None:
     print("| set | albedo (lum) | albedo spread | roughness | roughness spread | metal fraction | mean normal slope |")
     print("|---|---|---|---|---|---|---|")
     everything = []
-    for c in CATEGORIES:
+    for c in ALL_CATEGORIES:
         items = [stats(make(c, 256, torch.Generator().manual_seed(k))[0]) for k in range(8)]
-        everything += items
-        print(row(c, items))
-    print(row("**all procedural**", everything))
+        if c in CATEGORIES:  # the rock is mix 4's alone
+            everything += items
+        print(row(c if c in CATEGORIES else f"{c} (mix 4 only)", items))
+    print(row("**all procedural** (mixes 1-3's categories)", everything))
     for mix in MIXES[1:]:  # the dataset's own category draws, so the metal share shows
         print(row(f"**all procedural, mix {mix}** ({MIX_SAMPLES} samples)",
                   [stats(make_material(2, k, 256, mix=mix)[2]) for k in range(MIX_SAMPLES)]))

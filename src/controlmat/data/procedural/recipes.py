@@ -506,12 +506,12 @@ def rock(s: int, d: Draw):
     saw = torch.frac(layers * wy.float() + 1.5 * forms + 16.0)
     ledge = N.remap(saw, 0.0, 0.9) - N.remap(saw, 0.9, 1.0)
     f1, f2, _ = N.worley(s, d.integer("crack_cells", 2, 5), g, coords=(wy, wx))
-    cracks = (1 - N.remap(f2 - f1, 0.0, 0.03)) * N.remap(torch.tensor(crack), 0.5, 1.0)
+    cracks = (1 - N.remap(f2 - f1, 0.0, 0.03)) * N.remap(torch.tensor(crack), 0.5, 1.0)  # none below 0.5
     fine = N.fbm(s, 16, 4, generator=g)
     height = 0.6 * forms + 0.5 * facets * flakes + 0.4 * strata * ledge - 0.3 * cracks + 0.05 * fine
     height = _norm(height) * 0.9 + 0.05
     tone = N.fbm(s, 4, 5, generator=g)
-    rgb = hsv(h0 + 0.03 * (float(torch.rand((), generator=g)) - 0.5), s0, v0)
+    rgb = hsv(h0 + d.uniform("hue_shift", -0.015, 0.015), s0, v0)
     shade = (1 - tone_var) + tone_var * (0.5 * tone + 0.5 * height) + 0.1 * (fine - 0.5)
     base = colour(rgb, shade) * (1 - 0.4 * cracks)[None]
     lich = N.remap(N.fbm(s, 8, 4, generator=g) * (1 - 0.5 * cracks), 1 - lichen * 0.5, 1.0)
