@@ -521,6 +521,7 @@ def rock(s: int, d: Draw):
     cap = f"{shape} {kind} rock face{' in layers' if strata > 0.5 else ''}{' with cracks' if crack > 0.7 else ''}"
     return height, base, rough, None, depth, cap
 
+
 RECIPES: dict[str, Callable] = {
     "brick": brick,
     "stone_wall": stone_wall,
