@@ -32,9 +32,8 @@ from controlmat.data.procedural.mixes import (
     check_mix,
     draw_category,
     mix_categories,
+    mix_levels,
     recorded_mix,
-    redraw_levels,
-    widen_relief,
 )
 from controlmat.data.procedural.recipes import make
 from controlmat.errors import InputError
@@ -57,10 +56,9 @@ def make_material(seed: int, k: int, size: int, categories: tuple[str, ...] | No
     g = sample_generator(seed, k)
     category = draw_category(categories or mix_categories(mix), g, mix)
     maps, caption, params = make(category, size, g)
-    if mix == 2:
-        maps, params["levels"] = redraw_levels(maps, g)
-    elif mix in (3, 4):
-        maps, params["levels"] = widen_relief(maps, g)
+    maps, levels = mix_levels(maps, g, mix)
+    if levels is not None:
+        params["levels"] = levels
     return g, category, maps, caption, params
 
 

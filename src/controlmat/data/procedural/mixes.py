@@ -43,6 +43,7 @@ import dataclasses
 
 import torch
 
+from controlmat.data.procedural.recipes import ALL_CATEGORIES, CATEGORIES
 from controlmat.material.maps import MaterialMaps
 from controlmat.render.tonemap import luminance
 
@@ -72,9 +73,18 @@ def recorded_mix(dataset_doc: dict) -> int:
 
 def mix_categories(mix: int) -> tuple[str, ...]:
     """The categories a mix draws from: the original 13, and the rock too for mix 4."""
-    from controlmat.data.procedural.recipes import ALL_CATEGORIES, CATEGORIES
-
     return ALL_CATEGORIES if mix == 4 else CATEGORIES
+
+
+def mix_levels(m: MaterialMaps, g: torch.Generator, mix: int) -> tuple[MaterialMaps, dict | None]:
+    """What a mix does to a recipe's material after the recipe's own draws: mix 2 redraws
+    its levels, mixes 3 and 4 widen its relief, mix 1 draws nothing (its samples stay as
+    they were). Returns the material and the draws (None for mix 1), for the metadata."""
+    if mix == 2:
+        return redraw_levels(m, g)
+    if mix in (3, 4):
+        return widen_relief(m, g)
+    return m, None
 
 
 def draw_category(categories: tuple[str, ...], g: torch.Generator, mix: int = 1) -> str:
