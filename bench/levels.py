@@ -15,6 +15,9 @@ predicts from the photo). Three tables:
 3. Can a photo tell the roughness level at all? Per real material, the RMSE between its
    evaluation photo rendered with a uniform roughness of 0.2 and of 0.8 (the other maps
    kept). The photos are noiseless renders, so this is the most such a photo can say.
+4. The levels the captures of table 2 come out with, per real material: mean roughness,
+   metallic and basecolor (sRGB) of the truth and of each capture but the oracle's. It
+   shows whether a start reads a material's levels from the photo or returns its own.
 
 Run: .venv/bin/python bench/levels.py [--model DIR] [--size 256] [--steps 50] [--count 64]
 """
@@ -116,6 +119,7 @@ def main() -> int:
     print("|---" * (len(KEYS) + 1) + "|")
     starts = {"training means": "mean", **({"levels head": "levels"} if head is not None else {}),
               "the truth's means (oracle)": "oracle"}
+    levels: dict[str, list[tuple[float, float, float]]] = {"truth": [level_means(t) for _, t, _ in real]}
     for label, init in [*starts.items(), ("trivial baseline", None)]:
         acc = dict.fromkeys(KEYS, 0.0)
         for _, t, photo in real:
@@ -127,13 +131,25 @@ def main() -> int:
                                           init="levels" if init == "oracle" else init)
                 with torch.no_grad():
                     pred = capture(photo, bundle, options)[0].maps
+                if init != "oracle":
+                    levels.setdefault(label, []).append(level_means(pred))
             s = map_rmse(pred, t)
             s["renderings"] = rerender_rmse(pred, t, setups)["mean"]
             for k in KEYS:
                 acc[k] += s[k] / len(real)
         print(f"| {label} | " + " | ".join(f"{acc[k]:.3f}" for k in KEYS) + " |", flush=True)
     bundle.levels = head
+    print("\nMean roughness / metallic / basecolor (sRGB) of the truth and of those captures:\n")
+    print("| material | " + " | ".join(levels) + " |")
+    print("|---" * (len(levels) + 1) + "|")
+    for i, (name, _, _) in enumerate(real):
+        print(f"| {name} | " + " | ".join(" / ".join(f"{v:.2f}" for v in col[i]) for col in levels.values()) + " |")
     return 0
+
+
+def level_means(m) -> tuple[float, float, float]:
+    """A material's mean roughness, metallic and basecolor (sRGB, over the three channels)."""
+    return float(m.roughness.mean()), float(m.metallic.mean()), float(m.basecolor.mean())
 
 
 if __name__ == "__main__":
