@@ -2,7 +2,7 @@
 
 The base scale starts at t = start x T around a latent's channel means (pipeline:
 ``--init mean``: the training data's; ``--init levels``: what the model's levels head
-predicts from the photo). Three tables:
+predicts from the photo). Four tables:
 
 1. Levels error: RMSE of the latent channel means against the truth's (the VAE's posterior
    mean of each material, averaged over the latent) for the training means and, where the
