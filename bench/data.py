@@ -56,9 +56,9 @@ def main() -> None:
     everything = []
     for c in ALL_CATEGORIES:
         items = [stats(make(c, 256, torch.Generator().manual_seed(k))[0]) for k in range(8)]
-        if c in CATEGORIES:  # the rock is mix 4's alone
-            everything += items
-        print(row(c if c in CATEGORIES else f"{c} (mix 4 only)", items))
+        shared = c in CATEGORIES  # the rock is mix 4's alone
+        everything += items if shared else []
+        print(row(c if shared else f"{c} (mix 4 only)", items))
     print(row("**all procedural** (mixes 1-3's categories)", everything))
     for mix in MIXES[1:]:  # the dataset's own category draws, so the metal share shows
         print(row(f"**all procedural, mix {mix}** ({MIX_SAMPLES} samples)",

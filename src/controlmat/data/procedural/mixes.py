@@ -40,6 +40,7 @@ mix 1 draws nothing more from a sample's generator, so its samples stay bit-iden
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import torch
 
@@ -47,7 +48,6 @@ from controlmat.data.procedural.recipes import ALL_CATEGORIES, CATEGORIES
 from controlmat.material.maps import MaterialMaps
 from controlmat.render.tonemap import luminance
 
-MIXES = (1, 2, 3, 4)
 METAL_WEIGHT = 4.0
 ALBEDO_LUMINANCE = (0.15, 0.80)
 ALBEDO_GAIN = (0.5, 2.5)
@@ -73,25 +73,23 @@ def recorded_mix(dataset_doc: dict) -> int:
 
 def mix_categories(mix: int) -> tuple[str, ...]:
     """The categories a mix draws from: the original 13, and the rock too for mix 4."""
-    return ALL_CATEGORIES if mix == 4 else CATEGORIES
+    return MIX_SPECS[mix].categories
 
 
 def mix_levels(m: MaterialMaps, g: torch.Generator, mix: int) -> tuple[MaterialMaps, dict | None]:
     """What a mix does to a recipe's material after the recipe's own draws: mix 2 redraws
     its levels, mixes 3 and 4 widen its relief, mix 1 draws nothing (its samples stay as
     they were). Returns the material and the draws (None for mix 1), for the metadata."""
-    if mix == 2:
-        return redraw_levels(m, g)
-    if mix in (3, 4):
-        return widen_relief(m, g)
-    return m, None
+    after = MIX_SPECS[mix].after
+    return after(m, g) if after is not None else (m, None)
 
 
 def draw_category(categories: tuple[str, ...], g: torch.Generator, mix: int = 1) -> str:
     """A sample's category: uniform for mixes 1, 3 and 4; for mix 2, metal METAL_WEIGHT times as likely."""
-    if mix != 2:
+    metal_weight = MIX_SPECS[mix].metal_weight
+    if metal_weight == 1.0:
         return categories[int(torch.randint(0, len(categories), (), generator=g))]
-    weights = torch.tensor([METAL_WEIGHT if c == "metal" else 1.0 for c in categories], dtype=torch.float64)
+    weights = torch.tensor([metal_weight if c == "metal" else 1.0 for c in categories], dtype=torch.float64)
     return categories[int(torch.multinomial(weights, 1, generator=g))]
 
 
@@ -129,3 +127,22 @@ def widen_relief(m: MaterialMaps, g: torch.Generator) -> tuple[MaterialMaps, dic
     lo, hi = RELIEF_WIDE
     factor = lo * (hi / lo) ** float(torch.rand((), generator=g))
     return dataclasses.replace(m, normal=scale_relief(m.normal, factor)), {"relief": round(factor, 4)}
+
+
+@dataclasses.dataclass(frozen=True)
+class MixSpec:
+    """What makes a mix: the categories it draws from, how much likelier the metal is, and
+    the draw after the recipe's (None: the recipe's material as it is)."""
+
+    categories: tuple[str, ...]
+    after: Callable[[MaterialMaps, torch.Generator], tuple[MaterialMaps, dict]] | None = None
+    metal_weight: float = 1.0
+
+
+MIX_SPECS: dict[int, MixSpec] = {
+    1: MixSpec(CATEGORIES),
+    2: MixSpec(CATEGORIES, redraw_levels, METAL_WEIGHT),
+    3: MixSpec(CATEGORIES, widen_relief),
+    4: MixSpec(ALL_CATEGORIES, widen_relief),
+}
+MIXES = tuple(MIX_SPECS)
