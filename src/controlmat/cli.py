@@ -284,7 +284,7 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
 TRAIN_FLAGS = ("preset", "init", "val_data", "max_steps", "batch_size", "grad_accum", "lr", "warmup", "size",
                "mixed_precision", "seed", "save_every", "val_every", "log_every", "ema_decay", "gan_start",
                "lpips", "perceptual", "num_workers", "warm_start", "hue_aug", "zoom_aug", "noise_offset",
-               "level_swap", "schedule", "prediction")
+               "level_swap", "map_weight", "schedule", "prediction")
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -567,6 +567,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--level-swap", type=float, default=None,
                    help="controlnet: share of the timesteps, from the top, where x_t is moved to the training "
                         "means' levels and the target kept, so the levels are read from the photo (0-1; 0 = off)")
+    p.add_argument("--map-weight", type=float, default=None,
+                   help="controlnet: weight of a loss on the maps decoded from the x_0 estimate (the metrics' "
+                        "terms: basecolor, roughness, metallic L1, normal cosine, height correlation; 0 = off)")
     p.add_argument("--val-data", default=None, help="held-out shards for validation")
     p.add_argument("--max-steps", type=int, default=None)
     p.add_argument("--batch-size", type=int, default=None)

@@ -705,6 +705,64 @@ def test_level_swap_is_a_controlnet_setting_in_0_1(chain, shards, tmp_path):
         make_config("controlnet", str(shards), str(tmp_path / "o"), None, init="x", level_swap=1.5).check()
 
 
+def test_map_loss_is_the_metrics_terms_and_free_of_the_heights_offset_and_scale():
+    """map_loss: zero on the truth; its normal term is eval.metrics' cosine distance and its
+    basecolor term the mean absolute error in [0, 1]; a height moved and stretched costs
+    nothing, a height turned upside down costs 2; the gradient reaches every map."""
+    from controlmat.eval.metrics import normal_cosine
+    from controlmat.material.maps import MaterialMaps
+    from controlmat.train.stages import MAP_SLICES, map_loss
+
+    g = torch.Generator().manual_seed(0)
+    truth = (torch.rand(2, 9, 16, 16, generator=g) * 2 - 1) * 0.6
+    loss, terms = map_loss(truth, truth)
+    assert float(loss) < 1e-5 and all(abs(v) < 1e-5 for v in terms.values())
+
+    pred = truth.clone()
+    pred[:, MAP_SLICES["normal"]] = 0.0  # flat normals
+    pred[:, MAP_SLICES["basecolor"]] += 0.1
+    pred[:, MAP_SLICES["height"]] = truth[:, MAP_SLICES["height"]] * 0.5 + 0.2
+    _, terms = map_loss(pred, truth)
+    metric = sum(normal_cosine(MaterialMaps.from_tensor(pred[i]), MaterialMaps.from_tensor(truth[i]))
+                 for i in range(2)) / 2
+    assert terms["map_normal"] == pytest.approx(metric, rel=1e-4) and metric > 0.01
+    assert terms["map_basecolor"] == pytest.approx(0.05, rel=1e-4)
+    assert abs(terms["map_height"]) < 1e-5 and abs(terms["map_roughness"]) < 1e-6
+
+    pred[:, MAP_SLICES["height"]] = -truth[:, MAP_SLICES["height"]]
+    assert map_loss(pred, truth)[1]["map_height"] == pytest.approx(2.0, rel=1e-4)
+
+    pred = (truth + 0.05 * torch.randn(truth.shape, generator=g)).requires_grad_(True)
+    map_loss(pred, truth)[0].backward()
+    for name, s in MAP_SLICES.items():
+        if name != "opacity":
+            assert torch.isfinite(pred.grad[:, s]).all() and pred.grad[:, s].abs().sum() > 0, name
+
+
+def test_a_map_weight_adds_the_map_loss_to_a_controlnet_run(chain, shards, tmp_path):
+    """--map-weight: the ControlNet's loss is its noise MSE plus the weighted map loss (both
+    logged), the run records the weight; other stages and negative weights are refused."""
+    from controlmat.errors import InputError
+    from controlmat.train.config import make_config
+
+    out = tmp_path / "cn-map"
+    r = run("train", "controlnet", "--data", str(shards), "--out", str(out), "--init", str(chain["matgen"]),
+            "--map-weight", "0.5", "--max-steps", "4", "--save-every", "4", "--val-every", "100", *TINY)
+    assert r.returncode == 0, r.stderr
+    assert json.loads((out / "run.json").read_text())["config"]["map_weight"] == 0.5
+    with open(out / "logs" / "train.csv", newline="") as f:
+        rows = [row for row in csv.DictReader(f) if row.get("loss")]
+    with_maps = [row for row in rows if row.get("map_normal")]
+    assert with_maps, "no step had a sample at t <= MAP_LOSS_T_MAX x T"
+    for row in with_maps:
+        assert float(row["loss"]) > float(row["eps"]) and float(row["map_height"]) >= 0
+
+    with pytest.raises(InputError, match="map_weight is a controlnet setting"):
+        make_config("matgen", str(shards), str(tmp_path / "o"), None, init="x", map_weight=1.0).check()
+    with pytest.raises(InputError, match="map_weight must be at least 0"):
+        make_config("controlnet", str(shards), str(tmp_path / "o"), None, init="x", map_weight=-1.0).check()
+
+
 def test_a_zero_snr_v_prediction_chain_trains_exports_and_captures(chain, shards, tmp_path):
     """--schedule zero_snr on MatGen (v-prediction implied), warm-started from an epsilon
     MatGen: the run records its convention, the ControlNet over it takes it (and refuses

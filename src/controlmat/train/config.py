@@ -85,6 +85,8 @@ class TrainConfig:
     level_swap: float = 0.0  # ControlNet: in the top share of the timesteps, x_t sits around the training
     #                          means' levels (as sampling starts) and the target is still the sample's x_0,
     #                          so the levels must come from the photo (not in the paper; 0 = off)
+    map_weight: float = 0.0  # ControlNet: add this times a loss on the maps decoded from the x_0 estimate
+    #                          (train.stages.map_loss: the metrics' own terms; not in the paper, 0 = off)
     # Prior
     text_encoder: str | None = None  # a local sentence-transformers folder (default: MiniLM)
 
@@ -128,8 +130,11 @@ class TrainConfig:
         if self.level_swap > 0 and self.schedule == "zero_snr":
             raise InputError("level_swap moves the levels x_t keeps of x_0; under the zero_snr schedule x_T "
                              "keeps none, and the swap is not needed")
-        if self.level_swap > 0 and self.stage != "controlnet":
-            raise InputError(f"level_swap is a controlnet setting; the {self.stage} stage does not take it")
+        for name in ("level_swap", "map_weight"):
+            if getattr(self, name) > 0 and self.stage != "controlnet":
+                raise InputError(f"{name} is a controlnet setting; the {self.stage} stage does not take it")
+        if self.map_weight < 0:
+            raise InputError(f"map_weight must be at least 0, not {self.map_weight}")
         return self
 
     @property

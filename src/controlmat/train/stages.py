@@ -12,6 +12,8 @@ forward returns the loss, so that the same code runs on one CPU process and unde
   randomly downsampled and JPEG-compressed, random inpainting masks over 0-40% of it, the
   global condition from the whole photo.
 - ``prior``: text embedding -> image embedding (MSE + cosine), the image encoder frozen.
+  Optionally (not in the paper) a loss on the maps decoded from the x_0 estimate
+  (``map_weight``, ``map_loss``).
 - ``levels`` (not in the paper): photo -> its material's latent channel means (MSE), the
   VAE and the image encoder frozen; the photo degraded as for the ControlNet.
 """
@@ -259,6 +261,38 @@ def swap_levels(zt: torch.Tensor, t: torch.Tensor, noise: torch.Tensor, z0: torc
     return zt + a.sqrt() * shift, noise + (a / (1 - a)).sqrt() * shift
 
 
+#: The map loss's weights: each term over its size for a plausible guess (the trivial
+#: baseline's error on the real set: basecolor and roughness L1 ~0.15, normal cosine ~0.02,
+#: 1 - the height correlation ~1), so that no map drowns the others.
+MAP_LOSS_WEIGHTS = {"basecolor": 1.0, "roughness": 1.0, "metallic": 1.0, "normal": 5.0, "height": 0.2}
+#: The map loss takes the samples at t <= this share of T: the ones whose x_0 estimate
+#: sampling uses (captures start at 0.6 T). Near T the estimate divides the network's
+#: error by sqrt(a_T) ~ 0.07 and would only be noise.
+MAP_LOSS_T_MAX = 0.75
+
+
+def map_loss(pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+    """A loss on (B, 9, H, W) network-space maps in the terms the evaluation uses: L1 of the
+    basecolor, roughness and metallic in [0, 1]; the normals' cosine distance (z from x, y,
+    as MaterialMaps.from_tensor); 1 - the Pearson correlation of the heights (the metric
+    stretches each height to [0, 1], so their offset and scale are free)."""
+    s = MAP_SLICES
+    p, t = pred.float().clamp(-1, 1), target.float()
+    terms = {k: ((p[:, s[k]] - t[:, s[k]]).abs().mean() / 2) for k in ("basecolor", "roughness", "metallic")}
+
+    def unit(xy: torch.Tensor) -> torch.Tensor:
+        n = torch.cat([xy, (1 - (xy * xy).sum(1, keepdim=True)).clamp_min(1e-6).sqrt()], 1)
+        return n / (n * n).sum(1, keepdim=True).sqrt()
+
+    terms["normal"] = (1 - (unit(p[:, s["normal"]]) * unit(t[:, s["normal"]])).sum(1)).mean()
+    hp, ht = (h[:, 0].flatten(1) for h in (p[:, s["height"]], t[:, s["height"]]))
+    hp, ht = hp - hp.mean(1, keepdim=True), ht - ht.mean(1, keepdim=True)
+    corr = (hp * ht).sum(1) / ((hp * hp).sum(1) * (ht * ht).sum(1) + 1e-8).sqrt()
+    terms["height"] = (1 - corr).mean()
+    loss = sum(MAP_LOSS_WEIGHTS[k] * v for k, v in terms.items())
+    return loss, {f"map_{k}": float(v.detach()) for k, v in terms.items()}
+
+
 def dropped_tokens(encoder, photo: torch.Tensor, g: torch.Generator, drop: float) -> torch.Tensor:
     """Global-condition tokens of the photos, each replaced by the empty condition with
     probability ``drop`` (classifier-free guidance training)."""
@@ -383,7 +417,18 @@ class ControlNetStage(nn.Module):
         with torch.no_grad():
             tokens = dropped_tokens(self.encoder, photo, g, self.cfg.cond_drop)
         out = predict_noise(self.unet, self.controlnet, zt, t, tokens, self.condition(photo, g))
-        return F.mse_loss(out.float(), self.schedule.target(z0, noise, t).float()), {}
+        loss = F.mse_loss(out.float(), self.schedule.target(z0, noise, t).float())
+        if self.cfg.map_weight <= 0:
+            return loss, {}
+        logs = {"eps": float(loss.detach())}
+        near = t <= round(MAP_LOSS_T_MAX * (self.schedule.num_train_timesteps - 1))
+        if near.any():  # the frozen decoder passes the gradient on to the ControlNet
+            x0 = torch.stack([self.schedule.predict_x0(zt[i], out[i], int(t[i])) for i in near.nonzero()[:, 0]])
+            maps = self.vae.decode(x0 / self.vae.config.scaling_factor).sample
+            m, terms = map_loss(maps, batch["material"][near])
+            loss = loss + self.cfg.map_weight * m * near.float().mean()
+            logs.update(terms)
+        return loss, logs
 
 
 class PriorStage(nn.Module):
