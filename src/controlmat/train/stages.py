@@ -1,4 +1,4 @@
-"""The four training stages of ControlMat (Sec. 4, 6.2), each an ``nn.Module`` whose
+"""The training stages of ControlMat (Sec. 4, 6.2) and controlmat's levels head, each an ``nn.Module`` whose
 forward returns the loss, so that the same code runs on one CPU process and under DDP.
 
 - ``vae``: L2 + perceptual (LPIPS when its weights are given, else a rendering loss through
@@ -10,10 +10,9 @@ forward returns the loss, so that the same code runs on one CPU process and unde
   dropped 10% of the time for classifier-free guidance.
 - ``controlnet``: MatGen frozen; the ControlNet initialised from MatGen's encoder; the photo
   randomly downsampled and JPEG-compressed, random inpainting masks over 0-40% of it, the
-  global condition from the whole photo.
+  global condition from the whole photo. Optionally (not in the paper) a loss on the maps
+  decoded from the x_0 estimate (``map_weight``, ``map_loss``).
 - ``prior``: text embedding -> image embedding (MSE + cosine), the image encoder frozen.
-  Optionally (not in the paper) a loss on the maps decoded from the x_0 estimate
-  (``map_weight``, ``map_loss``).
 - ``levels`` (not in the paper): photo -> its material's latent channel means (MSE), the
   VAE and the image encoder frozen; the photo degraded as for the ControlNet.
 """
@@ -261,9 +260,9 @@ def swap_levels(zt: torch.Tensor, t: torch.Tensor, noise: torch.Tensor, z0: torc
     return zt + a.sqrt() * shift, noise + (a / (1 - a)).sqrt() * shift
 
 
-#: The map loss's weights: each term over its size for a plausible guess (the trivial
-#: baseline's error on the real set: basecolor and roughness L1 ~0.15, normal cosine ~0.02,
-#: 1 - the height correlation ~1), so that no map drowns the others.
+#: The map loss's weights, so that for a plausible guess every weighted term is 0.05-0.2
+#: and no map drowns the others: basecolor and roughness L1 ~0.1-0.15, normal 5 x a cosine
+#: distance of 0.02-0.1, height 0.2 x (1 - a correlation near 0).
 MAP_LOSS_WEIGHTS = {"basecolor": 1.0, "roughness": 1.0, "metallic": 1.0, "normal": 5.0, "height": 0.2}
 #: The map loss takes the samples at t <= this share of T: the ones whose x_0 estimate
 #: sampling uses (captures start at 0.6 T). Near T the estimate divides the network's
