@@ -1,5 +1,6 @@
 """Training data: generation speed, and statistics of the procedural materials (per category,
-and over the datasets of each mix, `dataset synth --mix`) beside the real ones of
+and over the datasets of each mix, `dataset synth --mix`; how relief is spread among them
+as well as its mean) beside the real ones of
 ../shared/data/materials (the gap between them is the point). A table.
 Run: .venv/bin/python bench/data.py
 """
@@ -26,9 +27,18 @@ def stats(m) -> dict:
             "slope": float(m.normal[:2].abs().mean())}
 
 
+#: A material whose mean normal slope is below this is "nearly flat": its flat-normal
+#: cosine error is then about 0.001 or less (nine of the twelve real materials).
+FLAT_SLOPE = 0.03
+
+
 def row(name: str, items: list[dict]) -> str:
+    """Means over the materials, then how relief is spread among them: the median slope and
+    the share of nearly flat materials (a mean slope can hide that most are flat)."""
     keys = ["albedo", "albedo_sd", "rough", "rough_sd", "metal", "slope"]
     vals = [sum(i[k] for i in items) / len(items) for k in keys]
+    slopes = torch.tensor([i["slope"] for i in items])
+    vals += [float(slopes.median()), float((slopes < FLAT_SLOPE).float().mean())]
     return f"| {name} | " + " | ".join(f"{v:.2f}" for v in vals) + " |"
 
 
@@ -51,8 +61,9 @@ def main() -> None:
             make_sample(1, k, size, config)
         print(f"| {size} | {n / (time.perf_counter() - t):.2f} |", flush=True)
     print("\nper category (8 samples at 256) against the real materials (1024 px resized to 256)")
-    print("| set | albedo (lum) | albedo spread | roughness | roughness spread | metal fraction | mean normal slope |")
-    print("|---|---|---|---|---|---|---|")
+    print("| set | albedo (lum) | albedo spread | roughness | roughness spread | metal fraction | mean normal slope "
+          f"| median slope | share nearly flat (slope < {FLAT_SLOPE}) |")
+    print("|---|---|---|---|---|---|---|---|---|")
     everything = []
     for c in ALL_CATEGORIES:
         items = [stats(make(c, 256, torch.Generator().manual_seed(k))[0]) for k in range(8)]
