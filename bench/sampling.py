@@ -10,8 +10,11 @@ how much of the basecolors' colour the estimates keep (eval.metrics.chroma_kept)
 With --tints the photos are seen under light of other colours: sample i's linear photo is
 multiplied by the white point of TINTS[i mod 5] (3000 to 8000 K against the renders' 6500 K,
 normalised to a mean gain of 1), which tests what a colour anchoring assumes about the light.
+With --eval-light they are photographed as bench/quality.py photographs the real materials
+(the evaluation's input light, auto-exposed): whether a gap to the real set is the photos'
+or the materials'.
 Run: .venv/bin/python bench/sampling.py [--model DIR] [--count 24] [--size 128] [--steps 25]
-     [--variants '{"name": {"start": 0.7}, ...}'] [--tints]
+     [--variants '{"name": {"start": 0.7}, ...}'] [--tints | --eval-light]
 """
 
 from __future__ import annotations
@@ -75,17 +78,28 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=25)
     ap.add_argument("--variants", default=None, help="JSON: name -> SamplingOptions fields")
     ap.add_argument("--tints", action="store_true", help="photos under light of other colours (TINTS)")
+    ap.add_argument("--eval-light", action="store_true",
+                    help="photograph the held-out materials as the real set is (the evaluation's input light)")
     a = ap.parse_args()
+    if a.tints and a.eval_light:
+        ap.error("--tints and --eval-light are two different photos of the samples: choose one")
     variants = json.loads(a.variants) if a.variants else DEFAULT_VARIANTS
     bundle = load_bundle(a.model or default_model_dir()).channels_last()
     batch = val_batch(a.val, a.size, a.count)
     if a.tints:
         batch["photo"] = tinted(batch["photo"])
-    _, setups, _ = eval_lights(None)
+    input_light, setups, _ = eval_lights(None)
     targets = [MaterialMaps.from_tensor(x) for x in batch["material"]]
+    if a.eval_light:  # as eval.report photographs the real materials: rendered, then auto-exposed
+        from controlmat.render.shading import render
+        from controlmat.render.tonemap import to_display
+
+        with torch.no_grad():
+            batch["photo"] = torch.stack([to_display(render(t, input_light)) for t in targets])
     methods = {**dict.fromkeys(BASELINES), **variants}
     print(f"{len(targets)} held-out procedural samples ({Path(a.val).name}), {a.size} px, {a.steps} DDIM steps, seed 0"
-          + (", photos under tinted light (" + ", ".join(TINTS) + " in turn)" if a.tints else "") + "\n")
+          + (", photos under tinted light (" + ", ".join(TINTS) + " in turn)" if a.tints else "")
+          + (", photographed as the real set is (the evaluation's input light)" if a.eval_light else "") + "\n")
     print("| sampling | " + " | ".join(KEYS) + " | basecolor chroma kept | time (s) |")
     print("|---" * (len(KEYS) + 3) + "|")
     for name, kw in methods.items():
