@@ -27,8 +27,8 @@ def stats(m) -> dict:
             "slope": float(m.normal[:2].abs().mean())}
 
 
-#: A material whose mean normal slope is below this is "nearly flat": its flat-normal
-#: cosine error is then about 0.001 or less (nine of the twelve real materials).
+#: A material whose mean normal slope is below this is "nearly flat" (seven of the twelve
+#: real materials at 256 px; the flat normal's cosine error on each of them is at most 0.002).
 FLAT_SLOPE = 0.03
 
 
