@@ -41,6 +41,22 @@ def test_split_inverts_the_training_target(schedule, prediction):
 
 
 @pytest.mark.parametrize(("schedule", "prediction"), CONVENTIONS)
+def test_split_at_a_timestep_per_sample_is_split_at_each_one(schedule, prediction):
+    """split with a (B,) tensor of timesteps (a training batch) gives, sample by sample,
+    what split gives at that one timestep; so does the x_0 estimate."""
+    sch = NoiseSchedule.named(schedule, prediction)
+    g = torch.Generator().manual_seed(1)
+    xt, out = torch.randn(4, 2, 4, 4, generator=g), torch.randn(4, 2, 4, 4, generator=g)
+    t = torch.tensor([0, 250, 600, 999])
+    x0, eps = sch.split(xt, out, t)
+    for i, ti in enumerate(t.tolist()):
+        one = sch.split(xt[i], out[i], ti)
+        torch.testing.assert_close(x0[i], one[0], atol=1e-6, rtol=1e-6)
+        torch.testing.assert_close(eps[i], one[1], atol=1e-6, rtol=1e-6)
+    torch.testing.assert_close(sch.predict_x0(xt, out, t), x0, atol=0, rtol=0)
+
+
+@pytest.mark.parametrize(("schedule", "prediction"), CONVENTIONS)
 def test_ddim_lands_on_the_signal_with_an_oracle_of_either_kind(schedule, prediction):
     """An oracle that outputs the exact target for a known x_0 takes DDIM from x_T (pure noise
     under zero_snr) to that x_0, whatever the number of steps."""

@@ -85,16 +85,25 @@ class NoiseSchedule:
         a = self.alpha_bar(t)
         return (a**0.5) * x0 + ((1 - a) ** 0.5) * noise
 
-    def split(self, xt: torch.Tensor, out: torch.Tensor, t: int) -> tuple[torch.Tensor, torch.Tensor]:
+    def _alpha(self, t: int | torch.Tensor, like: torch.Tensor) -> float | torch.Tensor:
+        """alpha_bar at one timestep (a float), or per sample at the timesteps ``t`` (B,),
+        shaped to broadcast over ``like`` (B, ...)."""
+        if isinstance(t, torch.Tensor):
+            a = self.alphas_cumprod.to(like.device)[t.to(like.device)]
+            return a.to(like.dtype).view(-1, *([1] * (like.dim() - 1)))
+        return self.alpha_bar(t)
+
+    def split(self, xt: torch.Tensor, out: torch.Tensor, t: int | torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(x_0, eps) estimates from a network output ``out`` at x_t: for epsilon,
         ((x_t - sqrt(1 - a) eps) / sqrt(a), eps); for v, (sqrt(a) x_t - sqrt(1 - a) v,
-        sqrt(1 - a) x_t + sqrt(a) v), defined at a = 0 too."""
-        a = self.alpha_bar(t)
+        sqrt(1 - a) x_t + sqrt(a) v), defined at a = 0 too. ``t``: one timestep, or one per
+        sample (B,) (training batches)."""
+        a = self._alpha(t, xt)
         if self.prediction == "v":
             return a**0.5 * xt - (1 - a) ** 0.5 * out, (1 - a) ** 0.5 * xt + a**0.5 * out
         return (xt - (1 - a) ** 0.5 * out) / a**0.5, out
 
-    def predict_x0(self, xt: torch.Tensor, out: torch.Tensor, t: int) -> torch.Tensor:
+    def predict_x0(self, xt: torch.Tensor, out: torch.Tensor, t: int | torch.Tensor) -> torch.Tensor:
         """The x_0 estimate of a network output (a noise or a v) at x_t."""
         return self.split(xt, out, t)[0]
 
@@ -103,7 +112,7 @@ class NoiseSchedule:
         ``t`` (B,): the noise, or v = sqrt(a) noise - sqrt(1 - a) x_0."""
         if self.prediction == "epsilon":
             return noise
-        a = self.alphas_cumprod[t].to(device=x0.device, dtype=x0.dtype).view(-1, *([1] * (x0.dim() - 1)))
+        a = self._alpha(t, x0)
         return a.sqrt() * noise - (1 - a).sqrt() * x0
 
     def timesteps(self, steps: int, strength: float = 1.0) -> list[int]:

@@ -27,7 +27,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from controlmat.diffusion.schedule import NoiseSchedule
-from controlmat.material.maps import CHANNELS, MAP_NAMES, MaterialMaps
+from controlmat.material.maps import CHANNELS, MAP_NAMES, MaterialMaps, renormalize
 from controlmat.models.presets import Preset
 from controlmat.train.config import TrainConfig
 
@@ -279,9 +279,8 @@ def map_loss(pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, di
     p, t = pred.float().clamp(-1, 1), target.float()
     terms = {k: ((p[:, s[k]] - t[:, s[k]]).abs().mean() / 2) for k in ("basecolor", "roughness", "metallic")}
 
-    def unit(xy: torch.Tensor) -> torch.Tensor:
-        n = torch.cat([xy, (1 - (xy * xy).sum(1, keepdim=True)).clamp_min(1e-6).sqrt()], 1)
-        return n / (n * n).sum(1, keepdim=True).sqrt()
+    def unit(xy: torch.Tensor) -> torch.Tensor:  # maps.normal_from_xy, with z kept off 0 for its gradient
+        return renormalize(torch.cat([xy, (1 - (xy * xy).sum(1, keepdim=True)).clamp_min(1e-6).sqrt()], 1))
 
     terms["normal"] = (1 - (unit(p[:, s["normal"]]) * unit(t[:, s["normal"]])).sum(1)).mean()
     hp, ht = (h[:, 0].flatten(1) for h in (p[:, s["height"]], t[:, s["height"]]))
@@ -422,7 +421,7 @@ class ControlNetStage(nn.Module):
         logs = {"eps": float(loss.detach())}
         near = t <= round(MAP_LOSS_T_MAX * (self.schedule.num_train_timesteps - 1))
         if near.any():  # the frozen decoder passes the gradient on to the ControlNet
-            x0 = torch.stack([self.schedule.predict_x0(zt[i], out[i], int(t[i])) for i in near.nonzero()[:, 0]])
+            x0 = self.schedule.predict_x0(zt[near], out[near], t[near])
             maps = self.vae.decode(x0 / self.vae.config.scaling_factor).sample
             m, terms = map_loss(maps, batch["material"][near])
             loss = loss + self.cfg.map_weight * m * near.float().mean()
