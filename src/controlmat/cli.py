@@ -283,7 +283,7 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
 # --------------------------------------------------------------------------- training
 TRAIN_FLAGS = ("preset", "init", "val_data", "max_steps", "batch_size", "grad_accum", "lr", "warmup", "size",
                "mixed_precision", "seed", "save_every", "val_every", "log_every", "ema_decay", "gan_start",
-               "lpips", "perceptual", "num_workers", "warm_start", "hue_aug", "zoom_aug", "noise_offset",
+               "lpips", "perceptual", "num_workers", "warm_start", "hue_aug", "zoom_aug", "relief_swap", "noise_offset",
                "level_swap", "map_weight", "schedule", "prediction")
 
 
@@ -558,6 +558,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--zoom-aug", type=float, default=None,
                    help="share of samples (material and photo together) halved in size before the crop, for "
                         "structures as small as in real photos (0-1; data at least twice the crop)")
+    p.add_argument("--relief-swap", type=float, default=None,
+                   help="share of samples whose relief (normal, height) is put under another sample's basecolor, "
+                        "roughness and metallic and photographed anew, so the relief must be read from the shading, "
+                        "not the colour layout (0-1; 0 = off; the shards' recorded environment maps)")
     p.add_argument("--schedule", choices=("scaled_linear", "zero_snr"), default=None,
                    help="matgen: the noise schedule (default: the warm start's, else scaled_linear, the paper's); "
                         "zero_snr makes x_T pure noise (Lin et al. 2024) and implies --prediction v. A controlnet or "

@@ -345,6 +345,70 @@ def test_hue_turn_keeps_greys_and_inverts():
     assert torch.allclose(rotate_hue(red, 2 * torch.pi / 3), torch.tensor([0.2, 0.8, 0.2]).view(3, 1, 1), atol=1e-5)
 
 
+def _decoded_by_key(shards: Path) -> dict:
+    from controlmat.data.shards import decode_sample, iter_shard
+
+    out = {}
+    for path in sorted(shards.glob("shard-*.tar")):
+        for files in iter_shard(path):
+            m, _, meta = decode_sample(files)
+            out[meta["key"]] = m
+    return out
+
+
+def test_relief_swap_puts_the_relief_under_the_previous_samples_colours(shards):
+    """--relief-swap 1: each sample after the first keeps its own normal, height and
+    opacity, crop and turn, takes the basecolor, roughness and metallic of the sample before
+    it in the stream (turned as it is) and gets a new photo; share 0 is the plain stream."""
+    import itertools
+
+    from controlmat.data.augment import flip_horizontal, rot90
+
+    decoded = _decoded_by_key(shards)
+    plain = list(itertools.islice(ShardDataset(shards, shuffle_buffer=3, seed=1), 6))
+    off = list(itertools.islice(ShardDataset(shards, shuffle_buffer=3, seed=1, relief_swap=0.0), 6))
+    swapped = list(itertools.islice(ShardDataset(shards, shuffle_buffer=3, seed=1, relief_swap=1.0), 6))
+    for a, b in zip(plain, off, strict=True):
+        assert torch.equal(a["material"], b["material"]) and torch.equal(a["photo"], b["photo"])
+    assert torch.equal(plain[0]["material"], swapped[0]["material"])  # the first has no partner
+    relief, colours = [3, 4, 5, 8], [0, 1, 2, 6, 7]  # normal x, y, height, opacity | basecolor, roughness, metallic
+    for i in range(1, 6):
+        a, b = plain[i], swapped[i]
+        assert a["key"] == b["key"]
+        assert torch.equal(a["material"][relief], b["material"][relief])
+        assert (a["photo"] - b["photo"]).abs().mean() > 0.01  # photographed anew
+        mine, before = decoded[a["key"]], decoded[plain[i - 1]["key"]]
+        turns = [lambda m, k=k, f=f: flip_horizontal(rot90(m, k)) if f else rot90(m, k)
+                 for k in range(4) for f in (False, True)]
+        assert any(torch.allclose(t(mine).to_tensor()[relief], a["material"][relief], atol=1e-5)
+                   and torch.allclose(t(before).to_tensor()[colours], b["material"][colours], atol=1e-5)
+                   for t in turns), f"sample {i}: colours not the previous sample's"
+
+
+def test_a_resumed_stream_swaps_relief_with_the_same_partners(shards):
+    import itertools
+
+    full = list(itertools.islice(ShardDataset(shards, size=32, shuffle_buffer=3, seed=1, loop=True,
+                                              relief_swap=1.0), 7))
+    resumed = list(itertools.islice(ShardDataset(shards, size=32, shuffle_buffer=3, seed=1, loop=True,
+                                                 relief_swap=1.0, start=4), 3))
+    for a, b in zip(full[4:], resumed, strict=True):
+        assert a["key"] == b["key"]
+        assert torch.equal(a["material"], b["material"]) and torch.equal(a["photo"], b["photo"])
+
+
+def test_swap_relief_needs_one_size_and_a_share_in_0_1(shards, tmp_path):
+    from controlmat.data.datasets import swap_relief
+    from controlmat.errors import InputError
+    from controlmat.train.config import make_config
+
+    a, b = list(_decoded_by_key(shards).values())[:2]
+    with pytest.raises(ValueError, match="one size"):
+        swap_relief(a, b.resize(32))
+    with pytest.raises(InputError, match="relief_swap must be in"):
+        make_config("controlnet", str(shards), str(tmp_path / "o"), None, init="x", relief_swap=1.5).check()
+
+
 def test_hue_augmentation_turns_only_basecolor_and_photo(shards):
     plain = iter(ShardDataset(shards, size=32, shuffle_buffer=3, seed=1))
     same = iter(ShardDataset(shards, size=32, shuffle_buffer=3, seed=1, hue=0.0))
@@ -737,6 +801,15 @@ def test_map_loss_is_the_metrics_terms_and_free_of_the_heights_offset_and_scale(
     for name, s in MAP_SLICES.items():
         if name != "opacity":
             assert torch.isfinite(pred.grad[:, s]).all() and pred.grad[:, s].abs().sum() > 0, name
+
+
+def test_a_controlnet_run_with_relief_swap_records_it(chain, shards, tmp_path):
+    out = tmp_path / "cn-swap"
+    r = run("train", "controlnet", "--data", str(shards), "--out", str(out), "--init", str(chain["matgen"]),
+            "--relief-swap", "0.5", "--max-steps", "2", "--save-every", "2", "--val-every", "100", *TINY)
+    assert r.returncode == 0, r.stderr
+    assert json.loads((out / "run.json").read_text())["config"]["relief_swap"] == 0.5
+    assert len(losses(out)) == 2
 
 
 def test_a_map_weight_adds_the_map_loss_to_a_controlnet_run(chain, shards, tmp_path):

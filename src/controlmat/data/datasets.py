@@ -10,6 +10,7 @@ the material is augmented first and the photo rendered from it.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import random
 from collections.abc import Iterator
@@ -62,13 +63,40 @@ def augment_pair(m: MaterialMaps, photo: torch.Tensor, g: torch.Generator, size:
     return m, photo
 
 
+def swap_relief(m: MaterialMaps, other: MaterialMaps) -> MaterialMaps:
+    """``m``'s relief (normal, height; and its opacity) under ``other``'s basecolor,
+    roughness and metallic: a material whose colour layout says nothing of where its
+    relief is (ShardDataset's ``relief_swap``)."""
+    if other.shape != m.shape:
+        raise ValueError(f"swap_relief needs materials of one size, not {m.shape} and {other.shape}")
+    return dataclasses.replace(m, basecolor=other.basecolor, roughness=other.roughness, metallic=other.metallic,
+                               meta=dict(m.meta))
+
+
+def recorded_photo_config(root: str | Path) -> tuple[PhotoConfig, str | None]:
+    """The photo settings a shard folder's dataset.json records (its environment-map
+    folder, as given to ``dataset synth``, tried from the working directory and then from
+    the folder), and the recorded folder when it is not found (then procedural skies only)."""
+    p = Path(root) / "dataset.json"
+    recorded = json.loads(p.read_text()).get("envmap_dir") if p.is_file() else None
+    if not recorded:
+        return PhotoConfig(), None
+    for base in (Path.cwd(), Path(root)):
+        if (base / recorded).is_dir():
+            return PhotoConfig(envmap_dir=str((base / recorded).resolve())), None
+    return PhotoConfig(), recorded
+
+
 class ShardDataset(IterableDataset):
     """Iterate over shard files: split across distributed ranks and DataLoader workers
     (shard j goes to the worker j mod (ranks x workers)), shuffled through a buffer of
     undecoded samples, then decoded and augmented (``hue``: the share of samples whose
     basecolor and photo are hue-turned; ``zoom``: the share shown at half size;
-    ``normalize_height``: each crop's height stretched to [0, 1]); ``epoch`` reseeds the
-    shard order.
+    ``relief_swap``: the share whose relief is put under the previous sample's basecolor,
+    roughness and metallic (swap_relief) and photographed anew with ``photo_config``
+    (data.photos.synthesize; default: the folder's recorded settings), so that a network
+    must find the relief in the shading, not in the colour layout; ``normalize_height``:
+    each crop's height stretched to [0, 1]); ``epoch`` reseeds the shard order.
 
     The stream is a pure function of (seed, epoch, rank, worker): the augmentation of the
     i-th item is seeded from i, so ``start`` (items to skip, a resumed training run's data
@@ -78,7 +106,8 @@ class ShardDataset(IterableDataset):
     def __init__(self, root: str | Path, *, size: int | None = None, shuffle_buffer: int = 256,
                  seed: int = 0, augment: bool = True, loop: bool = False, start: int = 0,
                  start_batches: tuple[int, int] | None = None, hue: float = 0.0,
-                 normalize_height: bool = False, zoom: float = 0.0):
+                 normalize_height: bool = False, zoom: float = 0.0, relief_swap: float = 0.0,
+                 photo_config: PhotoConfig | None = None):
         self.root = Path(root)
         self.shards = sorted(self.root.glob("shard-*.tar")) if self.root.is_dir() else []
         if not self.shards:
@@ -86,6 +115,9 @@ class ShardDataset(IterableDataset):
         self.size, self.buffer, self.seed, self.augment, self.loop = size, shuffle_buffer, seed, augment, loop
         self.epoch, self.start, self.hue, self.zoom = 0, start, hue, zoom
         self.normalize_height = normalize_height
+        self.relief_swap = relief_swap
+        self.photo_config = photo_config if photo_config is not None or relief_swap == 0 else \
+            recorded_photo_config(self.root)[0]
         #: (batches already consumed, batch size): with DataLoader workers the batches come
         #: from the workers in turn, so worker w skips its own share.
         self.start_batches = start_batches
@@ -138,12 +170,24 @@ class ShardDataset(IterableDataset):
     def __iter__(self) -> Iterator[dict]:
         slot, _, _ = self._slot()
         skip = self._skip()
+        swapping = self.augment and self.relief_swap > 0
+        previous: MaterialMaps | None = None  # the stream's previous material, as decoded
         for i, files in enumerate(self._raw()):
             if i < skip:
+                if swapping and i == skip - 1:  # a resumed stream swaps with the same partner
+                    previous = decode_sample(files)[0]
                 continue
             m, photo, meta = decode_sample(files)
             if self.augment:
                 g = torch.Generator().manual_seed((self.seed * 1_000_003 + slot * 7_919 + i) & 0x7FFFFFFFFFFFFFFF)
+                if swapping:  # its own generator: the crops and turns stay those of the plain stream
+                    gs = torch.Generator().manual_seed((self.seed * 1_000_033 + slot * 7_927 + i) & 0x7FFFFFFFFFFFFFFF)
+                    decoded = m
+                    if float(torch.rand((), generator=gs)) < self.relief_swap and previous is not None \
+                            and previous.shape == m.shape:
+                        m = swap_relief(m, previous)
+                        photo, _ = synthesize(m, gs, self.photo_config)
+                    previous = decoded
                 m, photo = augment_pair(m, photo, g, self.size, self.hue, self.zoom)
             if self.normalize_height:
                 m = m.normalized_height()

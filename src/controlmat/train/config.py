@@ -46,6 +46,9 @@ class TrainConfig:
     hue_aug: float = 0.0  # share of training samples whose basecolor and photo are hue-turned
     zoom_aug: float = 0.0  # share of training samples halved in size before the crop (smaller structures,
     #                        as in real photos; data at least twice the crop)
+    relief_swap: float = 0.0  # share of training samples whose relief is put under another sample's
+    #                           basecolor, roughness and metallic and photographed anew (data.datasets.
+    #                           swap_relief; not in the paper): the colour layout no longer shows the relief
     normalize_height: bool = False  # stretch each training crop's height to [0, 1] before the networks see
     #                                 it: the height the paper's networks infer and its metric compares
     #                                 (Sec. 6.3); a recipe's absolute relief (a marble's +-0.01) is then
@@ -116,6 +119,7 @@ class TrainConfig:
         if self.noise_offset < 0:
             raise InputError("noise_offset must be at least 0")
         for name, share in (("hue_aug", "training samples"), ("zoom_aug", "training samples"),
+                            ("relief_swap", "training samples"),
                             ("level_swap", "timesteps")):
             if not 0 <= getattr(self, name) <= 1:
                 raise InputError(f"{name} must be in [0, 1] (a share of the {share}), not {getattr(self, name)}")
