@@ -753,15 +753,21 @@ def test_level_swap_moves_x_t_to_the_training_levels_and_keeps_the_target_x0():
     torch.testing.assert_close(x0, z0, rtol=0, atol=2e-4)
 
 
+def tiny_controlnet(chain, shards: Path, out: Path, steps: int, *flags: str) -> dict:
+    """A tiny ControlNet run of ``steps`` steps over the chain's MatGen with ``flags``; the
+    config its run.json records."""
+    r = run("train", "controlnet", "--data", str(shards), "--out", str(out), "--init", str(chain["matgen"]),
+            *flags, "--max-steps", str(steps), "--save-every", str(steps), "--val-every", "100", *TINY)
+    assert r.returncode == 0, r.stderr
+    return json.loads((out / "run.json").read_text())["config"]
+
+
 def test_level_swap_is_a_controlnet_setting_in_0_1(chain, shards, tmp_path):
     from controlmat.errors import InputError
     from controlmat.train.config import make_config
 
     out = tmp_path / "cn-swap"
-    r = run("train", "controlnet", "--data", str(shards), "--out", str(out), "--init", str(chain["matgen"]),
-            "--level-swap", "0.6", "--max-steps", "1", "--save-every", "1", "--val-every", "100", *TINY)
-    assert r.returncode == 0, r.stderr
-    assert json.loads((out / "run.json").read_text())["config"]["level_swap"] == 0.6
+    assert tiny_controlnet(chain, shards, out, 1, "--level-swap", "0.6")["level_swap"] == 0.6
 
     with pytest.raises(InputError, match="level_swap is a controlnet setting"):
         make_config("matgen", str(shards), str(tmp_path / "o"), None, init="x", level_swap=0.5).check()
@@ -804,11 +810,8 @@ def test_map_loss_is_the_metrics_terms_and_free_of_the_heights_offset_and_scale(
 
 
 def test_a_controlnet_run_with_relief_swap_records_it(chain, shards, tmp_path):
-    out = tmp_path / "cn-swap"
-    r = run("train", "controlnet", "--data", str(shards), "--out", str(out), "--init", str(chain["matgen"]),
-            "--relief-swap", "0.5", "--max-steps", "2", "--save-every", "2", "--val-every", "100", *TINY)
-    assert r.returncode == 0, r.stderr
-    assert json.loads((out / "run.json").read_text())["config"]["relief_swap"] == 0.5
+    out = tmp_path / "cn-relief"
+    assert tiny_controlnet(chain, shards, out, 2, "--relief-swap", "0.5")["relief_swap"] == 0.5
     assert len(losses(out)) == 2
 
 
@@ -819,10 +822,7 @@ def test_a_map_weight_adds_the_map_loss_to_a_controlnet_run(chain, shards, tmp_p
     from controlmat.train.config import make_config
 
     out = tmp_path / "cn-map"
-    r = run("train", "controlnet", "--data", str(shards), "--out", str(out), "--init", str(chain["matgen"]),
-            "--map-weight", "0.5", "--max-steps", "4", "--save-every", "4", "--val-every", "100", *TINY)
-    assert r.returncode == 0, r.stderr
-    assert json.loads((out / "run.json").read_text())["config"]["map_weight"] == 0.5
+    assert tiny_controlnet(chain, shards, out, 4, "--map-weight", "0.5")["map_weight"] == 0.5
     with open(out / "logs" / "train.csv", newline="") as f:
         rows = [row for row in csv.DictReader(f) if row.get("loss")]
     with_maps = [row for row in rows if row.get("map_normal")]
