@@ -397,6 +397,19 @@ def test_a_resumed_stream_swaps_relief_with_the_same_partners(shards):
         assert torch.equal(a["material"], b["material"]) and torch.equal(a["photo"], b["photo"])
 
 
+def test_the_swapped_photos_use_the_shards_recorded_environment_maps(tmp_path):
+    from controlmat.data.datasets import recorded_photo_config
+    from controlmat.data.photos import PhotoConfig
+
+    (tmp_path / "maps").mkdir()
+    (tmp_path / "dataset.json").write_text(json.dumps({"envmap_dir": "maps"}))  # relative to the folder
+    assert recorded_photo_config(tmp_path) == (PhotoConfig(envmap_dir=str((tmp_path / "maps").resolve())), None)
+    (tmp_path / "dataset.json").write_text(json.dumps({"envmap_dir": "gone"}))
+    assert recorded_photo_config(tmp_path) == (PhotoConfig(), "gone")  # said so; procedural skies only
+    (tmp_path / "dataset.json").write_text(json.dumps({"envmap_dir": None}))
+    assert recorded_photo_config(tmp_path) == (PhotoConfig(), None)
+
+
 def test_swap_relief_needs_one_size_and_a_share_in_0_1(shards, tmp_path):
     from controlmat.data.datasets import swap_relief
     from controlmat.errors import InputError
