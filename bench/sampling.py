@@ -13,8 +13,11 @@ normalised to a mean gain of 1), which tests what a colour anchoring assumes abo
 With --eval-light they are photographed as bench/quality.py photographs the real materials
 (the evaluation's input light, auto-exposed): whether a gap to the real set is the photos'
 or the materials'.
+With --relief-swap each sample's relief (normal, height) is put under the next sample's
+basecolor, roughness and metallic (data.datasets.swap_relief) and photographed as with
+--eval-light: how much a model's relief comes from the colour layout rather than the shading.
 Run: .venv/bin/python bench/sampling.py [--model DIR] [--count 24] [--size 128] [--steps 25]
-     [--variants '{"name": {"start": 0.7}, ...}'] [--tints | --eval-light]
+     [--variants '{"name": {"start": 0.7}, ...}'] [--tints | --eval-light] [--relief-swap]
 """
 
 from __future__ import annotations
@@ -80,9 +83,11 @@ def main() -> int:
     ap.add_argument("--tints", action="store_true", help="photos under light of other colours (TINTS)")
     ap.add_argument("--eval-light", action="store_true",
                     help="photograph the held-out materials as the real set is (the evaluation's input light)")
+    ap.add_argument("--relief-swap", action="store_true",
+                    help="each sample's relief under the next sample's colours, photographed as with --eval-light")
     a = ap.parse_args()
-    if a.tints and a.eval_light:
-        ap.error("--tints and --eval-light are two different photos of the samples: choose one")
+    if a.tints and (a.eval_light or a.relief_swap):
+        ap.error("--tints and --eval-light (or --relief-swap) are two different photos of the samples: choose one")
     variants = json.loads(a.variants) if a.variants else DEFAULT_VARIANTS
     bundle = load_bundle(a.model or default_model_dir()).channels_last()
     batch = val_batch(a.val, a.size, a.count)
@@ -90,7 +95,11 @@ def main() -> int:
         batch["photo"] = tinted(batch["photo"])
     input_light, setups, _ = eval_lights(None)
     targets = [MaterialMaps.from_tensor(x) for x in batch["material"]]
-    if a.eval_light:  # as eval.report photographs the real materials: rendered, then auto-exposed
+    if a.relief_swap:
+        from controlmat.data.datasets import swap_relief
+
+        targets = [swap_relief(t, targets[(i + 1) % len(targets)]) for i, t in enumerate(targets)]
+    if a.eval_light or a.relief_swap:  # as eval.report photographs the real materials: rendered, then auto-exposed
         from controlmat.render.shading import render
         from controlmat.render.tonemap import to_display
 
@@ -99,7 +108,9 @@ def main() -> int:
     methods = {**dict.fromkeys(BASELINES), **variants}
     print(f"{len(targets)} held-out procedural samples ({Path(a.val).name}), {a.size} px, {a.steps} DDIM steps, seed 0"
           + (", photos under tinted light (" + ", ".join(TINTS) + " in turn)" if a.tints else "")
-          + (", photographed as the real set is (the evaluation's input light)" if a.eval_light else "") + "\n")
+          + (", each relief under the next sample's colours" if a.relief_swap else "")
+          + (", photographed as the real set is (the evaluation's input light)" if a.eval_light or a.relief_swap
+             else "") + "\n")
     print("| sampling | " + " | ".join(KEYS) + " | basecolor chroma kept | time (s) |")
     print("|---" * (len(KEYS) + 3) + "|")
     for name, kw in methods.items():
