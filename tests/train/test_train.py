@@ -365,9 +365,11 @@ def test_relief_swap_puts_the_relief_under_the_previous_samples_colours(shards):
     from controlmat.data.augment import flip_horizontal, rot90
 
     decoded = _decoded_by_key(shards)
-    plain = list(itertools.islice(ShardDataset(shards, shuffle_buffer=3, seed=1), 6))
-    off = list(itertools.islice(ShardDataset(shards, shuffle_buffer=3, seed=1, relief_swap=0.0), 6))
-    swapped = list(itertools.islice(ShardDataset(shards, shuffle_buffer=3, seed=1, relief_swap=1.0), 6))
+    def stream(**kw) -> list[dict]:
+        return list(itertools.islice(ShardDataset(shards, shuffle_buffer=3, seed=1, loop=True, **kw), 6))
+
+    plain, off, swapped = stream(), stream(relief_swap=0.0), stream(relief_swap=1.0)
+    assert len(plain) == len(off) == len(swapped) == 6
     for a, b in zip(plain, off, strict=True):
         assert torch.equal(a["material"], b["material"]) and torch.equal(a["photo"], b["photo"])
     assert torch.equal(plain[0]["material"], swapped[0]["material"])  # the first has no partner
