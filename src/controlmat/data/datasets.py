@@ -116,8 +116,11 @@ class ShardDataset(IterableDataset):
         self.epoch, self.start, self.hue, self.zoom = 0, start, hue, zoom
         self.normalize_height = normalize_height
         self.relief_swap = relief_swap
-        self.photo_config = photo_config if photo_config is not None or relief_swap == 0 else \
-            recorded_photo_config(self.root)[0]
+        #: the recorded environment-map folder when it is not found (the swap's photos then use skies only)
+        self.missing_envmaps: str | None = None
+        self.photo_config = photo_config
+        if photo_config is None and relief_swap > 0:
+            self.photo_config, self.missing_envmaps = recorded_photo_config(self.root)
         #: (batches already consumed, batch size): with DataLoader workers the batches come
         #: from the workers in turn, so worker w skips its own share.
         self.start_batches = start_batches

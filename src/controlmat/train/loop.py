@@ -206,7 +206,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
     from torch.utils.data import DataLoader
     from tqdm import tqdm
 
-    from controlmat.data.datasets import ShardDataset, recorded_photo_config
+    from controlmat.data.datasets import ShardDataset
     from controlmat.train.stages import STAGE_CLASSES
     from controlmat.train.validate import validate
 
@@ -317,11 +317,9 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
     ds = ShardDataset(data_root, size=size, shuffle_buffer=cfg.shuffle_buffer, seed=cfg.seed, loop=True,
                       start_batches=(position // cfg.batch_size, cfg.batch_size), hue=cfg.hue_aug, zoom=cfg.zoom_aug,
                       normalize_height=cfg.normalize_height, relief_swap=cfg.relief_swap)
-    if cfg.relief_swap > 0 and main and not quiet:
-        missing = recorded_photo_config(data_root)[1]
-        if missing:
-            log(f"relief swap: the shards' environment maps ({missing}) are not there; the new photos use "
-                "procedural skies only")
+    if ds.missing_envmaps and main and not quiet:
+        log(f"relief swap: the shards' environment maps ({ds.missing_envmaps}) are not there; the new photos use "
+            "procedural skies only")
     loader = DataLoader(ds, batch_size=cfg.batch_size, num_workers=cfg.num_workers, drop_last=True)
     batches = iter(loader)
     csv_log = CSVLog(run / "logs" / "train.csv", step) if main else None
