@@ -42,3 +42,14 @@ def random_material(size=(32, 48), seed: int = 0, opacity: bool = True) -> Mater
 @pytest.fixture
 def material() -> MaterialMaps:
     return random_material()
+
+
+@pytest.fixture(autouse=True)
+def _one_data_rank():
+    """Every test must leave the process reading the whole data set, as one rank of one:
+    a test that pretends to be rank 1 of 2 and does not undo it made later tests' streams
+    read half the shards."""
+    yield
+    from controlmat.data.datasets import _rank
+
+    assert _rank() == (0, 1), "a test left the data split at another rank (use monkeypatch)"

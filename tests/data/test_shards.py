@@ -101,7 +101,7 @@ def test_interrupted_shard_leaves_no_file(tmp_path, monkeypatch):
     assert [p.name for p in (tmp_path / "d").iterdir()] == ["dataset.json"]
 
 
-def test_shard_dataset_splits_and_augments(tmp_path):
+def test_shard_dataset_splits_and_augments(tmp_path, monkeypatch):
     synth(tmp_path / "s", count=8, size=32, seed=0, per_shard=2)
     ds = ShardDataset(tmp_path / "s", size=24, shuffle_buffer=4, seed=0)
     items = list(ds)
@@ -111,8 +111,8 @@ def test_shard_dataset_splits_and_augments(tmp_path):
     import controlmat.data.datasets as D
 
     seen = []
-    for rank in (0, 1):
-        D._rank = lambda r=rank: (r, 2)  # noqa: B023
+    for rank in (0, 1):  # monkeypatch: later tests in this process read one rank of one again
+        monkeypatch.setattr(D, "_rank", lambda r=rank: (r, 2))
         seen.append({i["key"] for i in ShardDataset(tmp_path / "s", size=None, seed=0, augment=False)})
     assert not (seen[0] & seen[1]) and len(seen[0] | seen[1]) == 8
     with pytest.raises(InputError, match="no shard"):
