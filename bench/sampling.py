@@ -16,8 +16,10 @@ or the materials'.
 With --relief-swap each sample's relief (normal, height) is put under the next sample's
 basecolor, roughness and metallic (data.datasets.swap_relief) and photographed as with
 --eval-light: how much a model's relief comes from the colour layout rather than the shading.
+With --relief-flip each sample's relief is turned inside out (data.datasets.flip_relief) and
+photographed the same way: whether a model reads which way the relief goes from the shading.
 Run: .venv/bin/python bench/sampling.py [--model DIR] [--count 24] [--size 128] [--steps 25]
-     [--variants '{"name": {"start": 0.7}, ...}'] [--tints | --eval-light] [--relief-swap]
+     [--variants '{"name": {"start": 0.7}, ...}'] [--tints | --eval-light] [--relief-swap] [--relief-flip]
 """
 
 from __future__ import annotations
@@ -85,9 +87,13 @@ def main() -> int:
                     help="photograph the held-out materials as the real set is (the evaluation's input light)")
     ap.add_argument("--relief-swap", action="store_true",
                     help="each sample's relief under the next sample's colours, photographed as with --eval-light")
+    ap.add_argument("--relief-flip", action="store_true",
+                    help="each sample's relief turned inside out, photographed as with --eval-light")
     a = ap.parse_args()
-    if a.tints and (a.eval_light or a.relief_swap):
-        ap.error("--tints and --eval-light (or --relief-swap) are two different photos of the samples: choose one")
+    relit = a.eval_light or a.relief_swap or a.relief_flip
+    if a.tints and relit:
+        ap.error("--tints and --eval-light (or --relief-swap/--relief-flip) are two different photos of the samples: "
+                 "choose one")
     variants = json.loads(a.variants) if a.variants else DEFAULT_VARIANTS
     bundle = load_bundle(a.model or default_model_dir()).channels_last()
     batch = val_batch(a.val, a.size, a.count)
@@ -99,7 +105,11 @@ def main() -> int:
         from controlmat.data.datasets import swap_relief
 
         targets = [swap_relief(t, targets[(i + 1) % len(targets)]) for i, t in enumerate(targets)]
-    if a.eval_light or a.relief_swap:  # as eval.report photographs the real materials: rendered, then auto-exposed
+    if a.relief_flip:
+        from controlmat.data.datasets import flip_relief
+
+        targets = [flip_relief(t) for t in targets]
+    if relit:  # as eval.report photographs the real materials: rendered, then auto-exposed
         from controlmat.render.shading import render
         from controlmat.render.tonemap import to_display
 
@@ -109,8 +119,8 @@ def main() -> int:
     print(f"{len(targets)} held-out procedural samples ({Path(a.val).name}), {a.size} px, {a.steps} DDIM steps, seed 0"
           + (", photos under tinted light (" + ", ".join(TINTS) + " in turn)" if a.tints else "")
           + (", each relief under the next sample's colours" if a.relief_swap else "")
-          + (", photographed as the real set is (the evaluation's input light)" if a.eval_light or a.relief_swap
-             else "") + "\n")
+          + (", each relief turned inside out" if a.relief_flip else "")
+          + (", photographed as the real set is (the evaluation's input light)" if relit else "") + "\n")
     print("| sampling | " + " | ".join(KEYS) + " | basecolor chroma kept | time (s) |")
     print("|---" * (len(KEYS) + 3) + "|")
     for name, kw in methods.items():

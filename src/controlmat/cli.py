@@ -283,8 +283,8 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
 # --------------------------------------------------------------------------- training
 TRAIN_FLAGS = ("preset", "init", "val_data", "max_steps", "batch_size", "grad_accum", "lr", "warmup", "size",
                "mixed_precision", "seed", "save_every", "val_every", "log_every", "ema_decay", "gan_start",
-               "lpips", "perceptual", "num_workers", "warm_start", "hue_aug", "zoom_aug", "relief_swap", "noise_offset",
-               "level_swap", "map_weight", "schedule", "prediction")
+               "lpips", "perceptual", "num_workers", "warm_start", "hue_aug", "zoom_aug", "relief_swap", "relief_flip",
+               "noise_offset", "level_swap", "map_weight", "schedule", "prediction")
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -562,6 +562,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="share of samples whose relief (normal, height) is put under another sample's basecolor, "
                         "roughness and metallic and photographed anew, so the relief must be read from the shading, "
                         "not the colour layout (0-1; 0 = off; the shards' recorded environment maps)")
+    p.add_argument("--relief-flip", type=float, default=None,
+                   help="share of samples whose relief is turned inside out (height 1 - h, slopes negated) and "
+                        "photographed anew, so which way it goes must be read from the shading (0-1; 0 = off)")
     p.add_argument("--schedule", choices=("scaled_linear", "zero_snr"), default=None,
                    help="matgen: the noise schedule (default: the warm start's, else scaled_linear, the paper's); "
                         "zero_snr makes x_T pure noise (Lin et al. 2024) and implies --prediction v. A controlnet or "

@@ -387,16 +387,58 @@ def test_relief_swap_puts_the_relief_under_the_previous_samples_colours(shards):
                    for t in turns), f"sample {i}: colours not the previous sample's"
 
 
-def test_a_resumed_stream_swaps_relief_with_the_same_partners(shards):
+@pytest.mark.parametrize("kw", [{"relief_swap": 1.0}, {"relief_flip": 0.5}, {"relief_swap": 0.5, "relief_flip": 0.5}])
+def test_a_resumed_stream_swaps_and_flips_relief_as_the_full_one(shards, kw):
     import itertools
 
-    full = list(itertools.islice(ShardDataset(shards, size=32, shuffle_buffer=3, seed=1, loop=True,
-                                              relief_swap=1.0), 7))
-    resumed = list(itertools.islice(ShardDataset(shards, size=32, shuffle_buffer=3, seed=1, loop=True,
-                                                 relief_swap=1.0, start=4), 3))
+    full = list(itertools.islice(ShardDataset(shards, size=32, shuffle_buffer=3, seed=1, loop=True, **kw), 7))
+    resumed = list(itertools.islice(ShardDataset(shards, size=32, shuffle_buffer=3, seed=1, loop=True, start=4,
+                                                 **kw), 3))
     for a, b in zip(full[4:], resumed, strict=True):
         assert a["key"] == b["key"]
         assert torch.equal(a["material"], b["material"]) and torch.equal(a["photo"], b["photo"])
+
+
+def test_flip_relief_turns_the_relief_inside_out(shards):
+    """Height 1 - h and the slopes negated, which is the normal of the flipped height; the
+    colours and opacity kept; flipping twice gives the material back."""
+    from controlmat.data.datasets import flip_relief
+    from controlmat.material.maps import normal_from_height
+
+    m = list(_decoded_by_key(shards).values())[0]
+    f = flip_relief(m)
+    assert torch.allclose(f.height, 1 - m.height) and f.height_range == (-m.height_range[1], -m.height_range[0])
+    for name in ("basecolor", "roughness", "metallic", "opacity"):
+        assert torch.equal(getattr(f, name), getattr(m, name)), name
+    assert torch.equal(f.normal[2], m.normal[2]) and torch.equal(f.normal[:2], -m.normal[:2])
+    n, nf = normal_from_height(m.height), normal_from_height(f.height)
+    assert torch.allclose(nf[:2], -n[:2], atol=1e-6) and torch.allclose(nf[2], n[2], atol=1e-6)
+    twice = flip_relief(f)
+    assert all(torch.equal(getattr(twice, k), getattr(m, k)) for k in ("normal", "basecolor", "opacity"))
+    assert torch.allclose(twice.height, m.height) and twice.height_range == m.height_range
+
+
+def test_relief_flip_turns_each_samples_relief_inside_out_and_photographs_it_anew(shards):
+    """--relief-flip 1: every sample keeps its crop, turn and colours, its relief is turned
+    inside out and it gets a new photo; share 0 is the plain stream."""
+    import itertools
+
+    from controlmat.material.maps import MaterialMaps
+
+    def stream(**kw) -> list[dict]:
+        return list(itertools.islice(ShardDataset(shards, size=32, shuffle_buffer=3, seed=1, loop=True, **kw), 6))
+
+    plain, off, flipped = stream(), stream(relief_flip=0.0), stream(relief_flip=1.0)
+    for a, b in zip(plain, off, strict=True):
+        assert torch.equal(a["material"], b["material"]) and torch.equal(a["photo"], b["photo"])
+    for a, b in zip(plain, flipped, strict=True):
+        assert a["key"] == b["key"]
+        ma, mb = MaterialMaps.from_tensor(a["material"]), MaterialMaps.from_tensor(b["material"])
+        for name in ("basecolor", "roughness", "metallic", "opacity"):
+            assert torch.allclose(getattr(ma, name), getattr(mb, name), atol=1e-6), name
+        assert torch.allclose(mb.normal[:2], -ma.normal[:2], atol=1e-5)
+        assert torch.allclose(mb.height, 1 - ma.height, atol=1e-5)
+        assert (a["photo"] - b["photo"]).abs().mean() > 0.005  # photographed anew
 
 
 def test_the_swapped_photos_use_the_shards_recorded_environment_maps(tmp_path):
@@ -422,6 +464,8 @@ def test_swap_relief_needs_one_size_and_a_share_in_0_1(shards, tmp_path):
         swap_relief(a, b.resize(32))
     with pytest.raises(InputError, match="relief_swap must be in"):
         make_config("controlnet", str(shards), str(tmp_path / "o"), None, init="x", relief_swap=1.5).check()
+    with pytest.raises(InputError, match="relief_flip must be in"):
+        make_config("controlnet", str(shards), str(tmp_path / "o"), None, init="x", relief_flip=-0.1).check()
 
 
 def test_hue_augmentation_turns_only_basecolor_and_photo(shards):
@@ -824,9 +868,10 @@ def test_map_loss_is_the_metrics_terms_and_free_of_the_heights_offset_and_scale(
             assert torch.isfinite(pred.grad[:, s]).all() and pred.grad[:, s].abs().sum() > 0, name
 
 
-def test_a_controlnet_run_with_relief_swap_records_it(chain, shards, tmp_path):
+@pytest.mark.parametrize("flag", ["relief-swap", "relief-flip"])
+def test_a_controlnet_run_with_a_relief_augmentation_records_it(chain, shards, tmp_path, flag):
     out = tmp_path / "cn-relief"
-    assert tiny_controlnet(chain, shards, out, 2, "--relief-swap", "0.5")["relief_swap"] == 0.5
+    assert tiny_controlnet(chain, shards, out, 2, f"--{flag}", "0.5")[flag.replace("-", "_")] == 0.5
     assert len(losses(out)) == 2
 
 

@@ -73,6 +73,16 @@ def swap_relief(m: MaterialMaps, other: MaterialMaps) -> MaterialMaps:
                                meta=dict(m.meta))
 
 
+def flip_relief(m: MaterialMaps) -> MaterialMaps:
+    """``m`` with its relief turned inside out (height 1 - h, the normals' slopes negated;
+    colours and opacity kept): what was raised is sunk, so a colour layout that showed
+    where the relief is no longer tells which way it goes (ShardDataset's ``relief_flip``)."""
+    n = m.normal.clone()
+    n[..., :2, :, :] = -n[..., :2, :, :]
+    low, high = m.height_range
+    return dataclasses.replace(m, normal=n, height=1.0 - m.height, height_range=(-high, -low), meta=dict(m.meta))
+
+
 def recorded_photo_config(root: str | Path) -> tuple[PhotoConfig, str | None]:
     """The photo settings a shard folder's dataset.json records (its environment-map
     folder, as given to ``dataset synth``, tried from the working directory and then from
@@ -95,7 +105,10 @@ class ShardDataset(IterableDataset):
     ``relief_swap``: the share whose relief is put under the previous sample's basecolor,
     roughness and metallic (swap_relief) and photographed anew with ``photo_config``
     (data.photos.synthesize; default: the folder's recorded settings), so that a network
-    must find the relief in the shading, not in the colour layout; ``normalize_height``:
+    must find the relief in the shading, not in the colour layout; ``relief_flip``: the
+    share whose relief is turned inside out (flip_relief, after any swap) and photographed
+    anew, so that the layout may still say where the relief is but only the shading which
+    way it goes; ``normalize_height``:
     each crop's height stretched to [0, 1]); ``epoch`` reseeds the shard order.
 
     The stream is a pure function of (seed, epoch, rank, worker): the augmentation of the
@@ -107,7 +120,7 @@ class ShardDataset(IterableDataset):
                  seed: int = 0, augment: bool = True, loop: bool = False, start: int = 0,
                  start_batches: tuple[int, int] | None = None, hue: float = 0.0,
                  normalize_height: bool = False, zoom: float = 0.0, relief_swap: float = 0.0,
-                 photo_config: PhotoConfig | None = None):
+                 relief_flip: float = 0.0, photo_config: PhotoConfig | None = None):
         self.root = Path(root)
         self.shards = sorted(self.root.glob("shard-*.tar")) if self.root.is_dir() else []
         if not self.shards:
@@ -115,11 +128,11 @@ class ShardDataset(IterableDataset):
         self.size, self.buffer, self.seed, self.augment, self.loop = size, shuffle_buffer, seed, augment, loop
         self.epoch, self.start, self.hue, self.zoom = 0, start, hue, zoom
         self.normalize_height = normalize_height
-        self.relief_swap = relief_swap
+        self.relief_swap, self.relief_flip = relief_swap, relief_flip
         #: the recorded environment-map folder when it is not found (the swap's photos then use skies only)
         self.missing_envmaps: str | None = None
         self.photo_config = photo_config
-        if photo_config is None and relief_swap > 0:
+        if photo_config is None and (relief_swap > 0 or relief_flip > 0):
             self.photo_config, self.missing_envmaps = recorded_photo_config(self.root)
         #: (batches already consumed, batch size): with DataLoader workers the batches come
         #: from the workers in turn, so worker w skips its own share.
@@ -174,6 +187,7 @@ class ShardDataset(IterableDataset):
         slot, _, _ = self._slot()
         skip = self._skip()
         swapping = self.augment and self.relief_swap > 0
+        reshooting = self.augment and (swapping or self.relief_flip > 0)  # new photos of changed materials
         previous: MaterialMaps | None = None  # the stream's previous material, as decoded
         for i, files in enumerate(self._raw()):
             if i < skip:
@@ -183,12 +197,15 @@ class ShardDataset(IterableDataset):
             m, photo, meta = decode_sample(files)
             if self.augment:
                 g = torch.Generator().manual_seed((self.seed * 1_000_003 + slot * 7_919 + i) & 0x7FFFFFFFFFFFFFFF)
-                if swapping:  # its own generator: the crops and turns stay those of the plain stream
+                if reshooting:  # its own generator: the crops and turns stay those of the plain stream
                     gs = torch.Generator().manual_seed((self.seed * 1_000_033 + slot * 7_927 + i) & 0x7FFFFFFFFFFFFFFF)
-                    decoded = m
-                    if float(torch.rand((), generator=gs)) < self.relief_swap and previous is not None \
-                            and previous.shape == m.shape:
-                        m = swap_relief(m, previous)
+                    decoded, changed = m, False
+                    if swapping and float(torch.rand((), generator=gs)) < self.relief_swap \
+                            and previous is not None and previous.shape == m.shape:
+                        m, changed = swap_relief(m, previous), True
+                    if self.relief_flip > 0 and float(torch.rand((), generator=gs)) < self.relief_flip:
+                        m, changed = flip_relief(m), True
+                    if changed:
                         photo, _ = synthesize(m, gs, self.photo_config)
                     previous = decoded
                 m, photo = augment_pair(m, photo, g, self.size, self.hue, self.zoom)

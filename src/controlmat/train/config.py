@@ -49,6 +49,9 @@ class TrainConfig:
     relief_swap: float = 0.0  # share of training samples whose relief is put under another sample's
     #                           basecolor, roughness and metallic and photographed anew (data.datasets.
     #                           swap_relief; not in the paper): the colour layout no longer shows the relief
+    relief_flip: float = 0.0  # share of training samples whose relief is turned inside out and photographed
+    #                           anew (data.datasets.flip_relief; not in the paper): the colour layout no longer
+    #                           shows which way the relief goes, only the shading does
     normalize_height: bool = False  # stretch each training crop's height to [0, 1] before the networks see
     #                                 it: the height the paper's networks infer and its metric compares
     #                                 (Sec. 6.3); a recipe's absolute relief (a marble's +-0.01) is then
@@ -119,7 +122,7 @@ class TrainConfig:
         if self.noise_offset < 0:
             raise InputError("noise_offset must be at least 0")
         for name, share in (("hue_aug", "training samples"), ("zoom_aug", "training samples"),
-                            ("relief_swap", "training samples"),
+                            ("relief_swap", "training samples"), ("relief_flip", "training samples"),
                             ("level_swap", "timesteps")):
             if not 0 <= getattr(self, name) <= 1:
                 raise InputError(f"{name} must be in [0, 1] (a share of the {share}), not {getattr(self, name)}")
