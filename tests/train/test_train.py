@@ -356,19 +356,22 @@ def _decoded_by_key(shards: Path) -> dict:
     return out
 
 
+def _looping_stream(shards: Path, n: int, **kw) -> list[dict]:
+    """The first ``n`` items of a looping stream of the module's shards (seed 1, buffer 3)."""
+    import itertools
+
+    return list(itertools.islice(ShardDataset(shards, shuffle_buffer=3, seed=1, loop=True, **kw), n))
+
+
 def test_relief_swap_puts_the_relief_under_the_previous_samples_colours(shards):
     """--relief-swap 1: each sample after the first keeps its own normal, height and
     opacity, crop and turn, takes the basecolor, roughness and metallic of the sample before
     it in the stream (turned as it is) and gets a new photo; share 0 is the plain stream."""
-    import itertools
 
     from controlmat.data.augment import flip_horizontal, rot90
 
     decoded = _decoded_by_key(shards)
-    def stream(**kw) -> list[dict]:
-        return list(itertools.islice(ShardDataset(shards, shuffle_buffer=3, seed=1, loop=True, **kw), 6))
-
-    plain, off, swapped = stream(), stream(relief_swap=0.0), stream(relief_swap=1.0)
+    plain, off, swapped = (_looping_stream(shards, 6, **kw) for kw in ({}, {"relief_swap": 0.0}, {"relief_swap": 1.0}))
     assert len(plain) == len(off) == len(swapped) == 6
     for a, b in zip(plain, off, strict=True):
         assert torch.equal(a["material"], b["material"]) and torch.equal(a["photo"], b["photo"])
@@ -389,11 +392,7 @@ def test_relief_swap_puts_the_relief_under_the_previous_samples_colours(shards):
 
 @pytest.mark.parametrize("kw", [{"relief_swap": 1.0}, {"relief_flip": 0.5}, {"relief_swap": 0.5, "relief_flip": 0.5}])
 def test_a_resumed_stream_swaps_and_flips_relief_as_the_full_one(shards, kw):
-    import itertools
-
-    full = list(itertools.islice(ShardDataset(shards, size=32, shuffle_buffer=3, seed=1, loop=True, **kw), 7))
-    resumed = list(itertools.islice(ShardDataset(shards, size=32, shuffle_buffer=3, seed=1, loop=True, start=4,
-                                                 **kw), 3))
+    full, resumed = _looping_stream(shards, 7, size=32, **kw), _looping_stream(shards, 3, size=32, start=4, **kw)
     for a, b in zip(full[4:], resumed, strict=True):
         assert a["key"] == b["key"]
         assert torch.equal(a["material"], b["material"]) and torch.equal(a["photo"], b["photo"])
@@ -421,14 +420,10 @@ def test_flip_relief_turns_the_relief_inside_out(shards):
 def test_relief_flip_turns_each_samples_relief_inside_out_and_photographs_it_anew(shards):
     """--relief-flip 1: every sample keeps its crop, turn and colours, its relief is turned
     inside out and it gets a new photo; share 0 is the plain stream."""
-    import itertools
-
     from controlmat.material.maps import MaterialMaps
 
-    def stream(**kw) -> list[dict]:
-        return list(itertools.islice(ShardDataset(shards, size=32, shuffle_buffer=3, seed=1, loop=True, **kw), 6))
-
-    plain, off, flipped = stream(), stream(relief_flip=0.0), stream(relief_flip=1.0)
+    plain, off, flipped = (_looping_stream(shards, 6, size=32, **kw)
+                           for kw in ({}, {"relief_flip": 0.0}, {"relief_flip": 1.0}))
     for a, b in zip(plain, off, strict=True):
         assert torch.equal(a["material"], b["material"]) and torch.equal(a["photo"], b["photo"])
     for a, b in zip(plain, flipped, strict=True):

@@ -129,7 +129,7 @@ class ShardDataset(IterableDataset):
         self.epoch, self.start, self.hue, self.zoom = 0, start, hue, zoom
         self.normalize_height = normalize_height
         self.relief_swap, self.relief_flip = relief_swap, relief_flip
-        #: the recorded environment-map folder when it is not found (the swap's photos then use skies only)
+        #: the recorded environment-map folder when it is not found (new photos then use skies only)
         self.missing_envmaps: str | None = None
         self.photo_config = photo_config
         if photo_config is None and (relief_swap > 0 or relief_flip > 0):
