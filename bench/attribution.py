@@ -48,10 +48,8 @@ def with_true_level(pred, target, name: str):
 
 def main() -> int:
     from controlmat.eval.metrics import rerender_rmse
-    from controlmat.eval.report import eval_lights, load_target, method_fn
+    from controlmat.eval.report import eval_lights, input_photo, load_target, method_fn
     from controlmat.models.shipped import SHIPPED
-    from controlmat.render.shading import render
-    from controlmat.render.tonemap import to_display
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--model", default=None)
@@ -74,8 +72,8 @@ def main() -> int:
     levels = {}
     for folder in sorted(p for p in MATERIALS.iterdir() if p.is_dir()):
         target = load_target(folder, a.size)
+        photo = input_photo(target, input_light)
         with torch.no_grad():
-            photo = to_display(render(target, input_light))
             plain = trivial(photo)  # the same for every colour anchoring: rendered once
             baseline = [rerender_rmse(v, target, setups)["mean"] for v in (plain, with_true(plain, target, "basecolor"))]
             for c, run in runs.items():

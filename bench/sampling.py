@@ -89,6 +89,9 @@ def main() -> int:
                     help="each sample's relief under the next sample's colours, photographed as with --eval-light")
     ap.add_argument("--relief-flip", action="store_true",
                     help="each sample's relief turned inside out, photographed as with --eval-light")
+    ap.add_argument("--no-self-occlusion", action="store_true",
+                    help="with --eval-light and the relief options: photos without the relief's own shadows "
+                         "(as before session 26)")
     a = ap.parse_args()
     relit = a.eval_light or a.relief_swap or a.relief_flip
     if a.tints and relit:
@@ -110,17 +113,17 @@ def main() -> int:
 
         targets = [flip_relief(t) for t in targets]
     if relit:  # as eval.report photographs the real materials: rendered, then auto-exposed
-        from controlmat.render.shading import render
-        from controlmat.render.tonemap import to_display
+        from controlmat.eval.report import input_photo
 
-        with torch.no_grad():
-            batch["photo"] = torch.stack([to_display(render(t, input_light)) for t in targets])
+        occluded = not a.no_self_occlusion
+        batch["photo"] = torch.stack([input_photo(t, input_light, self_occlusion=occluded) for t in targets])
     methods = {**dict.fromkeys(BASELINES), **variants}
     print(f"{len(targets)} held-out procedural samples ({Path(a.val).name}), {a.size} px, {a.steps} DDIM steps, seed 0"
           + (", photos under tinted light (" + ", ".join(TINTS) + " in turn)" if a.tints else "")
           + (", each relief under the next sample's colours" if a.relief_swap else "")
           + (", each relief turned inside out" if a.relief_flip else "")
-          + (", photographed as the real set is (the evaluation's input light)" if relit else "") + "\n")
+          + (", photographed as the real set is (the evaluation's input light"
+             + (")" if not a.no_self_occlusion else ", no self-occlusion)") if relit else "") + "\n")
     print("| sampling | " + " | ".join(KEYS) + " | basecolor chroma kept | time (s) |")
     print("|---" * (len(KEYS) + 3) + "|")
     for name, kw in methods.items():

@@ -367,7 +367,7 @@ def cmd_dataset_synth(args: argparse.Namespace) -> int:
 
     written = synth(args.out, args.count, args.size, args.seed, shard=(i, n), per_shard=args.per_shard,
                     envmap_dir=args.envmaps, photo_format=args.photo_format, progress=progress, mix=args.mix,
-                    jobs=args.jobs)
+                    jobs=args.jobs, self_occlusion=not args.no_self_occlusion)
     if not args.quiet:
         print(f"{args.out}: {len(written)} shards written (finished ones are kept and skipped)")
     return EXIT_OK
@@ -410,7 +410,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     methods = [m.strip() for m in args.method.split(",") if m.strip()]
     common = dict(size=args.size, photos=args.photos, steps=args.steps, seed=args.seed, overwrite=args.overwrite,
-                  progress=progress, lpips=args.lpips, envmaps=args.envmaps, guidance=args.guidance)
+                  progress=progress, lpips=args.lpips, envmaps=args.envmaps, guidance=args.guidance,
+                  self_occlusion=not args.no_self_occlusion)
     if len(methods) > 1:
         from controlmat.eval.report import compare
 
@@ -652,6 +653,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(brightness, chroma, roughness, relief) drawn independently of the category; "
                         "3, mix 1 with the relief scaled by a log-uniform draw from 0.5 to 4; "
                         "4, mix 3 with natural rock faces added (a 14th category)")
+    q.add_argument("--no-self-occlusion", action="store_true",
+                   help="photos without the relief's own shadows and ambient occlusion (as datasets made "
+                        "before session 26 were); by default the relief shadows itself, as in a photograph")
     q.add_argument("--quiet", action="store_true")
     q.set_defaults(func=cmd_dataset_synth)
     q = dsub.add_parser("preview", help="contact sheet of a dataset (photo and maps per row)")
@@ -672,6 +676,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default: the two held out from training, from ../shared/data/envmaps)")
     p.add_argument("--guidance", type=float, default=None, help="guidance scale of model methods (default: the model's)")
     p.add_argument("--photos", default=None, help="real photos named <material>.* (default: rendered)")
+    p.add_argument("--no-self-occlusion", action="store_true",
+                   help="render the input photos without the relief's own shadows (the photos of sessions 1-25)")
     p.add_argument("--size", type=int, default=512)
     p.add_argument("--steps", type=int, default=50)
     p.add_argument("--seed", type=int, default=0)

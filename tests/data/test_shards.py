@@ -283,6 +283,28 @@ def test_a_dataset_records_its_mix_and_refuses_another(tmp_path):
     assert synth(old, count=2, size=32, seed=1, per_shard=2) == []
 
 
+def test_a_dataset_records_whether_its_relief_shadows_itself(tmp_path):
+    import json
+
+    synth(tmp_path / "d", count=2, size=32, seed=1, per_shard=2)
+    assert json.loads((tmp_path / "d" / "dataset.json").read_text())["self_occlusion"] is True
+    occluded = [decode_sample(f) for f in iter_shard(tmp_path / "d" / "shard-000000.tar")]
+    synth(tmp_path / "e", count=2, size=32, seed=1, per_shard=2, self_occlusion=False)
+    plain = [decode_sample(f) for f in iter_shard(tmp_path / "e" / "shard-000000.tar")]
+    assert json.loads((tmp_path / "e" / "dataset.json").read_text())["self_occlusion"] is False
+    for (m_a, _, meta_a), (m_b, _, meta_b) in zip(occluded, plain, strict=True):
+        torch.testing.assert_close(m_a.to_tensor(), m_b.to_tensor(), atol=0, rtol=0)  # the same materials
+        assert meta_a["photo"]["self_occlusion"] is True and meta_b["photo"]["self_occlusion"] is False
+    assert any(not torch.equal(a[1], b[1]) for a, b in zip(occluded, plain, strict=True))  # other photos
+    with pytest.raises(InputError, match="self_occlusion"):  # resuming with the other photos is refused
+        synth(tmp_path / "e", count=2, size=32, seed=1, per_shard=2)
+    old = tmp_path / "e" / "dataset.json"  # made before it was recorded: no self-occlusion
+    doc = json.loads(old.read_text())
+    del doc["self_occlusion"]
+    old.write_text(json.dumps(doc))
+    assert synth(tmp_path / "e", count=2, size=32, seed=1, per_shard=2, self_occlusion=False) == []
+
+
 def test_zoom_augmentation_halves_material_and_photo_together():
     """zoom 1 shows the whole 16-px material at 8 px: every map and the photo are the
     antialiased halving of the rotated/flipped original, still aligned; zoom 0 draws

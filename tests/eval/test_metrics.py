@@ -106,8 +106,25 @@ def test_eval_cli_writes_report_and_figures(tmp_path):
     text = (tmp_path / "rep" / "report.md").read_text()
     assert "Table 1" in text and "**mean**" in text and "paper" in text
     assert (tmp_path / "rep" / "figures" / "m0.png").exists()
+    assert doc["self_occlusion"] is True and "the relief shadowing itself" in text
+    assert main(["eval", "--materials", str(tmp_path / "mats"), "--method", "trivial", "--size", "32",
+                 "-o", str(tmp_path / "plain"), "--quiet", "--no-self-occlusion"]) == 0
+    assert json.loads((tmp_path / "plain" / "metrics.json").read_text())["self_occlusion"] is False
+    assert "--no-self-occlusion" in (tmp_path / "plain" / "report.md").read_text()
     assert main(["eval", "--materials", str(tmp_path / "nothing"), "--method", "trivial",
                  "-o", str(tmp_path / "r2"), "--quiet"]) == 2
+
+
+def test_the_evaluation_photo_shows_the_reliefs_own_shadows():
+    from controlmat.eval.report import eval_lights, input_photo
+    from tests.render.test_occlusion import pits
+
+    m = pits()
+    light = eval_lights()[0]
+    occluded, plain = input_photo(m, light), input_photo(m, light, self_occlusion=False)
+    c = m.shape[0] // 2
+    assert float(occluded[:, c, c].mean()) < float(plain[:, c, c].mean()) - 0.02  # the pit's floor is shaded
+    assert float((occluded - plain)[:, 0, 0].abs().max()) < 0.02  # the open plane is not
 
 
 def test_eval_reads_a_depth_map_the_right_way_up(tmp_path):

@@ -441,12 +441,16 @@ def test_the_swapped_photos_use_the_shards_recorded_environment_maps(tmp_path):
     from controlmat.data.photos import PhotoConfig
 
     (tmp_path / "maps").mkdir()
+    maps = str((tmp_path / "maps").resolve())
+    # a dataset made before the photos' self-occlusion was recorded had none
     (tmp_path / "dataset.json").write_text(json.dumps({"envmap_dir": "maps"}))  # relative to the folder
-    assert recorded_photo_config(tmp_path) == (PhotoConfig(envmap_dir=str((tmp_path / "maps").resolve())), None)
-    (tmp_path / "dataset.json").write_text(json.dumps({"envmap_dir": "gone"}))
+    assert recorded_photo_config(tmp_path) == (PhotoConfig(envmap_dir=maps, self_occlusion=False), None)
+    (tmp_path / "dataset.json").write_text(json.dumps({"envmap_dir": "maps", "self_occlusion": True}))
+    assert recorded_photo_config(tmp_path) == (PhotoConfig(envmap_dir=maps), None)
+    (tmp_path / "dataset.json").write_text(json.dumps({"envmap_dir": "gone", "self_occlusion": True}))
     assert recorded_photo_config(tmp_path) == (PhotoConfig(), "gone")  # said so; procedural skies only
     (tmp_path / "dataset.json").write_text(json.dumps({"envmap_dir": None}))
-    assert recorded_photo_config(tmp_path) == (PhotoConfig(), None)
+    assert recorded_photo_config(tmp_path) == (PhotoConfig(self_occlusion=False), None)
 
 
 def test_swap_relief_needs_one_size_and_a_share_in_0_1(shards, tmp_path):

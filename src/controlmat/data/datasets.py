@@ -86,15 +86,19 @@ def flip_relief(m: MaterialMaps) -> MaterialMaps:
 def recorded_photo_config(root: str | Path) -> tuple[PhotoConfig, str | None]:
     """The photo settings a shard folder's dataset.json records (its environment-map
     folder, as given to ``dataset synth``, tried from the working directory and then from
-    the folder), and the recorded folder when it is not found (then procedural skies only)."""
+    the folder, and whether the relief shadows itself: not in datasets made before that
+    was recorded, whose photos had none), and the recorded folder when it is not found
+    (then procedural skies only)."""
     p = Path(root) / "dataset.json"
-    recorded = json.loads(p.read_text()).get("envmap_dir") if p.is_file() else None
+    info = json.loads(p.read_text()) if p.is_file() else {}
+    occluded = bool(info.get("self_occlusion", False)) if info else PhotoConfig.self_occlusion
+    recorded = info.get("envmap_dir")
     if not recorded:
-        return PhotoConfig(), None
+        return PhotoConfig(self_occlusion=occluded), None
     for base in (Path.cwd(), Path(root)):
         if (base / recorded).is_dir():
-            return PhotoConfig(envmap_dir=str((base / recorded).resolve())), None
-    return PhotoConfig(), recorded
+            return PhotoConfig(envmap_dir=str((base / recorded).resolve()), self_occlusion=occluded), None
+    return PhotoConfig(self_occlusion=occluded), recorded
 
 
 class ShardDataset(IterableDataset):

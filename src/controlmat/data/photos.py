@@ -2,7 +2,8 @@
 
 Lighting: an environment map (the training HDRs with random rotation and intensity, or a
 procedural sky or studio), a flash (a point light at the camera at a random distance), or
-both. Camera: orthographic or perspective with a random field of view, slightly tilted.
+both; the relief shadows itself (``self_occlusion``), as in the paper's ray-traced
+renders. Camera: orthographic or perspective with a random field of view, slightly tilted.
 Sensor and processing: exposure, white balance, tonemapping, vignetting (a failure case
 the paper names), noise, JPEG at quality 30-95, and downsampling then upsampling. All
 random choices come from the given generator, and are returned as metadata.
@@ -55,6 +56,7 @@ class PhotoConfig:
     p_jpeg: float = 0.7
     downsample: tuple[float, float] = (1.0, 3.0)
     p_downsample: float = 0.4
+    self_occlusion: bool = True  # the relief shadows itself (render/occlusion.py)
     extra: dict = field(default_factory=dict)
 
 
@@ -143,7 +145,8 @@ def synthesize(maps: MaterialMaps, generator: torch.Generator, config: PhotoConf
         lights.append(_environment(g, config, meta))
     # 3. render, expose, white balance, tonemap
     with torch.no_grad():
-        rgb = render(maps, lights, camera)
+        rgb = render(maps, lights, camera, self_occlusion=config.self_occlusion)
+    meta["self_occlusion"] = config.self_occlusion
     lum = (0.2126 * rgb[0] + 0.7152 * rgb[1] + 0.0722 * rgb[2]).mean().clamp_min(1e-6)
     ev = _u(g, -config.ev_jitter, config.ev_jitter)
     rgb = rgb * (0.18 / lum) * 2**ev

@@ -143,10 +143,11 @@ def write_shard(out: Path, j: int, seed: int, per_shard: int, count: int, size: 
 
 def synth(out: str | os.PathLike, count: int, size: int = 256, seed: int = 0, *, shard: tuple[int, int] = (0, 1),
           per_shard: int = 100, envmap_dir: str | None = None, photo_format: str = "png",
-          progress=None, mix: int = 1, jobs: int = 1) -> list[Path]:
+          progress=None, mix: int = 1, jobs: int = 1, self_occlusion: bool = True) -> list[Path]:
     """Generate the shards of a dataset of ``count`` samples that belong to ``shard``
     (I, N): every shard j with j % N == I; finished shards are skipped (resume). ``mix``
-    is the data mix, data.procedural.mixes.
+    is the data mix, data.procedural.mixes; ``self_occlusion``: the photos' relief shadows
+    itself (data.photos.PhotoConfig; datasets made before it record none, and had none).
 
     ``jobs`` > 1 writes that many shards at once, each in a worker process of one thread.
     A sample's ops are small, so one thread each uses the cores best, while processes of
@@ -169,11 +170,13 @@ def synth(out: str | os.PathLike, count: int, size: int = 256, seed: int = 0, *,
     out.mkdir(parents=True, exist_ok=True)
     info_path = out / "dataset.json"
     info = {"format": "controlmat-shards", "version": 1, "count": count, "size": size, "seed": seed,
-            "per_shard": per_shard, "mix": mix, "categories": list(mix_categories(mix)), "envmap_dir": envmap_dir}
+            "per_shard": per_shard, "mix": mix, "categories": list(mix_categories(mix)), "envmap_dir": envmap_dir,
+            "self_occlusion": bool(self_occlusion)}
     if info_path.exists():
         old = json.loads(info_path.read_text())
         old["mix"] = recorded_mix(old)
-        for key in ("count", "size", "seed", "per_shard", "mix"):
+        old["self_occlusion"] = bool(old.get("self_occlusion", False))
+        for key in ("count", "size", "seed", "per_shard", "mix", "self_occlusion"):
             if old.get(key) != info[key]:
                 raise InputError(f"{out} holds a dataset made with {key}={old.get(key)}, not {info[key]}; "
                                  "use another --out or the same settings to resume")
@@ -181,7 +184,7 @@ def synth(out: str | os.PathLike, count: int, size: int = 256, seed: int = 0, *,
         tmp = out / f".dataset.json.tmp-{os.getpid()}"
         tmp.write_text(json.dumps(info, indent=2) + "\n")
         os.replace(tmp, info_path)
-    config = PhotoConfig(envmap_dir=envmap_dir)
+    config = PhotoConfig(envmap_dir=envmap_dir, self_occlusion=bool(self_occlusion))
     shards = [j for j in range(i, -(-count // per_shard), n) if not (out / shard_name(j)).exists()]
     if shards and count >= 2 * per_shard:
         from controlmat.data.photos import warm_up

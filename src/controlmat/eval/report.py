@@ -52,6 +52,15 @@ def eval_lights(envmap_dir: Path | None = None) -> tuple[list, list[list], list[
     return [envs[0].rotated(45)], setups, [f"{names[0]}", f"{names[1]} (rot 120)", "sky", "flash"]
 
 
+def input_photo(target: MaterialMaps, input_light: list, *, self_occlusion: bool = True) -> torch.Tensor:
+    """The evaluation's photo of ``target`` (3, H, W), sRGB: rendered under the input light
+    with the relief shadowing itself (render/occlusion.py), as in a photograph and in the
+    training photos. Without it, shading alone cannot tell a raised relief from a sunk one
+    (render/occlusion.py); ``self_occlusion=False`` gives the photos of sessions 1-25."""
+    with torch.no_grad():
+        return to_display(render(target, input_light, self_occlusion=self_occlusion))
+
+
 def load_target(folder: Path, size: int) -> MaterialMaps:
     from controlmat.material.io import read_material
 
@@ -158,9 +167,10 @@ def figure_row(photo: torch.Tensor, m: MaterialMaps, renders: list[torch.Tensor]
 
 def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int = 512, photos: str | Path | None = None,
              steps: int = 50, seed: int = 0, overwrite: bool = False, progress=None, lpips: str | None = None,
-             envmaps: str | Path | None = None, guidance: float | None = None) -> dict:
+             envmaps: str | Path | None = None, guidance: float | None = None, self_occlusion: bool = True) -> dict:
     """Evaluate ``method`` on every material folder under ``materials``; see the module.
-    ``lpips``: LPIPS weights (safetensors) to add LPIPS of the renderings (Table 2)."""
+    ``lpips``: LPIPS weights (safetensors) to add LPIPS of the renderings (Table 2).
+    ``self_occlusion``: the rendered input photos' relief shadows itself (:func:`input_photo`)."""
     from controlmat.material.images import write_image
     from controlmat.material.io import atomic_folder, load_photo
 
@@ -177,7 +187,8 @@ def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int =
         from controlmat.eval.lpips import LPIPS
 
         lp = LPIPS.from_file(lpips)
-    results: dict = {"method": method, "size": size, "lights": light_names, "materials": {}, "lpips": bool(lp)}
+    results: dict = {"method": method, "size": size, "lights": light_names, "materials": {}, "lpips": bool(lp),
+                     "self_occlusion": None if photos is not None else bool(self_occlusion)}
     with atomic_folder(out, overwrite=overwrite) as tmp:
         (tmp / "figures").mkdir()
         for folder in folders:
@@ -189,8 +200,7 @@ def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int =
                 photo = torch.nn.functional.interpolate(load_photo(candidates[0])[None], size=(size, size),
                                                         mode="bilinear", antialias=True)[0]
             else:
-                with torch.no_grad():
-                    photo = to_display(render(target, input_light))
+                photo = input_photo(target, input_light, self_occlusion=self_occlusion)
             with torch.no_grad():
                 pred = run(photo)
             scores = map_rmse(pred, target)
@@ -229,6 +239,7 @@ def report_markdown(results: dict) -> str:
     lines = [f"# Evaluation: method `{results['method']}` at {results['size']} px", "",
              f"Re-render lights (never used in training): {', '.join(results['lights'])}. "
              + ("" if results.get("lpips") else "LPIPS: not computed (no LPIPS weights given: `--lpips FILE`)."), "",
+             *_photo_line(results),
              "## Table 1: RMSE (normal: cosine distance), lower is better", "",
              "| material | renderings | basecolor | normal | height | roughness | metallic |",
              "|---|---|---|---|---|---|---|"]
@@ -254,6 +265,15 @@ def report_markdown(results: dict) -> str:
     if notes:
         lines += ["", "## Notes on the ground truth", "", *(f"- {n}" for n in notes)]
     return "\n".join(lines) + "\n"
+
+
+def _photo_line(results: dict) -> list[str]:
+    occluded = results.get("self_occlusion")
+    if occluded is None:
+        return []
+    how = ("the relief shadowing itself" if occluded
+           else "without the relief's own shadows (`--no-self-occlusion`, the photos of sessions 1-25)")
+    return [f"Input photos: each target rendered under {results['lights'][0]} (rotated 45 degrees), {how}.", ""]
 
 
 TABLE_KEYS = ("renderings", "basecolor", "normal", "height", "roughness", "metallic", "ssim_renderings",

@@ -19,7 +19,7 @@ import torch
 
 from controlmat.errors import InputError
 from controlmat.material.maps import MaterialMaps
-from controlmat.render import brdf
+from controlmat.render import brdf, occlusion
 from controlmat.render.envmap import (
     EnvSampler,
     brdf_lut,
@@ -102,6 +102,7 @@ class ShadingInputs:
     basecolor: torch.Tensor  # linear RGB
     roughness: torch.Tensor
     metallic: torch.Tensor
+    horizons: torch.Tensor | None = None  # (..., 8, H, W) horizon tangents: self-occlusion
 
 
 def _vec(value, like: torch.Tensor) -> torch.Tensor:
@@ -127,11 +128,13 @@ def shade(s: ShadingInputs, lights: list, camera: Camera, *, energy_conserving: 
     if energy_conserving:
         albedo = albedo * (1.0 - spec_albedo.mean(dim=-3, keepdim=True).clamp(0, 1))
     out = torch.zeros_like(s.basecolor)
+    ao = None if s.horizons is None else occlusion.ambient_occlusion(s.horizons)
     for light in lights:
         if isinstance(light, EnvironmentLight):
             r = 2 * n_dot_v * n - v
             n_env, r_env = _rotate(n, to_env), _rotate(r, to_env)
-            out = out + shade_split_sum(light, n_env, r_env, s.roughness, spec_albedo, albedo)
+            env_light = shade_split_sum(light, n_env, r_env, s.roughness, spec_albedo, albedo)
+            out = out + (env_light if ao is None else env_light * ao)
             for d_env, irradiance, spread in sun_lights(light):
                 d_world = d_env if to_env is None else to_env.to(d_env).T @ d_env
                 l = brdf.normalize(d_world.to(n).reshape(3, 1, 1).expand_as(n))  # noqa: E741
@@ -139,11 +142,15 @@ def shade(s: ShadingInputs, lights: list, camera: Camera, *, energy_conserving: 
                 # source's angular spread (alpha'² = alpha² + spread²).
                 rough = (s.roughness**4 + spread**2) ** 0.25 if spread > 0 else s.roughness
                 f = brdf.cook_torrance(n, v, l, f0, albedo, rough)
+                if s.horizons is not None:
+                    f = f * occlusion.sun_visibility(s.horizons, d_world, spread)
                 out = out + f * irradiance.to(n).reshape(3, 1, 1)
             continue
         if isinstance(light, DirectionalLight):
             l = brdf.normalize(_vec(light.direction, n).expand_as(n))  # noqa: E741
             e = _vec(light.irradiance, n)
+            if s.horizons is not None:
+                e = e * occlusion.sun_visibility(s.horizons, torch.as_tensor(light.direction))
         elif isinstance(light, PointLight | FlashLight):
             pos = camera.position if isinstance(light, FlashLight) else light.position
             delta = _vec(pos, n) - s.points
@@ -174,9 +181,14 @@ def render(
     camera: Camera | None = None,
     *,
     energy_conserving: bool = True,
+    self_occlusion: bool = False,
 ) -> torch.Tensor:
     """Linear radiance (..., 3, H, W) of the planar sample seen by ``camera`` (default
     orthographic) under the sum of ``lights``.
+
+    ``self_occlusion``: the relief shadows itself (render/occlusion.py: ambient occlusion
+    of the environment, shadows from the suns and directional lights), as in a ray-traced
+    render or a photograph; off, each pixel is shaded by its normal alone.
 
     Batched materials render in one go. Without autograd, large images render in row
     chunks so that peak memory stays a small multiple of the material's size.
@@ -188,6 +200,9 @@ def render(
     h, w = maps.shape
     grad = torch.is_grad_enabled() and any(t.requires_grad for t in maps.maps().values())
     step = h if grad else max(1, CHUNK_PIXELS // w)
+    horizons = None
+    if self_occlusion:
+        horizons = occlusion.horizon_tangents(occlusion.relief_px(maps.height, maps.normal))
     outs = []
     for row0 in range(0, h, step):
         rows = min(step, h - row0)
@@ -200,6 +215,7 @@ def render(
             basecolor=part.basecolor_linear(),
             roughness=part.roughness,
             metallic=part.metallic,
+            horizons=None if horizons is None else horizons[..., row0:row0 + rows, :],
         )
         outs.append(shade(s, lights, camera, energy_conserving=energy_conserving))
     return outs[0] if len(outs) == 1 else torch.cat(outs, dim=-2)
