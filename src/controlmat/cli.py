@@ -69,7 +69,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     maps = read_material(args.folder, normal=args.normal, resize=args.resize)
     camera = Camera(fov=args.fov) if args.fov else None
     rgb = preview(maps, args.light, rotate=args.rotate, size=args.size, clay_render=args.clay,
-                  tile=args.tile, sphere=args.sphere, camera=camera)
+                  tile=args.tile, sphere=args.sphere, camera=camera, self_occlusion=args.shadows)
     if out.suffix.lower() == ".exr":
         pixels = rgb.float().numpy().transpose(1, 2, 0)
     else:
@@ -496,6 +496,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clay", action="store_true", help="grey clay: the geometry only")
     p.add_argument("--tile", type=int, default=1, help="show an N x N tiling (seams show)")
     p.add_argument("--sphere", action="store_true", help="render on a sphere")
+    p.add_argument("--shadows", action="store_true",
+                   help="the relief shadows itself (ambient occlusion and sun shadows from the height, scaled "
+                        "to match the normals), as in the training and evaluation photos; plane only")
     p.add_argument("--fov", type=float, default=None,
                    help="perspective camera field of view in degrees (default: orthographic)")
     p.add_argument("--ev", type=float, default=None, help="fixed exposure (default: automatic)")

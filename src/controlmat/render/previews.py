@@ -7,6 +7,7 @@ import math
 import torch
 import torch.nn.functional as F
 
+from controlmat.errors import InputError
 from controlmat.material.maps import MaterialMaps, renormalize
 from controlmat.render.lights import named_light
 from controlmat.render.shading import Camera, ShadingInputs, render, shade
@@ -78,8 +79,11 @@ def render_sphere(maps: MaterialMaps, lights: list, size: int = 512, *, tile: in
 
 def preview(maps: MaterialMaps, light: str = "studio", *, rotate: float = 0.0, size: int | None = None,
             clay_render: bool = False, tile: int = 1, sphere: bool = False,
-            camera: Camera | None = None) -> torch.Tensor:
-    """Linear radiance of a preview: ``light`` a named rig or an environment file."""
+            camera: Camera | None = None, self_occlusion: bool = False) -> torch.Tensor:
+    """Linear radiance of a preview: ``light`` a named rig or an environment file.
+    ``self_occlusion``: the relief shadows itself (render/occlusion.py; planar views only)."""
+    if sphere and self_occlusion:
+        raise InputError("--shadows: the relief's own shadows are drawn on the plane only, not on the sphere")
     lights = named_light(light, rotate=rotate)
     m = clay(maps) if clay_render else maps
     if sphere:
@@ -88,4 +92,4 @@ def preview(maps: MaterialMaps, light: str = "studio", *, rotate: float = 0.0, s
         m = tiled(fit(m, None if size is None else max(1, size // tile)), tile)
     else:
         m = fit(m, size)
-    return render(m, lights, camera)
+    return render(m, lights, camera, self_occlusion=self_occlusion)
