@@ -44,7 +44,8 @@ def main() -> int:
                      progress=lambda name, s: print(f"  {name}: renderings {s['renderings']:.3f}", file=sys.stderr, flush=True))
     label = method_label(variants[0])
     print(f"{len(rs[label]['materials'])} materials at {a.size} px, {a.steps} DDIM steps, seed 0; lights: "
-          + ", ".join(rs[label]["lights"]) + ".\n")
+          + ", ".join(rs[label]["lights"]) + "; input photos under the first, rotated 45 degrees, the relief "
+          "shadowing itself (since session 26).\n")
     print("| method | " + " | ".join(KEYS) + " |")
     print("|---" * (len(KEYS) + 1) + "|")
     who = "shipped" if a.model is None else method_label(model)

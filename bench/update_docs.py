@@ -26,6 +26,7 @@ SECTIONS = {  # name: (title for a new section, command)
     "vae_recon": ("VAE reconstruction (`bench/vae_recon.py`)", ["bench/vae_recon.py"]),
     "quality": ("Quality on the real materials (`bench/quality.py`)", ["bench/quality.py", "--colours", "off,detail,photo,local"]),
     "ablations": ("Ablations of Sec. 6.4 (`bench/ablations.py`)", ["bench/ablations.py"]),
+    "relief_direction": ("Can the photo tell raised from sunk? (`bench/relief_direction.py`)", ["bench/relief_direction.py"]),
     "tileability": ("Tileability of the outputs (`bench/tileability.py`)", ["bench/tileability.py"]),
     "categories": ("Contact sheet of the training data (`bench/categories.py`)", ["bench/categories.py"]),
     "vae_norm": ("Can the small VAE learn a flat colour? (`bench/vae_norm.py`)", ["bench/vae_norm.py"]),
