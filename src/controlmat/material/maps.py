@@ -177,18 +177,23 @@ def height_normal_agreement(height: torch.Tensor, normal: torch.Tensor) -> float
     return float((a * b).sum()) / den if den > 1e-20 else 0.0
 
 
-def relief_from_normals(height: torch.Tensor, normal: torch.Tensor) -> float | None:
-    """The displacement scale of a (1, H, W) height map that its (3, H, W) normals imply:
-    the ``depth`` (relief of the height range [0, 1] as a fraction of the width) whose
-    :func:`normal_from_height` slopes best match the normals' in least squares, as the paper
-    sets its renders' displacement factor (Sec. 6). None when the height is flat or its
-    slopes run against the normals'."""
+def relief_depths(height: torch.Tensor, normal: torch.Tensor) -> torch.Tensor:
+    """The displacement scale (..., 1, 1, 1), float64, of (..., 1, H, W) height maps that
+    their (..., 3, H, W) normals imply, per leading index: the ``depth`` (relief of the
+    height range [0, 1] as a fraction of the width) whose :func:`normal_from_height` slopes
+    best match the normals' in least squares, as the paper sets its renders' displacement
+    factor (Sec. 6). 0 where the height is flat or its slopes run against the normals'."""
     gx, gy = _periodic_gradients(height.to(torch.float64), 1.0)
     p, q = _normal_slopes(normal)
-    den = float((gx * gx + gy * gy).sum())
-    if den < 1e-20:
-        return None
-    depth = float((gx * p + gy * q).sum()) / den
+    num = (gx * p + gy * q).sum(dim=(-3, -2, -1), keepdim=True)
+    den = (gx * gx + gy * gy).sum(dim=(-3, -2, -1), keepdim=True)
+    return torch.where(den >= 1e-20, num / den.clamp_min(1e-20), torch.zeros_like(den)).clamp_min(0.0)
+
+
+def relief_from_normals(height: torch.Tensor, normal: torch.Tensor) -> float | None:
+    """:func:`relief_depths` of one (1, H, W) height map and its (3, H, W) normals, or None
+    when the height is flat or its slopes run against the normals'."""
+    depth = float(relief_depths(height, normal))
     return depth if depth > 0 else None
 
 

@@ -25,11 +25,11 @@ import math
 
 import torch
 
-from controlmat.material.maps import _normal_slopes, _periodic_gradients
+from controlmat.material.maps import relief_depths
 
 #: Eight azimuths, 45 degrees apart, counter-clockwise from +x (x right, y up).
 AZIMUTHS = ((1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1))
-#: The widest sun edge: a sun is faded in over at least this many radians of elevation.
+#: The sharpest sun edge: a sun is faded in over at least this many radians of elevation.
 MIN_SOFTNESS = 0.03
 
 
@@ -40,15 +40,10 @@ def default_radius(width: int) -> int:
 
 def relief_px(height: torch.Tensor, normal: torch.Tensor) -> torch.Tensor:
     """The height (..., 1, H, W) in pixels, scaled so that its slopes best match those of the
-    normals (least squares, as :func:`controlmat.material.maps.relief_from_normals`, per
-    leading index); zero where the height is flat or its slopes run against the normals'."""
-    h64 = height.to(torch.float64)
-    gx, gy = _periodic_gradients(h64, 1.0)
-    p, q = _normal_slopes(normal)
-    num = (gx * p + gy * q).sum(dim=(-3, -2, -1), keepdim=True)
-    den = (gx * gx + gy * gy).sum(dim=(-3, -2, -1), keepdim=True)
-    depth = torch.where(den > 1e-20, num / den.clamp_min(1e-20), torch.zeros_like(den)).clamp_min(0.0)
-    return (h64 * depth * height.shape[-1]).to(height.dtype)
+    normals (:func:`controlmat.material.maps.relief_depths`, per leading index); zero where
+    the height is flat or its slopes run against the normals'."""
+    depth = relief_depths(height, normal)
+    return (height.to(torch.float64) * depth * height.shape[-1]).to(height.dtype)
 
 
 def _distances(radius: int) -> list[int]:
