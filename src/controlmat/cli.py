@@ -14,6 +14,7 @@ from pathlib import Path
 from controlmat.errors import InputError
 
 COLOUR_CHOICES = ("off", "mean", "local", "detail", "photo")  # material.colour.COLOUR_MODES, without importing torch
+INIT_MODES = ("mean", "noise", "photo", "heuristic", "levels", "estimate", "estimator")  # pipeline.INIT_MODES, likewise
 
 EXIT_OK, EXIT_INTERNAL, EXIT_INPUT = 0, 1, 2
 
@@ -243,12 +244,13 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
                    help="classifier-free guidance scale (default: the model's recommended, else 3.0)")
     p.add_argument("--start", type=float, default=None,
                    help="start the denoising at t = START x T (default: the model's recommended, else 1: pure noise)")
-    p.add_argument("--init", choices=["mean", "noise", "photo", "heuristic", "levels", "estimate"], default=None,
+    p.add_argument("--init", choices=list(INIT_MODES), default=None,
                    help="what the denoising starts from, noised to t = START x T: the latents' channel means, "
                         "pure noise, (capture) a first guess from the photo: the photo as basecolor with "
                         "flat maps, or the classical heuristic, or the channel means the model's levels head "
                         "predicts from the photo or --image, or the networks' own x0 estimate at t = T "
-                        "(estimate; for a zero_snr model, read from the photo alone) (default: the model's "
+                        "(estimate; for a zero_snr model, read from the photo alone), or (capture) the maps the "
+                        "model's direct estimator reads from the photo (estimator) (default: the model's "
                         "recommended, else mean)")
     p.add_argument("--control-scale", type=float, default=None,
                    help="capture: scale of the ControlNet's residuals, how strongly the photo steers "
@@ -537,7 +539,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_init_model)
 
-    p = sub.add_parser("train", help="train a stage: vae | matgen | controlnet | prior | levels (Accelerate; "
+    p = sub.add_parser("train", help="train a stage: vae | matgen | controlnet | prior | levels | estimator (Accelerate; "
                        "run under `accelerate launch` for several processes)")
     p.add_argument("stage", choices=list(STAGES))
     p.add_argument("--data", required=True, help="folder of training shards")
@@ -545,7 +547,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default=None, help="JSON or TOML file of settings (flags override it)")
     p.add_argument("--resume", action="store_true", help="continue the run from its latest state")
     p.add_argument("--preset", default=None, choices=["tiny", "small", "paper"])
-    p.add_argument("--init", default=None, help="parent run (vae for matgen; matgen for controlnet, prior, levels), or an exported model folder (its networks)")
+    p.add_argument("--init", default=None, help="parent run (vae for matgen; matgen for controlnet, prior, levels; optional for estimator, "
+                        "whose export then carries the parent's networks), or an exported model folder (its networks)")
     p.add_argument("--warm-start", default=None,
                    help="a run of the same stage, or a model folder, whose trained weights this new run starts from")
     p.add_argument("--measure-latent-mean", action="store_true",
@@ -614,7 +617,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--guidance", type=float, default=None, help="the guidance scale to recommend in bundle.json")
     p.add_argument("--start", type=float, default=None,
                    help="the start (fraction of T) to recommend in bundle.json (bench/sampling.py measures it)")
-    p.add_argument("--init", choices=["mean", "noise", "photo", "heuristic", "levels", "estimate"], default=None,
+    p.add_argument("--init", choices=list(INIT_MODES), default=None,
                    help="the capture init to recommend in bundle.json (bench/sampling.py measures it)")
     p.add_argument("--control-scale", type=float, default=None,
                    help="the ControlNet scale to recommend in bundle.json (bench/sampling.py measures it)")
@@ -672,7 +675,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--materials", required=True, help="folder of material folders (ground truth)")
     p.add_argument("--method", default="default",
                    help="default | trivial | heuristic | MODEL_DIR, a model optionally with @off, @mean or "
-                        "@local (capture colour anchoring); several separated by commas (a comparison)")
+                        "@local (capture colour anchoring) | estimator:MODEL_DIR (the model's direct estimate "
+                        "alone, no diffusion); several separated by commas (a comparison)")
     p.add_argument("--lpips", default=None, help="LPIPS (AlexNet) weights, .safetensors, for Table 2's LPIPS")
     p.add_argument("--envmaps", default=None,
                    help="folder with the two environment maps to render photos and re-renders under "

@@ -63,9 +63,12 @@ UPSAMPLE_MODES = ("latent", "decode")
 #:   photo (capture) or the reference image (generate --image; the training means without
 #:   one). Only the overall levels come from the photo, not its layout (see LevelsHead);
 #: - estimate: q(x_t) around the networks' own one-step x_0 estimate at t = T (see
-#:   estimate_start; for a zero_snr model, made from the photo and condition alone).
-INIT_MODES = ("mean", "noise", "photo", "heuristic", "levels", "estimate")
-GUESS_INITS = ("photo", "heuristic")
+#:   estimate_start; for a zero_snr model, made from the photo and condition alone);
+#: - estimator (capture only): q(x_t) around the latent of the maps that the model's direct
+#:   estimator (models.estimator, not in the paper) reads from the photo, a guess like photo
+#:   and heuristic but learnt.
+INIT_MODES = ("mean", "noise", "photo", "heuristic", "levels", "estimate", "estimator")
+GUESS_INITS = ("photo", "heuristic", "estimator")
 
 
 @dataclass(frozen=True)
@@ -360,7 +363,12 @@ def guess_latent(bundle: Bundle, photo: torch.Tensor, w: int, h: int, options: S
 
     device = next(bundle.unet.parameters()).device
     small = resize_image(photo, w, h).float().cpu()
-    maps = trivial(small) if options.init == "photo" else heuristic(small)
+    if options.init == "estimator":
+        from controlmat.models.estimator import estimate_maps
+
+        maps = estimate_maps(bundle.estimator, small.to(device))
+    else:
+        maps = trivial(small) if options.init == "photo" else heuristic(small)
     z = _encode(bundle, maps.to_tensor()[None].to(device), options)
     if options.tileable:
         mean = recommended(bundle).get("latent_mean")
@@ -479,6 +487,9 @@ def model_defaults(options: SamplingOptions, bundle: Bundle, *, photo: bool = Tr
     if options.init == "levels" and bundle.levels is None:
         raise InputError("--init levels needs a model with a levels head (levels/), and this one has none: "
                          "use --init mean, or export the model with a levels run")
+    if options.init == "estimator" and bundle.estimator is None:
+        raise InputError("--init estimator needs a model with a map estimator (estimator/), and this one has none: "
+                         "use --init mean, or export the model with an estimator run")
     return options
 
 

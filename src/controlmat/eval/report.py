@@ -103,16 +103,19 @@ _CAPTURES: dict[tuple, MaterialMaps] = {}  # (model, steps, seed, guidance, phot
 
 
 def method_fn(method: str, steps: int, seed: int, guidance: float | None = None) -> Callable[[torch.Tensor], MaterialMaps]:
-    """``trivial``, ``heuristic``, ``default`` (the shipped model) or a model folder, each
+    """``trivial``, ``heuristic``, ``default`` (the shipped model), a model folder, each
     model optionally with ``@off``, ``@mean`` or ``@local``: the capture colour anchoring
     (material.colour; default: the model's recommended). The variants of one model share
-    its captures: the anchoring is applied to one capture per photo."""
+    its captures: the anchoring is applied to one capture per photo; or ``estimator:MODEL``,
+    the model's direct estimate alone (:func:`estimator_fn`)."""
     from controlmat.eval.baselines import heuristic, trivial
 
     if method == "trivial":
         return trivial
     if method == "heuristic":
         return heuristic
+    if method.startswith("estimator:"):
+        return estimator_fn(method.partition(":")[2])
     from dataclasses import replace
 
     from controlmat.material.colour import COLOUR_MODES, match_photo_colour
@@ -141,6 +144,19 @@ def method_fn(method: str, steps: int, seed: int, guidance: float | None = None)
         return replace(maps, basecolor=match_photo_colour(maps.basecolor, photo, colour))
 
     return run
+
+
+def estimator_fn(model: str) -> Callable[[torch.Tensor], MaterialMaps]:
+    """``estimator:MODEL_DIR`` (or ``estimator:default``): the maps that the model's direct
+    estimator reads from the photo, with no diffusion (models.estimator)."""
+    from controlmat.models.bundle import load_bundle
+    from controlmat.models.estimator import estimate_maps
+    from controlmat.models.shipped import default_model_dir
+
+    bundle = load_bundle(default_model_dir() if model == "default" else Path(model))
+    if bundle.estimator is None:
+        raise InputError(f"estimator:{model}: the model has no map estimator (estimator/)")
+    return lambda photo: estimate_maps(bundle.estimator, photo)
 
 
 def _tile(t: torch.Tensor) -> np.ndarray:
@@ -282,6 +298,8 @@ TABLE_KEYS = ("renderings", "basecolor", "normal", "height", "roughness", "metal
 
 def method_label(method: str) -> str:
     """A folder-safe short name for a method (a model folder gives its own name)."""
+    if method.startswith("estimator:"):
+        return "estimator-" + method_label(method.partition(":")[2])
     name = Path(method).name if ("/" in method or Path(method).is_dir()) else method
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in name) or "method"
 

@@ -10,6 +10,7 @@ Layout (diffusers' ``save_pretrained`` for the diffusers models, the same shape 
     encoder/             config.json + model.safetensors  (GlobalCondition)
     prior/               (optional) config.json + model.safetensors  (TextPrior)
     levels/              (optional) config.json + model.safetensors  (LevelsHead; not in the paper)
+    estimator/           (optional) config.json + model.safetensors  (MapEstimator; not in the paper)
 
 Loading checks every hash before reading any weight and refuses a tampered, truncated or
 missing file with a message naming it. Weights are only ever read from safetensors; nothing
@@ -30,13 +31,14 @@ from torch import nn
 
 from controlmat.errors import InputError
 from controlmat.models.encoders import GlobalCondition, LevelsHead, TextPrior, load_safetensors
+from controlmat.models.estimator import EstimatorConfig, MapEstimator
 from controlmat.models.presets import EncoderConfig, LevelsConfig, Preset, PriorConfig, get_preset
 
 BUNDLE_JSON = "bundle.json"
 FORMAT = "controlmat-model"
 FORMAT_VERSION = 1
 #: The networks a bundle can hold, in bundle.json's order.
-COMPONENTS = ("vae", "unet", "controlnet", "encoder", "prior", "levels")
+COMPONENTS = ("vae", "unet", "controlnet", "encoder", "prior", "levels", "estimator")
 
 
 @dataclass
@@ -51,6 +53,7 @@ class Bundle:
     prior: TextPrior | None = None
     info: dict = field(default_factory=dict)
     levels: LevelsHead | None = None
+    estimator: MapEstimator | None = None
 
     def to(self, device=None, dtype=None) -> Bundle:
         for m in self.modules():
@@ -61,7 +64,8 @@ class Bundle:
         return self
 
     def modules(self) -> list[nn.Module]:
-        return [m for m in (self.vae, self.unet, self.encoder, self.controlnet, self.prior, self.levels) if m is not None]
+        return [m for m in (self.vae, self.unet, self.encoder, self.controlnet, self.prior, self.levels, self.estimator)
+                if m is not None]
 
     def channels_last(self) -> Bundle:
         """Convolution weights in channels-last layout: measured 17% faster denoising steps on
@@ -126,6 +130,8 @@ def save_bundle(bundle: Bundle, dst: str | os.PathLike, *, dtype: torch.dtype | 
             _save_module(bundle.prior, tmp / "prior", prior_cfg, dtype)
         if bundle.levels is not None:
             _save_module(bundle.levels, tmp / "levels", levels_config(bundle.levels), dtype)
+        if bundle.estimator is not None:
+            _save_module(bundle.estimator, tmp / "estimator", {"estimator": bundle.estimator.config.to_dict()}, dtype)
         doc = {
             "format": FORMAT,
             "version": FORMAT_VERSION,
@@ -225,10 +231,15 @@ def load_bundle(folder: str | os.PathLike, *, device: str | torch.device = "cpu"
     if (folder / "levels").is_dir():
         levels = levels_head(json.loads((folder / "levels" / "config.json").read_text()))
         levels.load_state_dict(_float(load_safetensors(folder / "levels" / "model.safetensors")), strict=True)
-    for m in (encoder, prior, levels):
+    estimator = None
+    if (folder / "estimator").is_dir():
+        ecfg = json.loads((folder / "estimator" / "config.json").read_text())
+        estimator = MapEstimator(EstimatorConfig.from_dict(ecfg["estimator"]))
+        estimator.load_state_dict(_float(load_safetensors(folder / "estimator" / "model.safetensors")), strict=True)
+    for m in (encoder, prior, levels, estimator):
         if m is not None:
             m.to(dtype=dtype)
-    bundle = Bundle(preset, vae, unet, encoder, controlnet, prior, info=doc, levels=levels)
+    bundle = Bundle(preset, vae, unet, encoder, controlnet, prior, info=doc, levels=levels, estimator=estimator)
     return bundle.to(device=device).eval()
 
 
@@ -253,7 +264,7 @@ def _float(state: dict) -> dict:
 
 
 def build_bundle(preset_name: str, *, controlnet: bool = True, prior: bool = True, levels: bool = False,
-                 seed: int = 0) -> Bundle:
+                 estimator: EstimatorConfig | None = None, seed: int = 0) -> Bundle:
     """A randomly initialised bundle of a preset (tests, and the start of training)."""
     from controlmat.models.controlnet import build_controlnet
     from controlmat.models.unet import build_unet
@@ -270,4 +281,5 @@ def build_bundle(preset_name: str, *, controlnet: bool = True, prior: bool = Tru
     enc = GlobalCondition(preset.encoder, preset.unet.cross_attention_dim)
     pr = TextPrior(preset.prior, preset.encoder.embed_dim) if prior else None
     lv = LevelsHead.for_preset(preset) if levels else None
-    return Bundle(preset, vae, unet, enc, cn, pr, levels=lv)
+    est = MapEstimator(estimator) if estimator is not None else None
+    return Bundle(preset, vae, unet, enc, cn, pr, levels=lv, estimator=est)

@@ -11,7 +11,7 @@ from pathlib import Path
 from controlmat.diffusion.schedule import PREDICTIONS, SCHEDULES
 from controlmat.errors import InputError
 
-STAGES = ("vae", "matgen", "controlnet", "prior", "levels")
+STAGES = ("vae", "matgen", "controlnet", "prior", "levels", "estimator")
 #: Where run folders go when --out is a bare name.
 RUNS_DIR = Path(os.environ.get("CONTROLMAT_RUNS", Path.home() / ".cache" / "controlmat" / "runs"))
 
@@ -99,7 +99,7 @@ class TrainConfig:
     def check(self) -> TrainConfig:
         if self.stage not in STAGES:
             raise InputError(f"unknown stage {self.stage!r}; choose one of {', '.join(STAGES)}")
-        if self.stage != "vae" and not self.init:
+        if self.stage not in ("vae", "estimator") and not self.init:
             need = "a vae run" if self.stage == "matgen" else "a matgen run"
             raise InputError(f"the {self.stage} stage starts from {need}: pass --init RUN (or --init MODEL_DIR, "
                              "an exported model)")
@@ -158,7 +158,7 @@ class TrainConfig:
         return asdict(self)
 
 
-DEFAULT_LR = {"vae": 3e-4, "matgen": 2e-4, "controlnet": 2e-4, "prior": 1e-3, "levels": 1e-3}
+DEFAULT_LR = {"vae": 3e-4, "matgen": 2e-4, "controlnet": 2e-4, "prior": 1e-3, "levels": 1e-3, "estimator": 1e-3}
 
 
 def run_dir(out: str) -> Path:

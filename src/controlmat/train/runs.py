@@ -219,6 +219,10 @@ def build_component(name: str, preset: Preset, have: dict[str, nn.Module]) -> nn
         return TextPrior(preset.prior, preset.encoder.embed_dim)
     if name == "levels":
         return LevelsHead.for_preset(preset)
+    if name == "estimator":
+        from controlmat.models.estimator import EstimatorConfig, MapEstimator
+
+        return MapEstimator(EstimatorConfig.for_preset(preset))
     raise ValueError(name)
 
 
@@ -320,7 +324,7 @@ def export_model(runs: list[str], dst: str | os.PathLike, *, dtype: torch.dtype 
     if metrics:
         training["metrics"] = metrics
     bundle = Bundle(preset, comps["vae"], comps["unet"], comps["encoder"], comps.get("controlnet"), comps.get("prior"),
-                    levels=comps.get("levels"))
+                    levels=comps.get("levels"), estimator=comps.get("estimator"))
     # a chain started from a model carries its recommended sampling on, under the flags given
     sampling = {**{k: v for k, v in model_sampling(runs).items() if k != "latent_mean"}, **(sampling or {})}
     if "latent_mean" not in sampling:

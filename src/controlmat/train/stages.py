@@ -33,7 +33,7 @@ from controlmat.train.config import TrainConfig
 
 #: Which components each stage trains (and exports).
 TRAINS = {"vae": ("vae",), "matgen": ("unet", "encoder"), "controlnet": ("controlnet",), "prior": ("prior",),
-          "levels": ("levels",)}
+          "levels": ("levels",), "estimator": ("estimator",)}
 #: The map groups of the per-map discriminators (opacity is left out: it is 1 almost everywhere).
 GAN_MAPS = ("basecolor", "normal", "height", "roughness", "metallic")
 
@@ -515,5 +515,33 @@ class LevelsStage(nn.Module):
         return loss, {"mse_of_mean": float(base)}
 
 
+class EstimatorStage(nn.Module):
+    """The direct map estimator (models.estimator; controlmat's, not the paper's): photo to
+    maps with a direct loss, on the photos the ControlNet trains on (degraded the same way).
+    It needs no parent networks; a model's own (``--init MODEL``) are ignored."""
+
+    name = "estimator"
+    latent_mean = None  # the loop sets it; the estimator has no latent
+
+    def __init__(self, cfg: TrainConfig, preset: Preset, parent: dict):
+        super().__init__()
+        from controlmat.train.runs import build_component
+
+        self.cfg = cfg
+        self.estimator = build_component("estimator", preset, parent)
+
+    def param_groups(self):
+        return {"main": list(self.estimator.parameters())}
+
+    def components(self):
+        return {"estimator": self.estimator}
+
+    def forward(self, batch: dict, g: torch.Generator, step: int = 0, phase: str = "main"):
+        from controlmat.models.estimator import estimator_loss
+
+        pred = self.estimator(degrade(batch["photo"], g, self.cfg.p_degrade))
+        return estimator_loss(pred, batch["material"])
+
+
 STAGE_CLASSES = {"vae": VAEStage, "matgen": MatGenStage, "controlnet": ControlNetStage, "prior": PriorStage,
-                 "levels": LevelsStage}
+                 "levels": LevelsStage, "estimator": EstimatorStage}

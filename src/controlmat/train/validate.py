@@ -8,6 +8,8 @@
   the training size); RMSE per map, and the gain of the right photo at t = 300 and 700.
 - prior: cosine similarity of the predicted image embedding to the photo's (no sheet).
 - levels: RMSE of the predicted latent channel means, and of the training means (no sheet).
+- estimator: the photo and ground truth, then the estimated maps; RMSE per map, and the
+  normal error of a flat normal (the bar the estimate must clear).
 """
 
 from __future__ import annotations
@@ -188,4 +190,9 @@ def validate(stage, batch: dict, path: Path, cfg) -> dict[str, float]:
         rmse = float(((stage.predict(photo) - target) ** 2).mean().sqrt())
         of_mean = float(((stage.levels.base - target) ** 2).mean().sqrt())
         return {"levels_rmse": rmse, "levels_rmse_of_mean": of_mean}
+    if stage.name == "estimator":
+        y = stage.estimator(photo)
+        _sheet(path, photo, x, y)
+        flat = torch.cat([x[:, :3], torch.zeros_like(x[:, 3:5]), x[:, 5:]], dim=1)  # the truth with a flat normal
+        return batch_rmse(y, x) | {"normal_flat": batch_rmse(flat, x)["normal"]}
     raise ValueError(stage.name)

@@ -1,0 +1,145 @@
+"""A direct estimator of the maps from the photo (controlmat's, not the paper's).
+
+The diffusion model draws a sample of the material the photo may show; where the photo
+leaves the relief or the roughness uncertain, a sample puts down one guess at full
+strength, and on a metric of squared error a sample scores about twice the error of the
+posterior mean. :class:`MapEstimator` is trained on the same photos with a direct loss on
+the maps (cosine distance on the normal, squared error on the rest), so it learns the
+posterior mean: where the photo shows relief it draws it, where it does not it stays flat.
+The sampler can start from its estimate (``--init estimator``), as it starts from the
+trivial or heuristic guesses, and the ControlNet adds the detail.
+
+The network is a small convolutional U-Net over the photo, with the mean of its deepest
+features added back everywhere (the material's overall character, which decides the levels
+of roughness and metalness, is a property of the whole photo, not of a pixel).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from controlmat.models.presets import MATERIAL_CHANNELS
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Widths of the estimator's levels (each after the first halves the size) and the
+    residual blocks per level. Not part of a preset: the estimator is an optional component
+    with its own config.json."""
+
+    widths: tuple[int, ...] = (24, 48, 96, 160, 224)
+    blocks: int = 1
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def for_preset(cls, preset) -> EstimatorConfig:
+        """The default size for a preset: a few thousand parameters for ``tiny`` (tests)."""
+        return cls(widths=(8, 16, 32)) if preset.name == "tiny" else cls()
+
+    @classmethod
+    def from_dict(cls, d: dict) -> EstimatorConfig:
+        return cls(widths=tuple(d["widths"]), blocks=int(d["blocks"]))
+
+
+def _norm(c: int) -> nn.GroupNorm:
+    return nn.GroupNorm(math.gcd(c, 8), c)
+
+
+class _Block(nn.Module):
+    def __init__(self, c: int):
+        super().__init__()
+        self.body = nn.Sequential(_norm(c), nn.SiLU(), nn.Conv2d(c, c, 3, padding=1),
+                                  _norm(c), nn.SiLU(), nn.Conv2d(c, c, 3, padding=1))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x + self.body(x)
+
+
+class MapEstimator(nn.Module):
+    """Photo (B, 3, H, W) sRGB in [0, 1] -> the material tensor (B, 9, H, W) in [-1, 1]
+    (MaterialMaps.to_tensor's layout; the height is the [0, 1]-normalised relief). H and W
+    need not be multiples of anything: the photo is padded to the network's stride and the
+    output cropped back."""
+
+    def __init__(self, config: EstimatorConfig | None = None):
+        super().__init__()
+        self.config = config = config or EstimatorConfig()
+        w = config.widths
+        self.inp = nn.Conv2d(3, w[0], 3, padding=1)
+        self.down = nn.ModuleList(nn.Sequential(*[_Block(c) for _ in range(config.blocks)]) for c in w)
+        self.pool = nn.ModuleList(nn.Conv2d(a, b, 3, stride=2, padding=1) for a, b in zip(w[:-1], w[1:], strict=True))
+        self.context = nn.Linear(w[-1], w[-1])
+        self.up = nn.ModuleList(nn.Conv2d(b, a, 3, padding=1) for a, b in zip(w[:-1], w[1:], strict=True))
+        self.merge = nn.ModuleList(nn.Sequential(nn.Conv2d(2 * a, a, 1), _Block(a)) for a in w[:-1])
+        self.out = nn.Sequential(_norm(w[0]), nn.SiLU(), nn.Conv2d(w[0], MATERIAL_CHANNELS, 3, padding=1))
+
+    @property
+    def stride(self) -> int:
+        return 2 ** (len(self.config.widths) - 1)
+
+    def forward(self, photo: torch.Tensor) -> torch.Tensor:
+        h, w = photo.shape[-2:]
+        s = self.stride
+        ph, pw = -h % s, -w % s
+        x = photo * 2 - 1
+        if ph or pw:
+            x = F.pad(x, (0, pw, 0, ph), mode="replicate")
+        x = self.inp(x)
+        skips = []
+        for i, block in enumerate(self.down):
+            x = block(x)
+            if i < len(self.pool):
+                skips.append(x)
+                x = self.pool[i](x)
+        x = x + self.context(x.mean(dim=(-2, -1)))[..., None, None]
+        for i in reversed(range(len(self.up))):
+            x = F.interpolate(x, size=skips[i].shape[-2:], mode="nearest")
+            x = self.merge[i](torch.cat([self.up[i](x), skips[i]], dim=1))
+        return self.out(x)[..., :h, :w]
+
+
+def estimate_maps(estimator: MapEstimator, photo: torch.Tensor):
+    """(3, H, W) sRGB photo -> MaterialMaps: the estimator's maps at the photo's size."""
+    from controlmat.material.maps import MaterialMaps
+
+    dtype = next(estimator.parameters()).dtype
+    with torch.no_grad():
+        x = estimator(photo[None].to(dtype)).float()[0]
+    return MaterialMaps.from_tensor(x.cpu(), meta={"method": "estimator"})
+
+
+def _unit_normal(xy: torch.Tensor) -> torch.Tensor:
+    """Unit normals from (B, 2, H, W) x, y with a gradient everywhere (z is kept from
+    reaching 0, where the square root's slope is infinite)."""
+    z = (1.0 - (xy**2).sum(dim=1, keepdim=True)).clamp_min(1e-4).sqrt()
+    return F.normalize(torch.cat([xy, z], dim=1), dim=1)
+
+
+def estimator_loss(pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+    """Direct loss of an estimate (B, 9, H, W) on the truth (both MaterialMaps.to_tensor's
+    layout): cosine distance of the unit normals (x 4, so that a typical relief weighs about
+    as much as the colour), squared error of each of the other maps in [0, 1] (the height
+    after stretching the truth's to [0, 1] per sample, as the evaluation compares them)."""
+    from controlmat.material.maps import CHANNELS
+
+    names = list(CHANNELS)
+    p = dict(zip(names, torch.split(pred.float(), list(CHANNELS.values()), dim=1), strict=True))
+    t = dict(zip(names, torch.split(target.float(), list(CHANNELS.values()), dim=1), strict=True))
+    terms = {}
+    n_p, n_t = _unit_normal(p["normal"]), _unit_normal(t["normal"])
+    terms["normal"] = 4 * (1 - (n_p * n_t).sum(dim=1)).mean()
+    h = t["height"]
+    lo, hi = h.amin(dim=(-2, -1), keepdim=True), h.amax(dim=(-2, -1), keepdim=True)
+    h01 = torch.where(hi - lo > 1e-6, (h - lo) / (hi - lo).clamp_min(1e-6), torch.full_like(h, 0.5))
+    terms["height"] = F.mse_loss((p["height"] + 1) / 2, h01)
+    for name in ("basecolor", "roughness", "metallic", "opacity"):
+        terms[name] = F.mse_loss((p[name] + 1) / 2, (t[name] + 1) / 2)
+    loss = sum(terms.values())
+    return loss, {k: float(v.detach()) for k, v in terms.items()}

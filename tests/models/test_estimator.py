@@ -1,0 +1,115 @@
+"""The direct map estimator (models.estimator): shapes at any size, a loss that is zero for
+the truth and blind to the height's offset and scale, gradients everywhere, a bundle round
+trip, and the ``--init estimator`` and ``estimator:MODEL`` uses of it."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+import torch
+
+from controlmat.errors import InputError
+from controlmat.material.maps import MaterialMaps
+from controlmat.models.bundle import build_bundle, load_bundle, save_bundle
+from controlmat.models.estimator import EstimatorConfig, MapEstimator, estimate_maps, estimator_loss
+from controlmat.models.presets import MATERIAL_CHANNELS, PRESETS
+
+TINY = EstimatorConfig.for_preset(PRESETS["tiny"])
+
+
+def _material(seed: int, h: int = 24, w: int = 20) -> torch.Tensor:
+    """A (1, 9, h, w) material tensor whose height spans [-1, 1] exactly."""
+    g = torch.Generator().manual_seed(seed)
+    x = torch.rand(1, MATERIAL_CHANNELS, h, w, generator=g) * 2 - 1
+    x[:, 3:5] *= 0.5  # normal x, y well inside the unit disc
+    hgt = x[:, 5:6]
+    x[:, 5:6] = (hgt - hgt.min()) / (hgt.max() - hgt.min()) * 2 - 1
+    return x
+
+
+def test_any_photo_size_gives_maps_of_that_size():
+    net = MapEstimator(TINY).eval()
+    for h, w in ((32, 32), (37, 21), (5, 9)):
+        assert net(torch.rand(2, 3, h, w)).shape == (2, MATERIAL_CHANNELS, h, w)
+    maps = estimate_maps(net, torch.rand(3, 30, 26))
+    assert isinstance(maps, MaterialMaps) and maps.shape == (30, 26)
+    assert maps.meta["method"] == "estimator"
+
+
+def test_the_loss_is_zero_for_the_truth_and_blind_to_the_heights_offset_and_scale():
+    t = _material(0)
+    loss, terms = estimator_loss(t, t)
+    assert float(loss) < 1e-6, terms
+    shifted = t.clone()
+    shifted[:, 5:6] = shifted[:, 5:6] * 0.3 + 0.2  # the same relief, lower and raised
+    assert float(estimator_loss(t, shifted)[0]) < 1e-6
+    other = _material(1)
+    _, terms = estimator_loss(other, t)
+    assert all(v > 0 for k, v in terms.items() if k != "opacity")
+    # a flat truth height is compared with 0.5
+    flat = t.clone()
+    flat[:, 5:6] = 0.7
+    pred = t.clone()
+    pred[:, 5:6] = 0.0  # 0.5 in [0, 1]
+    assert estimator_loss(pred, flat)[1]["height"] < 1e-12
+
+
+def test_the_normal_term_is_the_cosine_distance_and_has_gradients_off_the_unit_disc():
+    t = _material(2)
+    flat = t.clone()
+    flat[:, 3:5] = 0
+    n = MaterialMaps.from_tensor(t[0]).normal
+    expected = 4 * (1 - n[2]).mean()
+    torch.testing.assert_close(torch.tensor(estimator_loss(flat, t)[1]["normal"]), expected, atol=1e-5, rtol=1e-4)
+    pred = (torch.rand_like(t) * 4 - 2).requires_grad_()  # x, y outside the unit disc too
+    estimator_loss(pred, t)[0].backward()
+    assert torch.isfinite(pred.grad).all() and pred.grad.abs().sum() > 0
+
+
+def test_a_bundle_keeps_its_estimator(tmp_path):
+    b = build_bundle("tiny", seed=0, estimator=TINY).eval()
+    with torch.no_grad():
+        for p in b.estimator.parameters():
+            p.add_(0.01 * torch.randn_like(p))
+    save_bundle(b, tmp_path / "m")
+    loaded = load_bundle(tmp_path / "m")
+    assert "estimator" in loaded.info["components"] and loaded.estimator.config == TINY
+    photo = torch.rand(3, 24, 24)
+    torch.testing.assert_close(estimate_maps(loaded.estimator, photo).to_tensor(),
+                               estimate_maps(b.estimator, photo).to_tensor())
+    assert load_bundle(tmp_path / "m", dtype=torch.float64).estimator.inp.weight.dtype == torch.float64
+
+
+def test_init_estimator_starts_from_the_latent_of_the_estimated_maps():
+    from controlmat.pipeline import SamplingOptions, _encode, capture, generate, guess_latent
+
+    b = build_bundle("tiny", seed=0, estimator=TINY).eval()
+    photo = torch.rand(3, 64, 64)
+    opts = SamplingOptions(size=(64, 64), steps=2, seed=0, start=0.5, init="estimator")
+    z = guess_latent(b, photo, 64, 64, opts)
+    torch.testing.assert_close(z, _encode(b, estimate_maps(b.estimator, photo).to_tensor()[None], opts))
+    ours = capture(photo, b, opts)[0]
+    assert ours.meta["options"]["init"] == "estimator"
+    # a different estimate, a different start and a different capture
+    with torch.no_grad():
+        b.estimator.out[-1].bias[5].fill_(0.9)
+    assert not torch.equal(capture(photo, b, opts)[0].maps.to_tensor(), ours.maps.to_tensor())
+    with pytest.raises(InputError, match="map estimator"):
+        capture(photo, build_bundle("tiny", seed=0), opts)
+    with pytest.raises(InputError, match="capture only"):
+        generate(b, replace(opts, init="estimator"))
+
+
+def test_the_eval_method_estimator_gives_the_estimate_alone(tmp_path):
+    from controlmat.eval.report import method_fn, method_label
+
+    b = build_bundle("tiny", seed=0, estimator=TINY).eval()
+    save_bundle(b, tmp_path / "m")
+    fn = method_fn(f"estimator:{tmp_path / 'm'}", steps=2, seed=0)
+    photo = torch.rand(3, 32, 32)
+    torch.testing.assert_close(fn(photo).to_tensor(), estimate_maps(b.estimator, photo).to_tensor())
+    assert method_label(f"estimator:{tmp_path / 'm'}") == "estimator-m" != method_label(str(tmp_path / "m"))
+    save_bundle(build_bundle("tiny", seed=0), tmp_path / "plain")
+    with pytest.raises(InputError, match="no map estimator"):
+        method_fn(f"estimator:{tmp_path / 'plain'}", steps=2, seed=0)
