@@ -751,6 +751,39 @@ def test_a_levels_run_learns_the_latent_means_and_exports_with_the_model(chain, 
     assert out.meta["options"]["init"] == "levels"
 
 
+def test_an_estimator_run_needs_no_parent_learns_and_exports_with_the_model(chain, shards, tmp_path):
+    """The estimator stage (photo -> maps with a direct loss, not in the paper) trains alone,
+    beats its untrained start on its (overfitted) validation samples, saves nothing but the
+    estimator, and exports beside the other runs as the bundle's estimator/, whose recommended
+    --init estimator capture then uses."""
+    from safetensors.torch import load_file
+
+    from controlmat.models.bundle import load_bundle
+    from controlmat.pipeline import SamplingOptions, capture
+
+    est = tmp_path / "estimator"
+    r = run("train", "estimator", "--data", str(shards), "--out", str(est), "--max-steps", "60",
+            "--save-every", "60", "--val-every", "60", "--lr", "3e-3", *TINY)
+    assert r.returncode == 0, r.stderr
+    weights = load_file(str(est / "state" / "model.safetensors"))
+    assert set(k.split(".")[0] for k in weights) == {"estimator"}
+    assert (est / "val" / "step-0000060.png").is_file()
+    steps = losses(est)
+    first, last = (sum(float(v) for _, v in part) / 10 for part in (steps[:10], steps[-10:]))
+    assert last < first
+    with open(est / "logs" / "train.csv", newline="") as f:
+        val = [row for row in csv.DictReader(f) if row.get("val_normal_flat")][-1]
+    assert float(val["val_normal_flat"]) > 0 and float(val["val_normal"]) >= 0  # the estimate and the bar it must clear
+    dst = tmp_path / "model"
+    assert main(["export-model", str(chain["controlnet"]), str(est), "-o", str(dst),
+                 "--init", "estimator", "--start", "0.6", "--quiet"]) == 0
+    b = load_bundle(dst)
+    assert b.estimator is not None and b.info["sampling"]["init"] == "estimator"
+    assert b.info["training"]["steps"]["estimator"] == 60
+    out = capture(torch.rand(3, 64, 64), b, SamplingOptions(size=(64, 64), steps=2, seed=0))[0]
+    assert out.meta["options"]["init"] == "estimator"
+
+
 def test_normalised_heights_are_set_on_the_vae_and_kept_by_every_run_over_it(chain, shards, tmp_path):
     """normalize_height stretches each training crop's height to [0, 1] and leaves every
     other channel as it was; it is the VAE's choice, and a run over that VAE must make the
