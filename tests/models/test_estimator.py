@@ -37,6 +37,16 @@ def test_any_photo_size_gives_maps_of_that_size():
     assert maps.meta["method"] == "estimator"
 
 
+def test_an_untrained_estimator_gives_the_trivial_baseline():
+    """Its last layer starts at zero and the photo is added to the basecolor: training
+    starts from the trivial baseline's maps and learns corrections to them."""
+    from controlmat.eval.baselines import trivial
+
+    photo = torch.rand(3, 40, 36)
+    for cfg in (TINY, EstimatorConfig()):
+        torch.testing.assert_close(estimate_maps(MapEstimator(cfg), photo).to_tensor(), trivial(photo).to_tensor())
+
+
 def test_the_loss_is_zero_for_the_truth_and_blind_to_the_heights_offset_and_scale():
     t = _material(0)
     loss, terms = estimator_loss(t, t)

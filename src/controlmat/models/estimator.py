@@ -48,6 +48,12 @@ class EstimatorConfig:
         return cls(widths=tuple(d["widths"]), blocks=int(d["blocks"]))
 
 
+#: The output bias of an untrained estimator, in the network tensor's layout: the trivial
+#: baseline's maps (a flat normal, height and roughness 0.5, metallic 0, opacity 1) less the
+#: photo, which is added to the basecolor.
+TRIVIAL = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0, 1.0)
+
+
 def _norm(c: int) -> nn.GroupNorm:
     return nn.GroupNorm(math.gcd(c, 8), c)
 
@@ -79,6 +85,13 @@ class MapEstimator(nn.Module):
         self.up = nn.ModuleList(nn.Conv2d(b, a, 3, padding=1) for a, b in zip(w[:-1], w[1:], strict=True))
         self.merge = nn.ModuleList(nn.Sequential(nn.Conv2d(2 * a, a, 1), _Block(a)) for a in w[:-1])
         self.out = nn.Sequential(_norm(w[0]), nn.SiLU(), nn.Conv2d(w[0], MATERIAL_CHANNELS, 3, padding=1))
+        # The last layer starts at zero and the photo is added to the basecolor, so that an
+        # untrained estimator gives the trivial baseline (eval.baselines.trivial) and training
+        # learns the corrections to it: fresh, a network that must also learn to copy the
+        # photo collapsed to constant maps within 40 steps on varied batches.
+        nn.init.zeros_(self.out[2].weight)
+        with torch.no_grad():
+            self.out[2].bias.copy_(torch.tensor(TRIVIAL))
 
     @property
     def stride(self) -> int:
@@ -102,7 +115,8 @@ class MapEstimator(nn.Module):
         for i in reversed(range(len(self.up))):
             x = F.interpolate(x, size=skips[i].shape[-2:], mode="nearest")
             x = self.merge[i](torch.cat([self.up[i](x), skips[i]], dim=1))
-        return self.out(x)[..., :h, :w]
+        out = self.out(x)[..., :h, :w]
+        return torch.cat([out[:, :3] + photo * 2 - 1, out[:, 3:]], dim=1)
 
 
 def estimate_maps(estimator: MapEstimator, photo: torch.Tensor):

@@ -158,7 +158,7 @@ class TrainConfig:
         return asdict(self)
 
 
-DEFAULT_LR = {"vae": 3e-4, "matgen": 2e-4, "controlnet": 2e-4, "prior": 1e-3, "levels": 1e-3, "estimator": 1e-3}
+DEFAULT_LR = {"vae": 3e-4, "matgen": 2e-4, "controlnet": 2e-4, "prior": 1e-3, "levels": 1e-3, "estimator": 3e-4}
 
 
 def run_dir(out: str) -> Path:
