@@ -720,15 +720,26 @@ def test_runs_start_from_an_exported_model(chain, shards, tmp_path):
     assert not (tmp_path / "bad").exists()
 
 
+def exported_with_init(dst: Path, runs: list[Path], stage: str, steps: int):
+    """Export ``runs`` recommending ``--init STAGE`` (the stage's network starts the capture),
+    check the record, and capture once with the recommended init; returns the bundle."""
+    from controlmat.models.bundle import load_bundle
+    from controlmat.pipeline import SamplingOptions, capture
+
+    assert main(["export-model", *map(str, runs), "-o", str(dst), "--init", stage, "--start", "0.6", "--quiet"]) == 0
+    b = load_bundle(dst)
+    assert b.info["sampling"]["init"] == stage and b.info["training"]["steps"][stage] == steps
+    out = capture(torch.rand(3, 64, 64), b, SamplingOptions(size=(64, 64), steps=2, seed=0))[0]
+    assert out.meta["options"]["init"] == stage
+    return b
+
+
 def test_a_levels_run_learns_the_latent_means_and_exports_with_the_model(chain, shards, tmp_path):
     """The levels stage (photo -> latent channel means, not in the paper) starts from the
     MatGen run's measured means, learns to beat them on its (overfitted) validation samples,
     leaves the VAE and encoder alone, and exports as the bundle's levels/ with a recommended
     --init levels that capture then uses."""
     from safetensors.torch import load_file
-
-    from controlmat.models.bundle import load_bundle
-    from controlmat.pipeline import SamplingOptions, capture
 
     lv = tmp_path / "levels"
     r = run("train", "levels", "--data", str(shards), "--out", str(lv), "--init", str(chain["matgen"]),
@@ -741,25 +752,16 @@ def test_a_levels_run_learns_the_latent_means_and_exports_with_the_model(chain, 
     with open(lv / "logs" / "train.csv", newline="") as f:
         val = [row for row in csv.DictReader(f) if row.get("val_levels_rmse")][-1]
     assert float(val["val_levels_rmse"]) < float(val["val_levels_rmse_of_mean"])
-    dst = tmp_path / "model"
-    assert main(["export-model", str(chain["controlnet"]), str(chain["prior"]), str(lv), "-o", str(dst),
-                 "--init", "levels", "--start", "0.6", "--quiet"]) == 0
-    b = load_bundle(dst)
-    assert b.levels is not None and b.info["sampling"]["init"] == "levels"
-    assert b.info["training"]["steps"]["levels"] == 40
-    out = capture(torch.rand(3, 64, 64), b, SamplingOptions(size=(64, 64), steps=2, seed=0))[0]
-    assert out.meta["options"]["init"] == "levels"
+    b = exported_with_init(tmp_path / "model", [chain["controlnet"], chain["prior"], lv], "levels", steps=40)
+    assert b.levels is not None
 
 
 def test_an_estimator_run_needs_no_parent_learns_and_exports_with_the_model(chain, shards, tmp_path):
     """The estimator stage (photo -> maps with a direct loss, not in the paper) trains alone,
-    beats its untrained start on its (overfitted) validation samples, saves nothing but the
-    estimator, and exports beside the other runs as the bundle's estimator/, whose recommended
-    --init estimator capture then uses."""
+    its loss falls, it validates against the flat normal, it saves nothing but the estimator,
+    and it exports beside the other runs as the bundle's estimator/, whose recommended --init
+    estimator capture then uses."""
     from safetensors.torch import load_file
-
-    from controlmat.models.bundle import load_bundle
-    from controlmat.pipeline import SamplingOptions, capture
 
     est = tmp_path / "estimator"
     r = run("train", "estimator", "--data", str(shards), "--out", str(est), "--max-steps", "60",
@@ -774,14 +776,8 @@ def test_an_estimator_run_needs_no_parent_learns_and_exports_with_the_model(chai
     with open(est / "logs" / "train.csv", newline="") as f:
         val = [row for row in csv.DictReader(f) if row.get("val_normal_flat")][-1]
     assert float(val["val_normal_flat"]) > 0 and float(val["val_normal"]) >= 0  # the estimate and the bar it must clear
-    dst = tmp_path / "model"
-    assert main(["export-model", str(chain["controlnet"]), str(est), "-o", str(dst),
-                 "--init", "estimator", "--start", "0.6", "--quiet"]) == 0
-    b = load_bundle(dst)
-    assert b.estimator is not None and b.info["sampling"]["init"] == "estimator"
-    assert b.info["training"]["steps"]["estimator"] == 60
-    out = capture(torch.rand(3, 64, 64), b, SamplingOptions(size=(64, 64), steps=2, seed=0))[0]
-    assert out.meta["options"]["init"] == "estimator"
+    b = exported_with_init(tmp_path / "model", [chain["controlnet"], est], "estimator", steps=60)
+    assert b.estimator is not None
 
 
 def test_normalised_heights_are_set_on_the_vae_and_kept_by_every_run_over_it(chain, shards, tmp_path):

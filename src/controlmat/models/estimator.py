@@ -5,9 +5,11 @@ leaves the relief or the roughness uncertain, a sample puts down one guess at fu
 strength, and on a metric of squared error a sample scores about twice the error of the
 posterior mean. :class:`MapEstimator` is trained on the same photos with a direct loss on
 the maps (cosine distance on the normal, squared error on the rest), so it learns the
-posterior mean: where the photo shows relief it draws it, where it does not it stays flat.
-The sampler can start from its estimate (``--init estimator``), as it starts from the
-trivial or heuristic guesses, and the ControlNet adds the detail.
+posterior mean, which should draw the relief where the photo shows it and stay flat where
+it does not (whether it does on real photos is measured in docs/benchmarks.md, "Quality",
+session 27). The sampler can start from its estimate (``--init estimator``), as it starts
+from the trivial or heuristic guesses, and the ControlNet adds the detail. An untrained
+estimator gives the trivial baseline exactly (see MapEstimator).
 
 The network is a small convolutional U-Net over the photo, with the mean of its deepest
 features added back everywhere (the material's overall character, which decides the levels
