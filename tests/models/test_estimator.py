@@ -77,6 +77,22 @@ def test_the_normal_term_is_the_cosine_distance_and_has_gradients_off_the_unit_d
     assert torch.isfinite(pred.grad).all() and pred.grad.abs().sum() > 0
 
 
+def test_the_estimator_learns_a_photos_maps():
+    """Fitted to one photo and its maps (seeded), the loss falls well below the trivial start's."""
+    torch.manual_seed(0)
+    target = _material(3, 32, 32)
+    photo = ((target[:, :3] + 1) / 2 * 0.8).clamp(0, 1)  # a darker copy of the basecolor
+    net = MapEstimator(TINY)
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    start = float(estimator_loss(net(photo), target)[0])
+    for _ in range(40):
+        loss = estimator_loss(net(photo), target)[0]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert float(estimator_loss(net(photo), target)[0]) < 0.7 * start
+
+
 def test_a_bundle_keeps_its_estimator(tmp_path):
     b = build_bundle("tiny", seed=0, estimator=TINY).eval()
     with torch.no_grad():
