@@ -139,3 +139,10 @@ def test_the_eval_method_estimator_gives_the_estimate_alone(tmp_path):
     save_bundle(build_bundle("tiny", seed=0), tmp_path / "plain")
     with pytest.raises(InputError, match="no map estimator"):
         method_fn(f"estimator:{tmp_path / 'plain'}", steps=2, seed=0)
+
+
+def test_the_cli_offers_every_init_mode():
+    from controlmat.cli import INIT_MODES as CLI_MODES
+    from controlmat.pipeline import INIT_MODES
+
+    assert CLI_MODES == INIT_MODES  # spelt out in the CLI so that --help needs no torch
