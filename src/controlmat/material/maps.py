@@ -110,6 +110,12 @@ def normal_from_xy(xy: torch.Tensor, rows: int = 256) -> torch.Tensor:
     return out
 
 
+def unit_normal_from_xy(xy: torch.Tensor) -> torch.Tensor:
+    """:func:`normal_from_xy` for losses, (B, 2, H, W) -> (B, 3, H, W) in one pass, with z
+    kept off 0 so that the square root has a gradient everywhere (also off the unit disc)."""
+    return renormalize(torch.cat([xy, (1 - (xy * xy).sum(1, keepdim=True)).clamp_min(1e-6).sqrt()], 1))
+
+
 def renormalize(normal: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
     """Unit-length normals with z >= 0 from (..., 3, H, W) vectors.
 

@@ -131,25 +131,18 @@ def estimate_maps(estimator: MapEstimator, photo: torch.Tensor):
     return MaterialMaps.from_tensor(x.cpu(), meta={"method": "estimator"})
 
 
-def _unit_normal(xy: torch.Tensor) -> torch.Tensor:
-    """Unit normals from (B, 2, H, W) x, y with a gradient everywhere (z is kept from
-    reaching 0, where the square root's slope is infinite)."""
-    z = (1.0 - (xy**2).sum(dim=1, keepdim=True)).clamp_min(1e-4).sqrt()
-    return F.normalize(torch.cat([xy, z], dim=1), dim=1)
-
-
 def estimator_loss(pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
     """Direct loss of an estimate (B, 9, H, W) on the truth (both MaterialMaps.to_tensor's
     layout): cosine distance of the unit normals (x 4, so that a typical relief weighs about
     as much as the colour), squared error of each of the other maps in [0, 1] (the height
     after stretching the truth's to [0, 1] per sample, as the evaluation compares them)."""
-    from controlmat.material.maps import CHANNELS
+    from controlmat.material.maps import CHANNELS, unit_normal_from_xy
 
     names = list(CHANNELS)
     p = dict(zip(names, torch.split(pred.float(), list(CHANNELS.values()), dim=1), strict=True))
     t = dict(zip(names, torch.split(target.float(), list(CHANNELS.values()), dim=1), strict=True))
     terms = {}
-    n_p, n_t = _unit_normal(p["normal"]), _unit_normal(t["normal"])
+    n_p, n_t = unit_normal_from_xy(p["normal"]), unit_normal_from_xy(t["normal"])
     terms["normal"] = 4 * (1 - (n_p * n_t).sum(dim=1)).mean()
     h = t["height"]
     lo, hi = h.amin(dim=(-2, -1), keepdim=True), h.amax(dim=(-2, -1), keepdim=True)

@@ -27,7 +27,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from controlmat.diffusion.schedule import NoiseSchedule
-from controlmat.material.maps import CHANNELS, MAP_NAMES, MaterialMaps, renormalize
+from controlmat.material.maps import CHANNELS, MAP_NAMES, MaterialMaps, unit_normal_from_xy
 from controlmat.models.presets import Preset
 from controlmat.train.config import TrainConfig
 
@@ -278,10 +278,7 @@ def map_loss(pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, di
     s = MAP_SLICES
     p, t = pred.float().clamp(-1, 1), target.float()
     terms = {k: ((p[:, s[k]] - t[:, s[k]]).abs().mean() / 2) for k in ("basecolor", "roughness", "metallic")}
-
-    def unit(xy: torch.Tensor) -> torch.Tensor:  # maps.normal_from_xy, with z kept off 0 for its gradient
-        return renormalize(torch.cat([xy, (1 - (xy * xy).sum(1, keepdim=True)).clamp_min(1e-6).sqrt()], 1))
-
+    unit = unit_normal_from_xy
     terms["normal"] = (1 - (unit(p[:, s["normal"]]) * unit(t[:, s["normal"]])).sum(1)).mean()
     hp, ht = (h[:, 0].flatten(1) for h in (p[:, s["height"]], t[:, s["height"]]))
     hp, ht = hp - hp.mean(1, keepdim=True), ht - ht.mean(1, keepdim=True)

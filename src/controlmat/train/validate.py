@@ -193,6 +193,9 @@ def validate(stage, batch: dict, path: Path, cfg) -> dict[str, float]:
     if stage.name == "estimator":
         y = stage.estimator(photo)
         _sheet(path, photo, x, y)
-        flat = torch.cat([x[:, :3], torch.zeros_like(x[:, 3:5]), x[:, 5:]], dim=1)  # the truth with a flat normal
+        from controlmat.train.stages import MAP_SLICES
+
+        flat = x.clone()
+        flat[:, MAP_SLICES["normal"]] = 0  # the truth with a flat normal
         return batch_rmse(y, x) | {"normal_flat": batch_rmse(flat, x)["normal"]}
     raise ValueError(stage.name)
