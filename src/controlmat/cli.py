@@ -286,7 +286,7 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
 TRAIN_FLAGS = ("preset", "init", "val_data", "max_steps", "batch_size", "grad_accum", "lr", "warmup", "size",
                "mixed_precision", "seed", "save_every", "val_every", "log_every", "ema_decay", "gan_start",
                "lpips", "perceptual", "num_workers", "warm_start", "hue_aug", "zoom_aug", "relief_swap", "relief_flip",
-               "noise_offset", "level_swap", "map_weight", "schedule", "prediction")
+               "relief_flatten", "noise_offset", "level_swap", "map_weight", "schedule", "prediction")
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -572,6 +572,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--relief-flip", type=float, default=None,
                    help="share of samples whose relief is turned inside out (height 1 - h, slopes negated) and "
                         "photographed anew, so which way it goes must be read from the shading (0-1; 0 = off)")
+    p.add_argument("--relief-flatten", type=float, default=None,
+                   help="share of samples whose relief is made nearly flat (slopes times 0-0.1, colours kept) and "
+                        "photographed anew, so that colour edges without shading are not taken for relief "
+                        "(0-1; 0 = off)")
     p.add_argument("--schedule", choices=("scaled_linear", "zero_snr"), default=None,
                    help="matgen: the noise schedule (default: the warm start's, else scaled_linear, the paper's); "
                         "zero_snr makes x_T pure noise (Lin et al. 2024) and implies --prediction v. A controlnet or "

@@ -390,7 +390,8 @@ def test_relief_swap_puts_the_relief_under_the_previous_samples_colours(shards):
                    for t in turns), f"sample {i}: colours not the previous sample's"
 
 
-@pytest.mark.parametrize("kw", [{"relief_swap": 1.0}, {"relief_flip": 0.5}, {"relief_swap": 0.5, "relief_flip": 0.5}])
+@pytest.mark.parametrize("kw", [{"relief_swap": 1.0}, {"relief_flip": 0.5}, {"relief_swap": 0.5, "relief_flip": 0.5},
+                                {"relief_swap": 0.5, "relief_flatten": 0.5}])
 def test_a_resumed_stream_swaps_and_flips_relief_as_the_full_one(shards, kw):
     full, resumed = _looping_stream(shards, 7, size=32, **kw), _looping_stream(shards, 3, size=32, start=4, **kw)
     for a, b in zip(full[4:], resumed, strict=True):
@@ -434,6 +435,48 @@ def test_relief_flip_turns_each_samples_relief_inside_out_and_photographs_it_ane
         assert torch.allclose(mb.normal[:2], -ma.normal[:2], atol=1e-5)
         assert torch.allclose(mb.height, 1 - ma.height, atol=1e-5)
         assert (a["photo"] - b["photo"]).abs().mean() > 0.005  # photographed anew
+
+
+def test_flatten_relief_scales_the_slopes_and_keeps_the_rest(shards):
+    """The normals of the same height at ``factor`` times its depth: slopes (x/z, y/z)
+    scaled exactly, the height map and colours kept, the range scaled; factor 1 is the
+    material itself and 0 a flat one."""
+    from controlmat.data.datasets import flatten_relief
+
+    m = list(_decoded_by_key(shards).values())[0]
+    f = flatten_relief(m, 0.05)
+    slopes, flat_slopes = m.normal[:2] / m.normal[2:], f.normal[:2] / f.normal[2:]
+    assert torch.allclose(flat_slopes, 0.05 * slopes, atol=1e-5)
+    assert torch.allclose(f.normal.norm(dim=0), torch.ones(f.shape), atol=1e-5)
+    assert f.height_range == (m.height_range[0] * 0.05, m.height_range[1] * 0.05)
+    for name in ("height", "basecolor", "roughness", "metallic", "opacity"):
+        assert torch.equal(getattr(f, name), getattr(m, name)), name
+    unit = m.normal / m.normal.norm(dim=0, keepdim=True)  # the decoded normals are unit to 8 bits
+    assert torch.allclose(flatten_relief(m, 1.0).normal, unit, atol=1e-6)
+    assert torch.allclose(flatten_relief(m, 0.0).normal[2], torch.ones(m.shape))
+    with pytest.raises(ValueError, match="factor in"):
+        flatten_relief(m, 1.5)
+
+
+def test_relief_flatten_photographs_nearly_flat_reliefs_anew(shards):
+    """--relief-flatten 1: every sample keeps its crop, turn, colours and height map, its
+    normals are nearly flat (at most 0.1x the slopes) and its new photo shows less relief
+    than the plain one: closer to the photo of the material with no relief at all."""
+    from controlmat.data.datasets import FLATTEN_MAX
+    from controlmat.material.maps import MaterialMaps
+
+    plain, flat = (_looping_stream(shards, 6, size=32, **kw) for kw in ({}, {"relief_flatten": 1.0}))
+    for a, b in zip(plain, flat, strict=True):
+        assert a["key"] == b["key"]
+        ma, mb = MaterialMaps.from_tensor(a["material"]), MaterialMaps.from_tensor(b["material"])
+        for name in ("basecolor", "roughness", "metallic", "height"):
+            assert torch.allclose(getattr(ma, name), getattr(mb, name), atol=1e-5), name
+        plain_slope = (ma.normal[:2] / ma.normal[2:]).abs().amax()
+        assert (mb.normal[:2] / mb.normal[2:]).abs().amax() <= FLATTEN_MAX * plain_slope + 1e-4
+        assert (a["photo"] - b["photo"]).abs().mean() > 0  # photographed anew
+    with pytest.raises(Exception, match="relief_flatten must be in"):
+        from controlmat.train.config import make_config
+        make_config("estimator", str(shards), str(shards.parent / "o"), None, relief_flatten=2.0).check()
 
 
 def test_the_swapped_photos_use_the_shards_recorded_environment_maps(tmp_path):
@@ -895,7 +938,7 @@ def test_map_loss_is_the_metrics_terms_and_free_of_the_heights_offset_and_scale(
             assert torch.isfinite(pred.grad[:, s]).all() and pred.grad[:, s].abs().sum() > 0, name
 
 
-@pytest.mark.parametrize("flag", ["relief-swap", "relief-flip"])
+@pytest.mark.parametrize("flag", ["relief-swap", "relief-flip", "relief-flatten"])
 def test_a_controlnet_run_with_a_relief_augmentation_records_it(chain, shards, tmp_path, flag):
     out = tmp_path / "cn-relief"
     assert tiny_controlnet(chain, shards, out, 2, f"--{flag}", "0.5")[flag.replace("-", "_")] == 0.5

@@ -83,6 +83,25 @@ def flip_relief(m: MaterialMaps) -> MaterialMaps:
     return dataclasses.replace(m, normal=n, height=1.0 - m.height, height_range=(-high, -low), meta=dict(m.meta))
 
 
+#: How flat relief_flatten makes a relief: its slopes scaled by a draw from U(0, FLATTEN_MAX).
+FLATTEN_MAX = 0.1
+
+
+def flatten_relief(m: MaterialMaps, factor: float) -> MaterialMaps:
+    """``m`` with its relief ``factor`` times as deep (the normals' slopes and the height
+    range scaled; the height map, normalised to [0, 1], its colours and opacity kept): near
+    0, a flat material that still shows the colour layout of a bumpy one, so that a
+    network learns colour edges alone are no relief (ShardDataset's ``relief_flatten``).
+    The real set's shallow materials (terrazzo, glazed tiles) are such."""
+    from controlmat.data.procedural.mixes import scale_relief
+
+    if not 0 <= factor <= 1:
+        raise ValueError(f"flatten_relief needs a factor in [0, 1], not {factor}")
+    low, high = m.height_range
+    return dataclasses.replace(m, normal=scale_relief(m.normal, factor), height_range=(low * factor, high * factor),
+                               meta=dict(m.meta))
+
+
 def recorded_photo_config(root: str | Path) -> tuple[PhotoConfig, str | None]:
     """The photo settings a shard folder's dataset.json records (its environment-map
     folder, as given to ``dataset synth``, tried from the working directory and then from
@@ -112,7 +131,10 @@ class ShardDataset(IterableDataset):
     must find the relief in the shading, not in the colour layout; ``relief_flip``: the
     share whose relief is turned inside out (flip_relief, after any swap) and photographed
     anew, so that the layout may still say where the relief is but only the shading which
-    way it goes; ``normalize_height``:
+    way it goes; ``relief_flatten``: the share whose relief is made nearly flat
+    (flatten_relief, after any swap and flip, slopes times U(0, FLATTEN_MAX)) and
+    photographed anew, so that colour edges without shading are not taken for relief;
+    ``normalize_height``:
     each crop's height stretched to [0, 1]); ``epoch`` reseeds the shard order.
 
     The stream is a pure function of (seed, epoch, rank, worker): the augmentation of the
@@ -124,7 +146,7 @@ class ShardDataset(IterableDataset):
                  seed: int = 0, augment: bool = True, loop: bool = False, start: int = 0,
                  start_batches: tuple[int, int] | None = None, hue: float = 0.0,
                  normalize_height: bool = False, zoom: float = 0.0, relief_swap: float = 0.0,
-                 relief_flip: float = 0.0, photo_config: PhotoConfig | None = None):
+                 relief_flip: float = 0.0, relief_flatten: float = 0.0, photo_config: PhotoConfig | None = None):
         self.root = Path(root)
         self.shards = sorted(self.root.glob("shard-*.tar")) if self.root.is_dir() else []
         if not self.shards:
@@ -132,11 +154,11 @@ class ShardDataset(IterableDataset):
         self.size, self.buffer, self.seed, self.augment, self.loop = size, shuffle_buffer, seed, augment, loop
         self.epoch, self.start, self.hue, self.zoom = 0, start, hue, zoom
         self.normalize_height = normalize_height
-        self.relief_swap, self.relief_flip = relief_swap, relief_flip
+        self.relief_swap, self.relief_flip, self.relief_flatten = relief_swap, relief_flip, relief_flatten
         #: the recorded environment-map folder when it is not found (new photos then use skies only)
         self.missing_envmaps: str | None = None
         self.photo_config = photo_config
-        if photo_config is None and (relief_swap > 0 or relief_flip > 0):
+        if photo_config is None and (relief_swap > 0 or relief_flip > 0 or relief_flatten > 0):
             self.photo_config, self.missing_envmaps = recorded_photo_config(self.root)
         #: (batches already consumed, batch size): with DataLoader workers the batches come
         #: from the workers in turn, so worker w skips its own share.
@@ -191,7 +213,7 @@ class ShardDataset(IterableDataset):
         slot, _, _ = self._slot()
         skip = self._skip()
         swapping = self.augment and self.relief_swap > 0
-        reshooting = self.augment and (swapping or self.relief_flip > 0)  # new photos of changed materials
+        reshooting = self.augment and (swapping or self.relief_flip > 0 or self.relief_flatten > 0)  # new photos
         previous: MaterialMaps | None = None  # the stream's previous material, as decoded
         for i, files in enumerate(self._raw()):
             if i < skip:
@@ -209,6 +231,8 @@ class ShardDataset(IterableDataset):
                         m, changed = swap_relief(m, previous), True
                     if self.relief_flip > 0 and float(torch.rand((), generator=gs)) < self.relief_flip:
                         m, changed = flip_relief(m), True
+                    if self.relief_flatten > 0 and float(torch.rand((), generator=gs)) < self.relief_flatten:
+                        m, changed = flatten_relief(m, FLATTEN_MAX * float(torch.rand((), generator=gs))), True
                     if changed:
                         photo, _ = synthesize(m, gs, self.photo_config)
                     previous = decoded
