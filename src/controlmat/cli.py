@@ -286,7 +286,7 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
 TRAIN_FLAGS = ("preset", "init", "val_data", "max_steps", "batch_size", "grad_accum", "lr", "warmup", "size",
                "mixed_precision", "seed", "save_every", "val_every", "log_every", "ema_decay", "gan_start",
                "lpips", "perceptual", "num_workers", "warm_start", "hue_aug", "zoom_aug", "relief_swap", "relief_flip",
-               "relief_flatten", "noise_offset", "level_swap", "map_weight", "schedule", "prediction")
+               "relief_flatten", "level_redraw", "noise_offset", "level_swap", "map_weight", "schedule", "prediction")
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -576,6 +576,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="share of samples whose relief is made nearly flat (slopes times 0-0.1, colours kept) and "
                         "photographed anew, so that colour edges without shading are not taken for relief "
                         "(0-1; 0 = off)")
+    p.add_argument("--level-redraw", type=float, default=None,
+                   help="share of samples whose overall levels (albedo brightness and chroma, roughness, relief "
+                        "depth) are redrawn as --mix 2 draws them and photographed anew, so that the levels must be "
+                        "read from the photo, not guessed from the category (0-1; 0 = off)")
     p.add_argument("--schedule", choices=("scaled_linear", "zero_snr"), default=None,
                    help="matgen: the noise schedule (default: the warm start's, else scaled_linear, the paper's); "
                         "zero_snr makes x_T pure noise (Lin et al. 2024) and implies --prediction v. A controlnet or "

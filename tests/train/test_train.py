@@ -391,7 +391,7 @@ def test_relief_swap_puts_the_relief_under_the_previous_samples_colours(shards):
 
 
 @pytest.mark.parametrize("kw", [{"relief_swap": 1.0}, {"relief_flip": 0.5}, {"relief_swap": 0.5, "relief_flip": 0.5},
-                                {"relief_swap": 0.5, "relief_flatten": 0.5}])
+                                {"relief_swap": 0.5, "relief_flatten": 0.5}, {"level_redraw": 0.5, "relief_flip": 0.5}])
 def test_a_resumed_stream_swaps_and_flips_relief_as_the_full_one(shards, kw):
     full, resumed = _looping_stream(shards, 7, size=32, **kw), _looping_stream(shards, 3, size=32, start=4, **kw)
     for a, b in zip(full[4:], resumed, strict=True):
@@ -477,6 +477,33 @@ def test_relief_flatten_photographs_nearly_flat_reliefs_anew(shards):
     with pytest.raises(Exception, match="relief_flatten must be in"):
         from controlmat.train.config import make_config
         make_config("estimator", str(shards), str(shards.parent / "o"), None, relief_flatten=2.0).check()
+
+
+def test_level_redraw_gives_each_sample_new_levels_and_a_new_photo(shards):
+    """--level-redraw 1: every sample keeps its crop, turn, layout (height, metallic) and
+    the sign of its slopes; its roughness has a new mean, its relief is at most as deep,
+    and it gets a new photo (mix 2's redraw_levels, on the fly)."""
+    from controlmat.data.procedural.mixes import RELIEF
+    from controlmat.material.maps import MaterialMaps
+
+    plain, redrawn = (_looping_stream(shards, 6, size=32, **kw) for kw in ({}, {"level_redraw": 1.0}))
+    moved = 0
+    for a, b in zip(plain, redrawn, strict=True):
+        assert a["key"] == b["key"]
+        ma, mb = MaterialMaps.from_tensor(a["material"]), MaterialMaps.from_tensor(b["material"])
+        assert torch.allclose(ma.height, mb.height, atol=1e-5) and torch.allclose(ma.metallic, mb.metallic, atol=1e-5)
+        sa, sb = ma.normal[:2] / ma.normal[2:], mb.normal[:2] / mb.normal[2:]
+        steep = sa.abs() > 1e-3
+        ratio = sb[steep] / sa[steep]
+        if steep.any():  # one relief factor for the whole sample, in mix 2's range
+            assert ratio.min() > RELIEF[0] - 1e-3 and ratio.max() < RELIEF[1] + 1e-3
+            assert ratio.max() - ratio.min() < 1e-2
+        moved += abs(float(ma.roughness.mean() - mb.roughness.mean())) > 0.01
+        assert (a["photo"] - b["photo"]).abs().mean() > 0  # photographed anew
+    assert moved >= 4, "the roughness levels were not redrawn"
+    with pytest.raises(Exception, match="level_redraw must be in"):
+        from controlmat.train.config import make_config
+        make_config("estimator", str(shards), str(shards.parent / "o"), None, level_redraw=-1.0).check()
 
 
 def test_the_swapped_photos_use_the_shards_recorded_environment_maps(tmp_path):
@@ -938,7 +965,7 @@ def test_map_loss_is_the_metrics_terms_and_free_of_the_heights_offset_and_scale(
             assert torch.isfinite(pred.grad[:, s]).all() and pred.grad[:, s].abs().sum() > 0, name
 
 
-@pytest.mark.parametrize("flag", ["relief-swap", "relief-flip", "relief-flatten"])
+@pytest.mark.parametrize("flag", ["relief-swap", "relief-flip", "relief-flatten", "level-redraw"])
 def test_a_controlnet_run_with_a_relief_augmentation_records_it(chain, shards, tmp_path, flag):
     out = tmp_path / "cn-relief"
     assert tiny_controlnet(chain, shards, out, 2, f"--{flag}", "0.5")[flag.replace("-", "_")] == 0.5

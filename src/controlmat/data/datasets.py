@@ -21,6 +21,7 @@ from torch.utils.data import IterableDataset, get_worker_info
 
 from controlmat.data.augment import flip_horizontal, rot90, rotate_hue
 from controlmat.data.photos import PhotoConfig, synthesize
+from controlmat.data.procedural.mixes import redraw_levels, scale_relief
 from controlmat.data.shards import decode_sample, iter_shard
 from controlmat.errors import InputError
 from controlmat.material.maps import MaterialMaps
@@ -93,8 +94,6 @@ def flatten_relief(m: MaterialMaps, factor: float) -> MaterialMaps:
     0, a flat material that still shows the colour layout of a bumpy one, so that a
     network learns colour edges alone are no relief (ShardDataset's ``relief_flatten``).
     The real set's shallow materials (terrazzo, glazed tiles) are such."""
-    from controlmat.data.procedural.mixes import scale_relief
-
     if not 0 <= factor <= 1:
         raise ValueError(f"flatten_relief needs a factor in [0, 1], not {factor}")
     low, high = m.height_range
@@ -134,7 +133,10 @@ class ShardDataset(IterableDataset):
     way it goes; ``relief_flatten``: the share whose relief is made nearly flat
     (flatten_relief, after any swap and flip, slopes times U(0, FLATTEN_MAX)) and
     photographed anew, so that colour edges without shading are not taken for relief;
-    ``normalize_height``:
+    ``level_redraw``: the share whose overall levels (albedo brightness and chroma,
+    roughness, relief depth) are redrawn as mix 2 draws them (data.procedural.mixes.
+    redraw_levels, after any swap) and photographed anew, so that the levels no longer
+    come with the category and must be read from the photo; ``normalize_height``:
     each crop's height stretched to [0, 1]); ``epoch`` reseeds the shard order.
 
     The stream is a pure function of (seed, epoch, rank, worker): the augmentation of the
@@ -146,7 +148,8 @@ class ShardDataset(IterableDataset):
                  seed: int = 0, augment: bool = True, loop: bool = False, start: int = 0,
                  start_batches: tuple[int, int] | None = None, hue: float = 0.0,
                  normalize_height: bool = False, zoom: float = 0.0, relief_swap: float = 0.0,
-                 relief_flip: float = 0.0, relief_flatten: float = 0.0, photo_config: PhotoConfig | None = None):
+                 relief_flip: float = 0.0, relief_flatten: float = 0.0, level_redraw: float = 0.0,
+                 photo_config: PhotoConfig | None = None):
         self.root = Path(root)
         self.shards = sorted(self.root.glob("shard-*.tar")) if self.root.is_dir() else []
         if not self.shards:
@@ -155,10 +158,11 @@ class ShardDataset(IterableDataset):
         self.epoch, self.start, self.hue, self.zoom = 0, start, hue, zoom
         self.normalize_height = normalize_height
         self.relief_swap, self.relief_flip, self.relief_flatten = relief_swap, relief_flip, relief_flatten
+        self.level_redraw = level_redraw
         #: the recorded environment-map folder when it is not found (new photos then use skies only)
         self.missing_envmaps: str | None = None
         self.photo_config = photo_config
-        if photo_config is None and (relief_swap > 0 or relief_flip > 0 or relief_flatten > 0):
+        if photo_config is None and max(relief_swap, relief_flip, relief_flatten, level_redraw) > 0:
             self.photo_config, self.missing_envmaps = recorded_photo_config(self.root)
         #: (batches already consumed, batch size): with DataLoader workers the batches come
         #: from the workers in turn, so worker w skips its own share.
@@ -213,7 +217,8 @@ class ShardDataset(IterableDataset):
         slot, _, _ = self._slot()
         skip = self._skip()
         swapping = self.augment and self.relief_swap > 0
-        reshooting = self.augment and (swapping or self.relief_flip > 0 or self.relief_flatten > 0)  # new photos
+        # new photos of changed materials
+        reshooting = self.augment and max(self.relief_swap, self.relief_flip, self.relief_flatten, self.level_redraw) > 0
         previous: MaterialMaps | None = None  # the stream's previous material, as decoded
         for i, files in enumerate(self._raw()):
             if i < skip:
@@ -229,6 +234,8 @@ class ShardDataset(IterableDataset):
                     if swapping and float(torch.rand((), generator=gs)) < self.relief_swap \
                             and previous is not None and previous.shape == m.shape:
                         m, changed = swap_relief(m, previous), True
+                    if self.level_redraw > 0 and float(torch.rand((), generator=gs)) < self.level_redraw:
+                        m, changed = redraw_levels(m, gs)[0], True
                     if self.relief_flip > 0 and float(torch.rand((), generator=gs)) < self.relief_flip:
                         m, changed = flip_relief(m), True
                     if self.relief_flatten > 0 and float(torch.rand((), generator=gs)) < self.relief_flatten:

@@ -55,6 +55,9 @@ class TrainConfig:
     relief_flatten: float = 0.0  # share of training samples whose relief is made nearly flat (slopes times
     #                              U(0, 0.1)) and photographed anew (data.datasets.flatten_relief; not in the
     #                              paper): colour edges without shading are no relief
+    level_redraw: float = 0.0  # share of training samples whose overall levels (albedo, roughness, relief depth)
+    #                            are redrawn as mix 2 draws them and photographed anew (data.procedural.mixes.
+    #                            redraw_levels; not in the paper): the levels no longer come with the category
     normalize_height: bool = False  # stretch each training crop's height to [0, 1] before the networks see
     #                                 it: the height the paper's networks infer and its metric compares
     #                                 (Sec. 6.3); a recipe's absolute relief (a marble's +-0.01) is then
@@ -126,7 +129,8 @@ class TrainConfig:
             raise InputError("noise_offset must be at least 0")
         for name, share in (("hue_aug", "training samples"), ("zoom_aug", "training samples"),
                             ("relief_swap", "training samples"), ("relief_flip", "training samples"),
-                            ("relief_flatten", "training samples"), ("level_swap", "timesteps")):
+                            ("relief_flatten", "training samples"), ("level_redraw", "training samples"),
+                            ("level_swap", "timesteps")):
             if not 0 <= getattr(self, name) <= 1:
                 raise InputError(f"{name} must be in [0, 1] (a share of the {share}), not {getattr(self, name)}")
         if self.control_lr_scale <= 0:
