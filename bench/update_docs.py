@@ -27,6 +27,8 @@ SECTIONS = {  # name: (title for a new section, command)
     "quality": ("Quality on the real materials (`bench/quality.py`)", ["bench/quality.py", "--colours", "off,detail,photo,local"]),
     "ablations": ("Ablations of Sec. 6.4 (`bench/ablations.py`)", ["bench/ablations.py"]),
     "relief_direction": ("Can the photo tell raised from sunk? (`bench/relief_direction.py`)", ["bench/relief_direction.py"]),
+    "relief_signal": ("Is a method's relief signal or noise? (`bench/relief_signal.py`)",
+                      ["bench/relief_signal.py", "--method", "heuristic"]),
     "tileability": ("Tileability of the outputs (`bench/tileability.py`)", ["bench/tileability.py"]),
     "categories": ("Contact sheet of the training data (`bench/categories.py`)", ["bench/categories.py"]),
     "vae_norm": ("Can the small VAE learn a flat colour? (`bench/vae_norm.py`)", ["bench/vae_norm.py"]),
