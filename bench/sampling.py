@@ -18,8 +18,14 @@ basecolor, roughness and metallic (data.datasets.swap_relief) and photographed a
 --eval-light: how much a model's relief comes from the colour layout rather than the shading.
 With --relief-flip each sample's relief is turned inside out (data.datasets.flip_relief) and
 photographed the same way: whether a model reads which way the relief goes from the shading.
+With --relief-flatten F each sample's relief is made F times as deep (data.datasets.
+flatten_relief; F = 0.05: nearly flat) and photographed the same way: whether a model draws
+relief where the colours change but the shading does not.
+With --estimator the model's direct map estimator (models.estimator) is scored alone, beside
+the variants (--variants '{}': the estimator and the baselines only, no captures).
 Run: .venv/bin/python bench/sampling.py [--model DIR] [--count 24] [--size 128] [--steps 25]
      [--variants '{"name": {"start": 0.7}, ...}'] [--tints | --eval-light] [--relief-swap] [--relief-flip]
+     [--relief-flatten F] [--estimator]
 """
 
 from __future__ import annotations
@@ -46,6 +52,7 @@ DEFAULT_VARIANTS = {  # explicit: a field left out takes the model's recommended
                                                        "average": 4},
 }
 BASELINES = ("trivial", "heuristic")
+ESTIMATOR = "estimator (the model's, alone)"
 #: White points (linear sRGB, relative to 6500 K) of blackbody light at these temperatures.
 TINTS = {"3000 K": (1.0, 0.71, 0.42), "4000 K": (1.0, 0.82, 0.64), "5000 K": (1.0, 0.90, 0.81),
          "6500 K": (1.0, 1.0, 1.0), "8000 K": (0.88, 0.93, 1.0)}
@@ -71,6 +78,7 @@ def main() -> int:
     from controlmat.eval.report import eval_lights
     from controlmat.material.maps import MaterialMaps
     from controlmat.models.bundle import load_bundle
+    from controlmat.models.estimator import estimate_maps
     from controlmat.models.shipped import default_model_dir
     from controlmat.pipeline import SamplingOptions, capture
     from controlmat.train.loop import val_batch
@@ -89,16 +97,23 @@ def main() -> int:
                     help="each sample's relief under the next sample's colours, photographed as with --eval-light")
     ap.add_argument("--relief-flip", action="store_true",
                     help="each sample's relief turned inside out, photographed as with --eval-light")
+    ap.add_argument("--relief-flatten", type=float, default=None, metavar="F",
+                    help="each sample's relief made F times as deep (0-1), photographed as with --eval-light")
+    ap.add_argument("--estimator", action="store_true", help="score the model's direct map estimator alone too")
     ap.add_argument("--no-self-occlusion", action="store_true",
                     help="with --eval-light and the relief options: photos without the relief's own shadows "
                          "(as before session 26)")
     a = ap.parse_args()
-    relit = a.eval_light or a.relief_swap or a.relief_flip
+    relit = a.eval_light or a.relief_swap or a.relief_flip or a.relief_flatten is not None
+    if a.relief_flatten is not None and not 0 <= a.relief_flatten <= 1:
+        ap.error(f"--relief-flatten takes a factor in [0, 1], not {a.relief_flatten}")
     if a.tints and relit:
         ap.error("--tints and --eval-light (or --relief-swap/--relief-flip) are two different photos of the samples: "
                  "choose one")
     variants = json.loads(a.variants) if a.variants else DEFAULT_VARIANTS
     bundle = load_bundle(a.model or default_model_dir()).channels_last()
+    if a.estimator and bundle.estimator is None:
+        ap.error(f"{a.model or 'the shipped model'}: no map estimator (estimator/) to score")
     batch = val_batch(a.val, a.size, a.count)
     if a.tints:
         batch["photo"] = tinted(batch["photo"])
@@ -112,16 +127,21 @@ def main() -> int:
         from controlmat.data.datasets import flip_relief
 
         targets = [flip_relief(t) for t in targets]
+    if a.relief_flatten is not None:
+        from controlmat.data.datasets import flatten_relief
+
+        targets = [flatten_relief(t, a.relief_flatten) for t in targets]
     if relit:  # as eval.report photographs the real materials: rendered, then auto-exposed
         from controlmat.eval.report import input_photo
 
         occluded = not a.no_self_occlusion
         batch["photo"] = torch.stack([input_photo(t, input_light, self_occlusion=occluded) for t in targets])
-    methods = {**dict.fromkeys(BASELINES), **variants}
+    methods = {**dict.fromkeys(BASELINES), **({ESTIMATOR: None} if a.estimator else {}), **variants}
     print(f"{len(targets)} held-out procedural samples ({Path(a.val).name}), {a.size} px, {a.steps} DDIM steps, seed 0"
           + (", photos under tinted light (" + ", ".join(TINTS) + " in turn)" if a.tints else "")
           + (", each relief under the next sample's colours" if a.relief_swap else "")
           + (", each relief turned inside out" if a.relief_flip else "")
+          + (f", each relief {a.relief_flatten:g} times as deep" if a.relief_flatten is not None else "")
           + (", photographed as the real set is (the evaluation's input light"
              + (")" if not a.no_self_occlusion else ", no self-occlusion)") if relit else "") + "\n")
     print("| sampling | " + " | ".join(KEYS) + " | basecolor chroma kept | time (s) |")
@@ -132,7 +152,9 @@ def main() -> int:
         colours = []
         for target, photo in zip(targets, batch["photo"], strict=True):
             with torch.no_grad():
-                if kw is None:
+                if name == ESTIMATOR:
+                    pred = estimate_maps(bundle.estimator, photo)
+                elif kw is None:
                     pred = (trivial if name == "trivial" else heuristic)(photo)
                 else:
                     options = SamplingOptions(**{"size": (a.size, a.size), "steps": a.steps, "seed": 0, **kw})
