@@ -108,7 +108,7 @@ def main() -> int:
     if a.relief_flatten is not None and not 0 <= a.relief_flatten <= 1:
         ap.error(f"--relief-flatten takes a factor in [0, 1], not {a.relief_flatten}")
     if a.tints and relit:
-        ap.error("--tints and --eval-light (or --relief-swap/--relief-flip) are two different photos of the samples: "
+        ap.error("--tints and --eval-light (or --relief-swap/-flip/-flatten) are two different photos of the samples: "
                  "choose one")
     variants = json.loads(a.variants) if a.variants else DEFAULT_VARIANTS
     bundle = load_bundle(a.model or default_model_dir()).channels_last()
