@@ -289,6 +289,25 @@ TRAIN_FLAGS = ("preset", "init", "val_data", "max_steps", "batch_size", "grad_ac
                "relief_flatten", "level_redraw", "noise_offset", "level_swap", "map_weight", "schedule", "prediction")
 
 
+#: The training augmentations, each a share of the samples (0-1): flag -> help.
+AUGMENTATION_FLAGS = {
+    "hue-aug": "share of samples whose basecolor and photo are turned by a random hue (0-1)",
+    "zoom-aug": "share of samples (material and photo together) halved in size before the crop, for "
+                "structures as small as in real photos (0-1; data at least twice the crop)",
+    "relief-swap": "share of samples whose relief (normal, height) is put under another sample's basecolor, "
+                   "roughness and metallic and photographed anew, so the relief must be read from the shading, "
+                   "not the colour layout (0-1; 0 = off; the shards' recorded environment maps)",
+    "relief-flip": "share of samples whose relief is turned inside out (height 1 - h, slopes negated) and "
+                   "photographed anew, so which way it goes must be read from the shading (0-1; 0 = off)",
+    "relief-flatten": "share of samples whose relief is made nearly flat (slopes times 0-0.1, colours kept) and "
+                      "photographed anew, so that colour edges without shading are not taken for relief "
+                      "(0-1; 0 = off)",
+    "level-redraw": "share of samples whose overall levels (albedo brightness and chroma, roughness, relief "
+                    "depth) are redrawn as --mix 2 draws them and photographed anew, so that the levels must be "
+                    "read from the photo, not guessed from the category (0-1; 0 = off)",
+}
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     from controlmat.train.config import make_config
     from controlmat.train.loop import train
@@ -560,26 +579,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--noise-offset", type=float, default=None,
                    help="matgen/controlnet: std of a per-sample, per-channel constant added to the training noise "
                         "(offset noise; 0 = the paper's)")
-    p.add_argument("--hue-aug", type=float, default=None,
-                   help="share of samples whose basecolor and photo are turned by a random hue (0-1)")
-    p.add_argument("--zoom-aug", type=float, default=None,
-                   help="share of samples (material and photo together) halved in size before the crop, for "
-                        "structures as small as in real photos (0-1; data at least twice the crop)")
-    p.add_argument("--relief-swap", type=float, default=None,
-                   help="share of samples whose relief (normal, height) is put under another sample's basecolor, "
-                        "roughness and metallic and photographed anew, so the relief must be read from the shading, "
-                        "not the colour layout (0-1; 0 = off; the shards' recorded environment maps)")
-    p.add_argument("--relief-flip", type=float, default=None,
-                   help="share of samples whose relief is turned inside out (height 1 - h, slopes negated) and "
-                        "photographed anew, so which way it goes must be read from the shading (0-1; 0 = off)")
-    p.add_argument("--relief-flatten", type=float, default=None,
-                   help="share of samples whose relief is made nearly flat (slopes times 0-0.1, colours kept) and "
-                        "photographed anew, so that colour edges without shading are not taken for relief "
-                        "(0-1; 0 = off)")
-    p.add_argument("--level-redraw", type=float, default=None,
-                   help="share of samples whose overall levels (albedo brightness and chroma, roughness, relief "
-                        "depth) are redrawn as --mix 2 draws them and photographed anew, so that the levels must be "
-                        "read from the photo, not guessed from the category (0-1; 0 = off)")
+    for flag, text in AUGMENTATION_FLAGS.items():  # shares of the training samples, 0-1
+        p.add_argument(f"--{flag}", type=float, default=None, help=text)
     p.add_argument("--schedule", choices=("scaled_linear", "zero_snr"), default=None,
                    help="matgen: the noise schedule (default: the warm start's, else scaled_linear, the paper's); "
                         "zero_snr makes x_T pure noise (Lin et al. 2024) and implies --prediction v. A controlnet or "

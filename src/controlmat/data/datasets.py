@@ -119,6 +119,12 @@ def recorded_photo_config(root: str | Path) -> tuple[PhotoConfig, str | None]:
     return PhotoConfig(self_occlusion=occluded), recorded
 
 
+def _hit(share: float, g: torch.Generator) -> bool:
+    """Whether this sample is among the ``share`` that an augmentation changes; a share of 0
+    draws nothing from ``g``, so the streams made before an augmentation existed stay as they were."""
+    return share > 0 and float(torch.rand((), generator=g)) < share
+
+
 class ShardDataset(IterableDataset):
     """Iterate over shard files: split across distributed ranks and DataLoader workers
     (shard j goes to the worker j mod (ranks x workers)), shuffled through a buffer of
@@ -159,10 +165,12 @@ class ShardDataset(IterableDataset):
         self.normalize_height = normalize_height
         self.relief_swap, self.relief_flip, self.relief_flatten = relief_swap, relief_flip, relief_flatten
         self.level_redraw = level_redraw
+        #: whether some samples change and are photographed anew
+        self.reshoots = max(relief_swap, relief_flip, relief_flatten, level_redraw) > 0
         #: the recorded environment-map folder when it is not found (new photos then use skies only)
         self.missing_envmaps: str | None = None
         self.photo_config = photo_config
-        if photo_config is None and max(relief_swap, relief_flip, relief_flatten, level_redraw) > 0:
+        if photo_config is None and self.reshoots:
             self.photo_config, self.missing_envmaps = recorded_photo_config(self.root)
         #: (batches already consumed, batch size): with DataLoader workers the batches come
         #: from the workers in turn, so worker w skips its own share.
@@ -217,8 +225,7 @@ class ShardDataset(IterableDataset):
         slot, _, _ = self._slot()
         skip = self._skip()
         swapping = self.augment and self.relief_swap > 0
-        # new photos of changed materials
-        reshooting = self.augment and max(self.relief_swap, self.relief_flip, self.relief_flatten, self.level_redraw) > 0
+        reshooting = self.augment and self.reshoots
         previous: MaterialMaps | None = None  # the stream's previous material, as decoded
         for i, files in enumerate(self._raw()):
             if i < skip:
@@ -231,14 +238,13 @@ class ShardDataset(IterableDataset):
                 if reshooting:  # its own generator: the crops and turns stay those of the plain stream
                     gs = torch.Generator().manual_seed((self.seed * 1_000_033 + slot * 7_927 + i) & 0x7FFFFFFFFFFFFFFF)
                     decoded, changed = m, False
-                    if swapping and float(torch.rand((), generator=gs)) < self.relief_swap \
-                            and previous is not None and previous.shape == m.shape:
+                    if _hit(self.relief_swap, gs) and previous is not None and previous.shape == m.shape:
                         m, changed = swap_relief(m, previous), True
-                    if self.level_redraw > 0 and float(torch.rand((), generator=gs)) < self.level_redraw:
+                    if _hit(self.level_redraw, gs):
                         m, changed = redraw_levels(m, gs)[0], True
-                    if self.relief_flip > 0 and float(torch.rand((), generator=gs)) < self.relief_flip:
+                    if _hit(self.relief_flip, gs):
                         m, changed = flip_relief(m), True
-                    if self.relief_flatten > 0 and float(torch.rand((), generator=gs)) < self.relief_flatten:
+                    if _hit(self.relief_flatten, gs):
                         m, changed = flatten_relief(m, FLATTEN_MAX * float(torch.rand((), generator=gs))), True
                     if changed:
                         photo, _ = synthesize(m, gs, self.photo_config)
