@@ -4,7 +4,8 @@ photos rendered under an environment map held out from training, re-renders unde
 lights training never saw, at --size (512 by default, the paper's). Prints the table of
 means with the paper's Table 1 beside it, and the per-material renderings RMSE.
 With --colours off,mean the model is scored with each capture colour anchoring (from the
-same captures; material.colour), the first one also in the ratios to the trivial baseline.
+same captures; material.colour), each also in the ratios to the trivial and heuristic baselines,
+with 95% paired bootstrap intervals over the materials (eval.metrics.ratio_ci95).
 Run: .venv/bin/python bench/quality.py [--size 512] [--steps 50] [--model DIR] [--colours off,mean] [--out DIR]
 """
 
@@ -21,7 +22,15 @@ KEYS = ("renderings", "basecolor", "normal", "height", "roughness", "metallic", 
 
 
 def main() -> int:
-    from controlmat.eval.report import PAPER_TABLE1, compare, method_label
+    from controlmat.eval.metrics import ratio_verdict
+    from controlmat.eval.report import (
+        PAPER_TABLE1,
+        RATIO_KEYS,
+        baseline_ratios,
+        compare,
+        method_label,
+        ratio_cell,
+    )
     from controlmat.models.shipped import SHIPPED
 
     ap = argparse.ArgumentParser()
@@ -56,11 +65,12 @@ def main() -> int:
         print(f"| {names.get(k, k)} | " + " | ".join(f"{r['mean'][key]:.3f}" for key in KEYS) + " |")
     print("| paper (Table 1, its synthetic test set; scale only) | "
           + " | ".join(f"{PAPER_TABLE1[k]:.3f}" if k in PAPER_TABLE1 else "" for k in KEYS) + " |")
-    t = rs["trivial"]["mean"]
+    ratios = baseline_ratios(rs)
     for v in variants:
-        m = rs[method_label(v)]["mean"]
-        print(f"\n{names[method_label(v)]} against the trivial baseline (ratio, lower is better): " + ", ".join(
-            f"{k} {m[k] / t[k]:.2f}" for k in ("renderings", "basecolor", "normal", "height", "roughness", "metallic")))
+        for base, cells in ratios[method_label(v)].items():
+            print(f"\n{names[method_label(v)]} against the {base} baseline (ratio of the means, lower is better; "
+                  "95% paired bootstrap interval over the materials; materials where it is the lower): "
+                  + "; ".join(f"{k} {ratio_cell(cells[k])} ({ratio_verdict(cells[k])})" for k in RATIO_KEYS))
     print("\n| material | " + " | ".join(names.get(k, k) for k in rs) + " |  (renderings RMSE)")
     print("|---" * (len(rs) + 1) + "|")
     for mat in rs[label]["materials"]:

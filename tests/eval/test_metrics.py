@@ -280,3 +280,65 @@ def test_eval_colour_variants_of_a_model_share_its_captures(tmp_path, monkeypatc
     assert doc["tiny_off"]["basecolor"] != doc["tiny_mean"]["basecolor"]
     assert main(["eval", "--materials", str(tmp_path / "mats"), "--method", f"{model}@warm", "--size", "64",
                  "-o", str(tmp_path / "bad"), "--quiet"]) == 2
+
+
+def test_ratio_ci95_is_a_paired_bootstrap_of_the_ratio_of_means():
+    from controlmat.eval.metrics import ratio_ci95, ratio_verdict
+
+    base = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6]
+    same = ratio_ci95(base, base)
+    assert same == {"ratio": 1.0, "lo": 1.0, "hi": 1.0, "wins": 0, "n": 6}
+    assert ratio_verdict(same) == "no different"
+    half = ratio_ci95([v / 2 for v in base], base)
+    assert half["ratio"] == pytest.approx(0.5) and half["lo"] == pytest.approx(0.5) and half["hi"] == pytest.approx(0.5)
+    assert half["wins"] == 6 and ratio_verdict(half) == "better"
+    assert ratio_verdict(ratio_ci95([v * 1.2 for v in base], base)) == "worse"
+    # five small wins and one large loss: the mean is the baseline's, and one material decides it
+    mixed = [v * 0.9 for v in base[:5]] + [base[5] + 0.15]
+    r = ratio_ci95(mixed, base)
+    assert r["ratio"] == pytest.approx(sum(mixed) / sum(base)) and r["wins"] == 5
+    assert r["lo"] < 1 < r["hi"] and ratio_verdict(r) == "no different"
+    assert ratio_ci95(mixed, base) == r  # seeded: a report is reproducible
+    assert ratio_ci95(mixed, base, seed=1) != r
+    assert ratio_ci95([0.1, 0.2], [0.0, 0.0]) is None and ratio_verdict(None) == "no ratio"
+    with pytest.raises(ValueError, match="paired"):
+        ratio_ci95([0.1], [0.1, 0.2])
+
+
+def test_a_comparison_with_a_baseline_gives_each_methods_ratios(tmp_path):
+    import json
+
+    from controlmat.cli import main
+    from controlmat.eval.report import RATIO_KEYS, baseline_ratios
+    from controlmat.material.io import write_material
+    from controlmat.models.bundle import build_bundle, save_bundle
+    from controlmat.models.estimator import EstimatorConfig
+    from controlmat.models.presets import PRESETS
+
+    for k in range(3):
+        write_material(random_material(size=(40, 40), seed=k), tmp_path / "mats" / f"m{k}")
+    save_bundle(build_bundle("tiny", seed=0, estimator=EstimatorConfig.for_preset(PRESETS["tiny"])).eval(),
+                tmp_path / "net")
+    method = f"estimator:{tmp_path / 'net'}"
+    assert main(["eval", "--materials", str(tmp_path / "mats"), "--method", f"{method},trivial,heuristic",
+                 "--size", "32", "-o", str(tmp_path / "cmp"), "--quiet"]) == 0
+    ratios = json.loads((tmp_path / "cmp" / "ratios.json").read_text())
+    assert set(ratios) == {"estimator-net"} and set(ratios["estimator-net"]) == {"trivial", "heuristic"}
+    per = {n: json.loads((tmp_path / "cmp" / n / "metrics.json").read_text())
+           for n in ("estimator-net", "trivial", "heuristic")}
+    for base in ("trivial", "heuristic"):
+        cell = ratios["estimator-net"][base]["roughness"]
+        mine = [per["estimator-net"]["materials"][f"m{k}"]["roughness"] for k in range(3)]
+        theirs = [per[base]["materials"][f"m{k}"]["roughness"] for k in range(3)]
+        assert cell["ratio"] == pytest.approx(sum(mine) / sum(theirs))
+        assert cell["wins"] == sum(a < b - 1e-9 for a, b in zip(mine, theirs, strict=True)) and cell["n"] == 3
+    assert ratios == json.loads(json.dumps(baseline_ratios(per)))
+    table = (tmp_path / "cmp" / "comparison.md").read_text()
+    assert "## Against the baselines" in table
+    assert "| estimator-net | trivial |" in table and "| estimator-net | heuristic |" in table
+    assert "- `estimator-net` against trivial:" in table and len(RATIO_KEYS) == 6
+    # baselines alone: nothing to compare with them, no section
+    assert main(["eval", "--materials", str(tmp_path / "mats"), "--method", "trivial,heuristic", "--size", "32",
+                 "-o", str(tmp_path / "base"), "--quiet"]) == 0
+    assert not (tmp_path / "base" / "ratios.json").exists()
+    assert "Against the baselines" not in (tmp_path / "base" / "comparison.md").read_text()

@@ -6,7 +6,9 @@
   interval over the lights (Table 1's "Renderings" row);
 - :func:`ssim`: structural similarity (Wang et al. 2004; 11-tap Gaussian window, sigma 1.5);
 - :func:`seam_score`, :func:`patch_seam_score`: seams at tile borders and at patch borders;
-- :func:`chroma_kept`: how much of the basecolors' colour (away from grey) an estimate keeps.
+- :func:`chroma_kept`: how much of the basecolors' colour (away from grey) an estimate keeps;
+- :func:`ratio_ci95`: a method's mean error over a baseline's, with a paired bootstrap
+  interval over the materials, and on how many materials it is the lower.
 """
 
 from __future__ import annotations
@@ -108,6 +110,39 @@ def mean_ci95(values: list[float]) -> tuple[float, float]:
     sd = math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1))
     t = {2: 12.706, 3: 4.303, 4: 3.182, 5: 2.776, 6: 2.571, 7: 2.447, 8: 2.365, 9: 2.306, 10: 2.262}.get(n, 1.96)
     return mean, t * sd / math.sqrt(n)
+
+
+def ratio_ci95(values: list[float], baseline: list[float], *, draws: int = 10_000,
+               seed: int = 0) -> dict | None:
+    """A method's mean error over a baseline's on the same materials, with a 95% paired
+    bootstrap interval: the materials are drawn with replacement ``draws`` times (seeded,
+    so a report is reproducible) and the ratio of the sums taken on each draw; the interval
+    holds the middle 95% of them. With a dozen materials a mean can move by a few percent
+    on one of them, so a ratio of 1.05 whose interval holds 1 says "no better" and not
+    "worse". Also ``wins``: on how many materials the method's error is the lower (ties
+    within 1e-9 are not wins), out of ``n``. None when the baseline's mean is 0 (no ratio).
+    """
+    import numpy as np
+
+    if len(values) != len(baseline) or not values:
+        raise ValueError(f"ratio_ci95 needs paired, non-empty lists, not {len(values)} and {len(baseline)} values")
+    v, b = np.asarray(values, dtype=np.float64), np.asarray(baseline, dtype=np.float64)
+    if b.sum() <= 0:
+        return None
+    idx = np.random.default_rng(seed).integers(0, len(v), size=(draws, len(v)))
+    num, den = v[idx].sum(axis=1), b[idx].sum(axis=1)
+    ratios = num[den > 0] / den[den > 0]
+    lo, hi = np.percentile(ratios, [2.5, 97.5])
+    return {"ratio": float(v.sum() / b.sum()), "lo": float(lo), "hi": float(hi),
+            "wins": int((v < b - 1e-9).sum()), "n": len(v)}
+
+
+def ratio_verdict(r: dict | None) -> str:
+    """``ratio_ci95``'s result in words: "better" or "worse" when its interval excludes 1,
+    "no different" when it holds it."""
+    if r is None:
+        return "no ratio"
+    return "better" if r["hi"] < 1 else "worse" if r["lo"] > 1 else "no different"
 
 
 def rerender_rmse(pred: MaterialMaps, target: MaterialMaps, lights: list[list], camera=None) -> dict:

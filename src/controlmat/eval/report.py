@@ -304,6 +304,62 @@ def method_label(method: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in name) or "method"
 
 
+#: The maps whose errors are compared with the baselines' (the issue's required list and metallic).
+RATIO_KEYS = ("renderings", "basecolor", "normal", "height", "roughness", "metallic")
+BASELINES = ("trivial", "heuristic")
+
+
+def baseline_ratios(results: dict[str, dict]) -> dict[str, dict[str, dict[str, dict | None]]]:
+    """For each method of a comparison that is not a baseline, and each baseline in it
+    (trivial, heuristic): per map, its mean error over the baseline's with a paired
+    bootstrap interval over the materials and its wins (metrics.ratio_ci95).
+    {method: {baseline: {map: ratio or None}}}; empty without a baseline."""
+    from controlmat.eval.metrics import ratio_ci95
+
+    out: dict = {}
+    for label, r in results.items():
+        if label in BASELINES:
+            continue
+        names = list(r["materials"])
+        for base in BASELINES:
+            if base not in results:
+                continue
+            b = results[base]["materials"]
+            out.setdefault(label, {})[base] = {
+                k: ratio_ci95([r["materials"][n][k] for n in names], [b[n][k] for n in names]) for k in RATIO_KEYS}
+    return out
+
+
+def ratio_cell(r: dict | None) -> str:
+    """One ratio_ci95 result as a table cell: ratio [interval], wins/n."""
+    if r is None:
+        return "-"
+    return f"{r['ratio']:.2f} [{r['lo']:.2f}, {r['hi']:.2f}], {r['wins']}/{r['n']}"
+
+
+def ratio_lines(ratios: dict, n: int) -> list[str]:
+    """The markdown section of comparison.md that :func:`baseline_ratios` fills."""
+    from controlmat.eval.metrics import ratio_verdict
+
+    lines = ["", "## Against the baselines", "",
+             f"Each method's mean error over the baseline's (lower is better), with its 95% paired bootstrap "
+             f"interval over the {n} materials (10,000 draws, seed 0), and on how many materials its error is "
+             "the lower. An interval that holds 1 says the method is no different from the baseline on "
+             "this set, not that it is worse or better.", "",
+             "| method | against | " + " | ".join(RATIO_KEYS) + " |", "|---" * (len(RATIO_KEYS) + 2) + "|"]
+    for label, per_base in ratios.items():
+        for base, cells in per_base.items():
+            lines.append(f"| {label} | {base} | " + " | ".join(ratio_cell(cells[k]) for k in RATIO_KEYS) + " |")
+    lines.append("")
+    for label, per_base in ratios.items():
+        for base, cells in per_base.items():
+            words = {k: ratio_verdict(cells[k]) for k in RATIO_KEYS}
+            lines.append(f"- `{label}` against {base}: " + ", ".join(
+                f"{v} on {', '.join(k for k in RATIO_KEYS if words[k] == v)}"
+                for v in ("better", "no different", "worse", "no ratio") if v in words.values()) + ".")
+    return lines
+
+
 def compare(materials: str | Path, methods: list[str], out: str | Path, *, overwrite: bool = False,
             progress=None, **kw) -> dict:
     """Evaluate several methods on the same photos: one report folder per method, then
@@ -333,6 +389,10 @@ def compare(materials: str | Path, methods: list[str], out: str | Path, *, overw
             lines.append(f"| {label} | " + " | ".join(f"{r['mean'][k]:.3f}" for k in TABLE_KEYS) + " |")
         p = PAPER_TABLE1
         lines.append("| paper (for scale) | " + " | ".join(f"{p[k]:.3f}" if k in p else "" for k in TABLE_KEYS) + " |")
+        ratios = baseline_ratios(all_results)
+        if ratios:
+            lines += ratio_lines(ratios, len(first["materials"]))
+            (tmp / "ratios.json").write_text(json.dumps(ratios, indent=2) + "\n")
         (tmp / "comparison.md").write_text("\n".join(lines) + "\n")
         (tmp / "comparison.json").write_text(json.dumps({k: v["mean"] for k, v in all_results.items()}, indent=2) + "\n")
     return all_results
