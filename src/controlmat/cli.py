@@ -286,7 +286,7 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
 TRAIN_FLAGS = ("preset", "init", "val_data", "max_steps", "batch_size", "grad_accum", "lr", "warmup", "size",
                "mixed_precision", "seed", "save_every", "val_every", "log_every", "ema_decay", "gan_start",
                "lpips", "perceptual", "num_workers", "warm_start", "hue_aug", "zoom_aug", "relief_swap", "relief_flip",
-               "relief_flatten", "level_redraw", "noise_offset", "level_swap", "map_weight", "schedule", "prediction")
+               "relief_flatten", "level_redraw", "albedo_invert", "noise_offset", "level_swap", "map_weight", "schedule", "prediction")
 
 
 #: The training augmentations, each a share of the samples (0-1): flag -> help.
@@ -305,6 +305,9 @@ AUGMENTATION_FLAGS = {
     "level-redraw": "share of samples whose overall levels (albedo brightness and chroma, roughness, relief "
                     "depth) are redrawn as --mix 2 draws them and photographed anew, so that the levels must be "
                     "read from the photo, not guessed from the category (0-1; 0 = off)",
+    "albedo-invert": "share of samples whose basecolor's brightness is turned over (light parts dark, dark parts "
+                     "light, hue and relief kept) and photographed anew, so that the low parts are not taken to be "
+                     "the dark ones (0-1; 0 = off)",
 }
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import dataclasses
 import io
 import json
 import math
@@ -391,7 +392,8 @@ def test_relief_swap_puts_the_relief_under_the_previous_samples_colours(shards):
 
 
 @pytest.mark.parametrize("kw", [{"relief_swap": 1.0}, {"relief_flip": 0.5}, {"relief_swap": 0.5, "relief_flip": 0.5},
-                                {"relief_swap": 0.5, "relief_flatten": 0.5}, {"level_redraw": 0.5, "relief_flip": 0.5}])
+                                {"relief_swap": 0.5, "relief_flatten": 0.5}, {"level_redraw": 0.5, "relief_flip": 0.5},
+                                {"albedo_invert": 0.5, "relief_flatten": 0.5}])
 def test_a_resumed_stream_swaps_and_flips_relief_as_the_full_one(shards, kw):
     full, resumed = _looping_stream(shards, 7, size=32, **kw), _looping_stream(shards, 3, size=32, start=4, **kw)
     for a, b in zip(full[4:], resumed, strict=True):
@@ -504,6 +506,62 @@ def test_level_redraw_gives_each_sample_new_levels_and_a_new_photo(shards):
     with pytest.raises(Exception, match="level_redraw must be in"):
         from controlmat.train.config import make_config
         make_config("estimator", str(shards), str(shards.parent / "o"), None, level_redraw=-1.0).check()
+
+
+def test_invert_albedo_turns_the_brightness_over_and_keeps_the_rest(shards):
+    """Each pixel's luminance L goes to lo + hi - L with its chroma kept: the mean of L and
+    L' is the same everywhere, the correlation of the luminance with the height changes
+    sign, the relief and the other maps are kept, and without clamping it is its own inverse."""
+    from controlmat.data.datasets import invert_albedo
+    from controlmat.render.tonemap import luminance
+
+    def corr(a, b):
+        a, b = a.flatten() - a.mean(), b.flatten() - b.mean()
+        return float((a * b).sum() / (a.norm() * b.norm()))
+
+    m = list(_decoded_by_key(shards).values())[0]
+    lum = luminance(m.basecolor)
+    mid = (lum.amin() + lum.amax()) / 2
+    fitted = dataclasses.replace(m, basecolor=(mid + 0.5 * (m.basecolor - mid)))  # no channel clamps
+    f = invert_albedo(fitted)
+    lf, lm = luminance(f.basecolor), luminance(fitted.basecolor)
+    assert torch.allclose(lf + lm, (lm.amin() + lm.amax()).expand_as(lm), atol=1e-5)
+    assert torch.allclose(f.basecolor - lf, fitted.basecolor - lm, atol=1e-5)  # chroma kept
+    assert corr(lf, m.height) == pytest.approx(-corr(lm, m.height), abs=1e-4)
+    for name in ("normal", "height", "roughness", "metallic", "opacity"):
+        assert torch.equal(getattr(f, name), getattr(m, name)), name
+    assert f.height_range == m.height_range
+    assert torch.allclose(invert_albedo(f).basecolor, fitted.basecolor, atol=1e-5)
+    full = invert_albedo(m).basecolor  # any material: clamped into [0, 1]
+    assert full.min() >= 0 and full.max() <= 1
+
+
+def test_albedo_invert_photographs_the_turned_colours_anew(shards):
+    """--albedo-invert 1: every sample keeps its crop, turn, relief, roughness and metallic;
+    its basecolor is the plain sample's turned over (about the whole material's luminance
+    range, before the crop) and it gets a new photo."""
+    from controlmat.material.maps import MaterialMaps
+    from controlmat.render.tonemap import luminance
+
+    plain, turned = (_looping_stream(shards, 6, size=32, **kw) for kw in ({}, {"albedo_invert": 1.0}))
+    spread = 0.0
+    for a, b in zip(plain, turned, strict=True):
+        assert a["key"] == b["key"]
+        ma, mb = MaterialMaps.from_tensor(a["material"]), MaterialMaps.from_tensor(b["material"])
+        for name in ("normal", "height", "roughness", "metallic"):
+            assert torch.allclose(getattr(ma, name), getattr(mb, name), atol=1e-5), name
+        # turned over about the whole material's darkest and lightest: L + L' is one number
+        # wherever no channel was clamped
+        la, lb = luminance(ma.basecolor), luminance(mb.basecolor)
+        free = ((mb.basecolor > 1e-4) & (mb.basecolor < 1 - 1e-4)).all(dim=0, keepdim=True)
+        assert free.float().mean() > 0.5
+        assert float((la + lb)[free].max() - (la + lb)[free].min()) < 1e-3
+        spread = max(spread, float(la.std()))
+        assert (a["photo"] - b["photo"]).abs().mean() > 0  # photographed anew
+    assert spread > 0.02  # so L + L' being one number is not L' = L on a flat colour
+    with pytest.raises(Exception, match="albedo_invert must be in"):
+        from controlmat.train.config import make_config
+        make_config("estimator", str(shards), str(shards.parent / "o"), None, albedo_invert=1.5).check()
 
 
 def test_the_swapped_photos_use_the_shards_recorded_environment_maps(tmp_path):
@@ -965,7 +1023,7 @@ def test_map_loss_is_the_metrics_terms_and_free_of_the_heights_offset_and_scale(
             assert torch.isfinite(pred.grad[:, s]).all() and pred.grad[:, s].abs().sum() > 0, name
 
 
-@pytest.mark.parametrize("flag", ["relief-swap", "relief-flip", "relief-flatten", "level-redraw"])
+@pytest.mark.parametrize("flag", ["relief-swap", "relief-flip", "relief-flatten", "level-redraw", "albedo-invert"])
 def test_a_controlnet_run_with_a_relief_augmentation_records_it(chain, shards, tmp_path, flag):
     out = tmp_path / "cn-relief"
     assert tiny_controlnet(chain, shards, out, 2, f"--{flag}", "0.5")[flag.replace("-", "_")] == 0.5

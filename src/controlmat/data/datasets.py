@@ -101,6 +101,23 @@ def flatten_relief(m: MaterialMaps, factor: float) -> MaterialMaps:
                                meta=dict(m.meta))
 
 
+def invert_albedo(m: MaterialMaps) -> MaterialMaps:
+    """``m`` with its basecolor's brightness turned over: each pixel's luminance L becomes
+    lo + hi - L (lo, hi: the map's darkest and lightest), its chroma (the channels' offsets
+    from L) kept, clamped to [0, 1]; relief, roughness, metallic and opacity kept. The
+    layout stays where it was (mortar and grout still low) while what was dark is light: a
+    recipe's "the low parts are the dark ones" stops coming with the material, as on real
+    sets, where the raised parts are as often the darker (ShardDataset's ``albedo_invert``).
+    Without clamping it is its own inverse and turns the sign of the luminance's correlation
+    with any map."""
+    from controlmat.render.tonemap import luminance
+
+    lum = luminance(m.basecolor)
+    lo, hi = lum.amin(dim=(-2, -1), keepdim=True), lum.amax(dim=(-2, -1), keepdim=True)
+    base = (m.basecolor + (lo + hi - 2 * lum)).clamp(0, 1)
+    return dataclasses.replace(m, basecolor=base, meta=dict(m.meta))
+
+
 def recorded_photo_config(root: str | Path) -> tuple[PhotoConfig, str | None]:
     """The photo settings a shard folder's dataset.json records (its environment-map
     folder, as given to ``dataset synth``, tried from the working directory and then from
@@ -142,7 +159,11 @@ class ShardDataset(IterableDataset):
     ``level_redraw``: the share whose overall levels (albedo brightness and chroma,
     roughness, relief depth) are redrawn as mix 2 draws them (data.procedural.mixes.
     redraw_levels, after any swap) and photographed anew, so that the levels no longer
-    come with the category and must be read from the photo; ``normalize_height``:
+    come with the category and must be read from the photo; ``albedo_invert``: the share
+    whose basecolor's brightness is turned over (invert_albedo, after any level redraw,
+    light parts dark and dark light, the relief kept) and photographed anew, so that the
+    layout may still say where the low parts are but not whether they are the dark ones;
+    ``normalize_height``:
     each crop's height stretched to [0, 1]); ``epoch`` reseeds the shard order.
 
     The stream is a pure function of (seed, epoch, rank, worker): the augmentation of the
@@ -155,7 +176,7 @@ class ShardDataset(IterableDataset):
                  start_batches: tuple[int, int] | None = None, hue: float = 0.0,
                  normalize_height: bool = False, zoom: float = 0.0, relief_swap: float = 0.0,
                  relief_flip: float = 0.0, relief_flatten: float = 0.0, level_redraw: float = 0.0,
-                 photo_config: PhotoConfig | None = None):
+                 albedo_invert: float = 0.0, photo_config: PhotoConfig | None = None):
         self.root = Path(root)
         self.shards = sorted(self.root.glob("shard-*.tar")) if self.root.is_dir() else []
         if not self.shards:
@@ -164,9 +185,9 @@ class ShardDataset(IterableDataset):
         self.epoch, self.start, self.hue, self.zoom = 0, start, hue, zoom
         self.normalize_height = normalize_height
         self.relief_swap, self.relief_flip, self.relief_flatten = relief_swap, relief_flip, relief_flatten
-        self.level_redraw = level_redraw
+        self.level_redraw, self.albedo_invert = level_redraw, albedo_invert
         #: whether some samples change and are photographed anew
-        self.reshoots = max(relief_swap, relief_flip, relief_flatten, level_redraw) > 0
+        self.reshoots = max(relief_swap, relief_flip, relief_flatten, level_redraw, albedo_invert) > 0
         #: the recorded environment-map folder when it is not found (new photos then use skies only)
         self.missing_envmaps: str | None = None
         self.photo_config = photo_config
@@ -242,6 +263,8 @@ class ShardDataset(IterableDataset):
                         m, changed = swap_relief(m, previous), True
                     if _hit(self.level_redraw, gs):
                         m, changed = redraw_levels(m, gs)[0], True
+                    if _hit(self.albedo_invert, gs):
+                        m, changed = invert_albedo(m), True
                     if _hit(self.relief_flip, gs):
                         m, changed = flip_relief(m), True
                     if _hit(self.relief_flatten, gs):

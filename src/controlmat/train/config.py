@@ -58,6 +58,9 @@ class TrainConfig:
     level_redraw: float = 0.0  # share of training samples whose overall levels (albedo, roughness, relief depth)
     #                            are redrawn as mix 2 draws them and photographed anew (data.procedural.mixes.
     #                            redraw_levels; not in the paper): the levels no longer come with the category
+    albedo_invert: float = 0.0  # share of training samples whose basecolor's brightness is turned over (relief
+    #                             kept) and photographed anew (data.datasets.invert_albedo; not in the paper):
+    #                             the low parts are no longer the dark ones by recipe
     normalize_height: bool = False  # stretch each training crop's height to [0, 1] before the networks see
     #                                 it: the height the paper's networks infer and its metric compares
     #                                 (Sec. 6.3); a recipe's absolute relief (a marble's +-0.01) is then
@@ -130,6 +133,7 @@ class TrainConfig:
         for name, share in (("hue_aug", "training samples"), ("zoom_aug", "training samples"),
                             ("relief_swap", "training samples"), ("relief_flip", "training samples"),
                             ("relief_flatten", "training samples"), ("level_redraw", "training samples"),
+                            ("albedo_invert", "training samples"),
                             ("level_swap", "timesteps")):
             if not 0 <= getattr(self, name) <= 1:
                 raise InputError(f"{name} must be in [0, 1] (a share of the {share}), not {getattr(self, name)}")

@@ -318,9 +318,9 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
                       start_batches=(position // cfg.batch_size, cfg.batch_size), hue=cfg.hue_aug, zoom=cfg.zoom_aug,
                       normalize_height=cfg.normalize_height, relief_swap=cfg.relief_swap,
                       relief_flip=cfg.relief_flip, relief_flatten=cfg.relief_flatten,
-                      level_redraw=cfg.level_redraw)
+                      level_redraw=cfg.level_redraw, albedo_invert=cfg.albedo_invert)
     if ds.missing_envmaps and main and not quiet:
-        log(f"relief swap/flip/flatten, level redraw: the shards' environment maps ({ds.missing_envmaps}) are not there; the new photos use "
+        log(f"relief swap/flip/flatten, level redraw, albedo invert: the shards' environment maps ({ds.missing_envmaps}) are not there; the new photos use "
             "procedural skies only")
     loader = DataLoader(ds, batch_size=cfg.batch_size, num_workers=cfg.num_workers, drop_last=True)
     batches = iter(loader)
