@@ -1,6 +1,6 @@
 """Training data: generation speed, and statistics of the procedural materials (per category,
 and over the datasets of each mix, `dataset synth --mix`; how relief is spread among them
-as well as its mean) beside the real ones of
+as well as its mean; whether the raised parts are the lighter or the darker) beside the real ones of
 ../shared/data/materials (the gap between them is the point). A table.
 Run: .venv/bin/python bench/data.py
 """
@@ -20,11 +20,18 @@ MIX_SAMPLES = 130
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 
+def _correlation(a: torch.Tensor, b: torch.Tensor) -> float:
+    a, b = a.flatten().double(), b.flatten().double()
+    a, b = a - a.mean(), b - b.mean()
+    den = float(a.norm() * b.norm())
+    return float((a * b).sum()) / den if den > 1e-12 else 0.0
+
+
 def stats(m) -> dict:
     lum = (0.2126 * m.basecolor[0] + 0.7152 * m.basecolor[1] + 0.0722 * m.basecolor[2])
     return {"albedo": float(lum.mean()), "albedo_sd": float(lum.std()), "rough": float(m.roughness.mean()),
             "rough_sd": float(m.roughness.std()), "metal": float((m.metallic > 0.5).float().mean()),
-            "slope": float(m.normal[:2].abs().mean())}
+            "slope": float(m.normal[:2].abs().mean()), "lum_height": _correlation(lum, m.height[0])}
 
 
 #: A material whose mean normal slope is below this is "nearly flat" (seven of the twelve
@@ -34,12 +41,16 @@ FLAT_SLOPE = 0.03
 
 def row(name: str, items: list[dict]) -> str:
     """Means over the materials, then how relief is spread among them: the median slope and
-    the share of nearly flat materials (a mean slope can hide that most are flat)."""
+    the share of nearly flat materials (a mean slope can hide that most are flat); then the
+    mean correlation of the albedo's luminance with the height, and the share of materials
+    whose raised parts are the darker (a negative correlation)."""
     keys = ["albedo", "albedo_sd", "rough", "rough_sd", "metal", "slope"]
     vals = [sum(i[k] for i in items) / len(items) for k in keys]
     slopes = torch.tensor([i["slope"] for i in items])
     vals += [float(slopes.median()), float((slopes < FLAT_SLOPE).float().mean())]
-    return f"| {name} | " + " | ".join(f"{v:.2f}" for v in vals) + " |"
+    corr = [i["lum_height"] for i in items]
+    vals += [sum(corr) / len(corr), sum(c < 0 for c in corr) / len(corr)]
+    return f"| {name} | " + " | ".join(f"{v:+.2f}" if k == len(vals) - 2 else f"{v:.2f}" for k, v in enumerate(vals)) + " |"
 
 
 def main() -> None:
@@ -62,8 +73,8 @@ def main() -> None:
         print(f"| {size} | {n / (time.perf_counter() - t):.2f} |", flush=True)
     print("\nper category (8 samples at 256) against the real materials (1024 px resized to 256)")
     print("| set | albedo (lum) | albedo spread | roughness | roughness spread | metal fraction | mean normal slope "
-          f"| median slope | share nearly flat (slope < {FLAT_SLOPE}) |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          f"| median slope | share nearly flat (slope < {FLAT_SLOPE}) | albedo-height corr. | share raised darker |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     everything = []
     for c in ALL_CATEGORIES:
         items = [stats(make(c, 256, torch.Generator().manual_seed(k))[0]) for k in range(8)]
@@ -75,15 +86,11 @@ def main() -> None:
         print(row(f"**all procedural, mix {mix}** ({MIX_SAMPLES} samples)",
                   [stats(make_material(2, k, 256, mix=mix)[2]) for k in range(MIX_SAMPLES)]))
     if (SHARED / "materials").is_dir():
-        import json
+        # the height the right way up, as eval reads it
+        from controlmat.eval.report import load_target
 
-        from controlmat.material.io import read_material
-
-        real = []
-        for folder in sorted((SHARED / "materials").iterdir()):
-            meta = json.loads((folder / "meta.json").read_text())
-            m = read_material(folder, normal=meta["normal_convention"]["final"].lower(), resize=True).resize(256)
-            real.append(stats(m))
+        real = [stats(load_target(folder, 256)) for folder in sorted((SHARED / "materials").iterdir())
+                if folder.is_dir()]
         print(row("**real (shared/data)**", real))
 
 
