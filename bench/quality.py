@@ -7,11 +7,13 @@ With --colours off,mean the model is scored with each capture colour anchoring (
 same captures; material.colour), each also in the ratios to the trivial and heuristic baselines,
 with 95% paired bootstrap intervals over the materials (eval.metrics.ratio_ci95).
 Run: .venv/bin/python bench/quality.py [--size 512] [--steps 50] [--model DIR] [--colours off,mean] [--out DIR]
+     [--tables-from DIR: the tables of an earlier --out, nothing run]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import tempfile
 from pathlib import Path
@@ -40,6 +42,8 @@ def main() -> int:
     ap.add_argument("--out", default=None, help="keep the reports here (default: a temporary folder)")
     ap.add_argument("--colours", default=None,
                     help="capture colour anchorings to score, e.g. off,mean,local (default: the model's recommended)")
+    ap.add_argument("--tables-from", default=None, metavar="DIR",
+                    help="print the tables of an earlier run's --out folder (same --model and --colours), running nothing")
     a = ap.parse_args()
     if not MATERIALS.is_dir():
         print(f"{MATERIALS} is absent: no quality table (the real materials are not in this checkout)")
@@ -47,10 +51,18 @@ def main() -> int:
     model = a.model or str(SHIPPED)
     variants = [f"{model}@{c.strip()}" for c in a.colours.split(",")] if a.colours else [model]
     methods = [*variants, "trivial", "heuristic"]
-    with tempfile.TemporaryDirectory() as d:
-        out = Path(a.out) if a.out else Path(d) / "cmp"
-        rs = compare(MATERIALS, methods, out, size=a.size, steps=a.steps, seed=0, overwrite=True,
-                     progress=lambda name, s: print(f"  {name}: renderings {s['renderings']:.3f}", file=sys.stderr, flush=True))
+    if a.tables_from:  # the reports of an earlier run with the same methods: its tables again, nothing run
+        folder = Path(a.tables_from)
+        missing = [m for m in methods if not (folder / method_label(m) / "metrics.json").is_file()]
+        if missing:
+            ap.error(f"{folder}: no report of {', '.join(missing)} (give the --model and --colours of that run)")
+        rs = {method_label(m): json.loads((folder / method_label(m) / "metrics.json").read_text()) for m in methods}
+    else:
+        with tempfile.TemporaryDirectory() as d:
+            out = Path(a.out) if a.out else Path(d) / "cmp"
+            rs = compare(MATERIALS, methods, out, size=a.size, steps=a.steps, seed=0, overwrite=True,
+                         progress=lambda name, s: print(f"  {name}: renderings {s['renderings']:.3f}", file=sys.stderr,
+                                                        flush=True))
     label = method_label(variants[0])
     print(f"{len(rs[label]['materials'])} materials at {a.size} px, {a.steps} DDIM steps, seed 0; lights: "
           + ", ".join(rs[label]["lights"]) + "; input photos under the first, rotated 45 degrees, the relief "

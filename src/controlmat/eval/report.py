@@ -334,7 +334,7 @@ def ratio_cell(r: dict | None) -> str:
     """One ratio_ci95 result as a table cell: ratio [interval], wins/n."""
     if r is None:
         return "-"
-    return f"{r['ratio']:.2f} [{r['lo']:.2f}, {r['hi']:.2f}], {r['wins']}/{r['n']}"
+    return f"{r['ratio']:.3f} [{r['lo']:.3f}, {r['hi']:.3f}], {r['wins']}/{r['n']}"
 
 
 def ratio_lines(ratios: dict, n: int) -> list[str]:
