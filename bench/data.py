@@ -15,23 +15,17 @@ import torch
 from controlmat.data.procedural.mixes import MIXES
 from controlmat.data.procedural.recipes import ALL_CATEGORIES, CATEGORIES, make
 from controlmat.data.shards import make_material, make_sample
+from controlmat.eval.metrics import correlation
 
 MIX_SAMPLES = 130
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-
-
-def _correlation(a: torch.Tensor, b: torch.Tensor) -> float:
-    a, b = a.flatten().double(), b.flatten().double()
-    a, b = a - a.mean(), b - b.mean()
-    den = float(a.norm() * b.norm())
-    return float((a * b).sum()) / den if den > 1e-12 else 0.0
 
 
 def stats(m) -> dict:
     lum = (0.2126 * m.basecolor[0] + 0.7152 * m.basecolor[1] + 0.0722 * m.basecolor[2])
     return {"albedo": float(lum.mean()), "albedo_sd": float(lum.std()), "rough": float(m.roughness.mean()),
             "rough_sd": float(m.roughness.std()), "metal": float((m.metallic > 0.5).float().mean()),
-            "slope": float(m.normal[:2].abs().mean()), "lum_height": _correlation(lum, m.height[0])}
+            "slope": float(m.normal[:2].abs().mean()), "lum_height": correlation(lum, m.height[0])}
 
 
 #: A material whose mean normal slope is below this is "nearly flat" (seven of the twelve

@@ -26,17 +26,9 @@ MATERIALS = ROOT.parent / "shared" / "data" / "materials"
 SCALES = (0.0, 0.25, 0.5, 1.0, 2.0)
 
 
-def correlation(a: torch.Tensor, b: torch.Tensor) -> float:
-    """Pearson correlation of two maps (0 where either is constant)."""
-    a, b = a.flatten().double(), b.flatten().double()
-    a, b = a - a.mean(), b - b.mean()
-    den = float(a.norm() * b.norm())
-    return float((a * b).sum()) / den if den > 1e-12 else 0.0
-
-
 def relief_rows(pred, target, photo) -> dict:
     from controlmat.data.procedural.mixes import scale_relief
-    from controlmat.eval.metrics import normal_cosine
+    from controlmat.eval.metrics import correlation, normal_cosine
     from controlmat.render.tonemap import luminance
 
     lum = luminance(photo)

@@ -35,10 +35,13 @@ def test_the_truth_scores_zero_at_its_own_slopes_and_the_flat_normal_at_scale_ze
 
 def test_half_the_relief_is_best_doubled_and_an_inside_out_relief_is_worse_than_none(material):
     from controlmat.data.datasets import flatten_relief, flip_relief
+    from controlmat.eval.metrics import correlation
 
     half = relief_signal.relief_rows(flatten_relief(material, 0.5), material, material.basecolor)["normal"]
     assert min(range(len(half)), key=half.__getitem__) == relief_signal.SCALES.index(2.0)
     inside_out = relief_signal.relief_rows(flip_relief(material), material, material.basecolor)
     assert inside_out["normal"][relief_signal.SCALES.index(1.0)] > inside_out["normal"][0]
     assert inside_out["height_truth"] == pytest.approx(-1.0)
-    assert relief_signal.correlation(torch.ones(4, 4), torch.rand(4, 4)) == 0.0
+    assert correlation(torch.ones(4, 4), torch.rand(4, 4)) == 0.0
+    x = torch.rand(4, 4)
+    assert correlation(x, 3 * x + 1) == pytest.approx(1.0) and correlation(x, -x) == pytest.approx(-1.0)

@@ -7,6 +7,7 @@
 - :func:`ssim`: structural similarity (Wang et al. 2004; 11-tap Gaussian window, sigma 1.5);
 - :func:`seam_score`, :func:`patch_seam_score`: seams at tile borders and at patch borders;
 - :func:`chroma_kept`: how much of the basecolors' colour (away from grey) an estimate keeps;
+- :func:`correlation`: Pearson correlation of two maps (does a height follow the colours?);
 - :func:`ratio_ci95`: a method's mean error over a baseline's, with a paired bootstrap
   interval over the materials, and on how many materials it is the lower.
 """
@@ -110,6 +111,14 @@ def mean_ci95(values: list[float]) -> tuple[float, float]:
     sd = math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1))
     t = {2: 12.706, 3: 4.303, 4: 3.182, 5: 2.776, 6: 2.571, 7: 2.447, 8: 2.365, 9: 2.306, 10: 2.262}.get(n, 1.96)
     return mean, t * sd / math.sqrt(n)
+
+
+def correlation(a: torch.Tensor, b: torch.Tensor) -> float:
+    """Pearson correlation of two maps of the same size (0 where either is constant)."""
+    a, b = a.flatten().double(), b.flatten().double()
+    a, b = a - a.mean(), b - b.mean()
+    den = float(a.norm() * b.norm())
+    return float((a * b).sum()) / den if den > 1e-12 else 0.0
 
 
 def ratio_ci95(values: list[float], baseline: list[float], *, draws: int = 10_000,
