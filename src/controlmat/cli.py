@@ -283,12 +283,6 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
 
 
 # --------------------------------------------------------------------------- training
-TRAIN_FLAGS = ("preset", "init", "val_data", "max_steps", "batch_size", "grad_accum", "lr", "warmup", "size",
-               "mixed_precision", "seed", "save_every", "val_every", "log_every", "ema_decay", "gan_start",
-               "lpips", "perceptual", "num_workers", "warm_start", "hue_aug", "zoom_aug", "relief_swap", "relief_flip",
-               "relief_flatten", "level_redraw", "albedo_invert", "noise_offset", "level_swap", "map_weight", "schedule", "prediction")
-
-
 #: The training augmentations, each a share of the samples (0-1): flag -> help.
 AUGMENTATION_FLAGS = {
     "hue-aug": "share of samples whose basecolor and photo are turned by a random hue (0-1)",
@@ -309,6 +303,12 @@ AUGMENTATION_FLAGS = {
                      "light, hue and relief kept) and photographed anew, so that the low parts are not taken to be "
                      "the dark ones (0-1; 0 = off)",
 }
+
+
+TRAIN_FLAGS = ("preset", "init", "val_data", "max_steps", "batch_size", "grad_accum", "lr", "warmup", "size",
+               "mixed_precision", "seed", "save_every", "val_every", "log_every", "ema_decay", "gan_start",
+               "lpips", "perceptual", "num_workers", "warm_start", "noise_offset", "level_swap", "map_weight",
+               "schedule", "prediction", *(flag.replace("-", "_") for flag in AUGMENTATION_FLAGS))
 
 
 def cmd_train(args: argparse.Namespace) -> int:

@@ -513,11 +513,8 @@ def test_invert_albedo_turns_the_brightness_over_and_keeps_the_rest(shards):
     L' is the same everywhere, the correlation of the luminance with the height changes
     sign, the relief and the other maps are kept, and without clamping it is its own inverse."""
     from controlmat.data.datasets import invert_albedo
+    from controlmat.eval.metrics import correlation as corr
     from controlmat.render.tonemap import luminance
-
-    def corr(a, b):
-        a, b = a.flatten() - a.mean(), b.flatten() - b.mean()
-        return float((a * b).sum() / (a.norm() * b.norm()))
 
     m = list(_decoded_by_key(shards).values())[0]
     lum = luminance(m.basecolor)

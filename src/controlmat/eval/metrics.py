@@ -121,8 +121,12 @@ def correlation(a: torch.Tensor, b: torch.Tensor) -> float:
     return float((a * b).sum()) / den if den > 1e-12 else 0.0
 
 
-def ratio_ci95(values: list[float], baseline: list[float], *, draws: int = 10_000,
-               seed: int = 0) -> dict | None:
+#: ratio_ci95's bootstrap: draws and seed (reports say them)
+BOOTSTRAP_DRAWS, BOOTSTRAP_SEED = 10_000, 0
+
+
+def ratio_ci95(values: list[float], baseline: list[float], *, draws: int = BOOTSTRAP_DRAWS,
+               seed: int = BOOTSTRAP_SEED) -> dict | None:
     """A method's mean error over a baseline's on the same materials, with a 95% paired
     bootstrap interval: the materials are drawn with replacement ``draws`` times (seeded,
     so a report is reproducible) and the ratio of the sums taken on each draw; the interval

@@ -339,11 +339,11 @@ def ratio_cell(r: dict | None) -> str:
 
 def ratio_lines(ratios: dict, n: int) -> list[str]:
     """The markdown section of comparison.md that :func:`baseline_ratios` fills."""
-    from controlmat.eval.metrics import ratio_verdict
+    from controlmat.eval.metrics import BOOTSTRAP_DRAWS, BOOTSTRAP_SEED, ratio_verdict
 
     lines = ["", "## Against the baselines", "",
              f"Each method's mean error over the baseline's (lower is better), with its 95% paired bootstrap "
-             f"interval over the {n} materials (10,000 draws, seed 0), and on how many materials its error is "
+             f"interval over the {n} materials ({BOOTSTRAP_DRAWS:,} draws, seed {BOOTSTRAP_SEED}), and on how many materials its error is "
              "the lower. An interval that holds 1 says the method is no different from the baseline on "
              "this set, not that it is worse or better.", "",
              "| method | against | " + " | ".join(RATIO_KEYS) + " |", "|---" * (len(RATIO_KEYS) + 2) + "|"]

@@ -16,6 +16,10 @@ STAGES = ("vae", "matgen", "controlnet", "prior", "levels", "estimator")
 RUNS_DIR = Path(os.environ.get("CONTROLMAT_RUNS", Path.home() / ".cache" / "controlmat" / "runs"))
 
 
+#: The augmentations that each change a share of the training samples (ShardDataset's).
+SAMPLE_SHARES = ("hue_aug", "zoom_aug", "relief_swap", "relief_flip", "relief_flatten", "level_redraw", "albedo_invert")
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     stage: str
@@ -130,11 +134,7 @@ class TrainConfig:
             raise InputError("gradient_weight and latent_noise must be at least 0")
         if self.noise_offset < 0:
             raise InputError("noise_offset must be at least 0")
-        for name, share in (("hue_aug", "training samples"), ("zoom_aug", "training samples"),
-                            ("relief_swap", "training samples"), ("relief_flip", "training samples"),
-                            ("relief_flatten", "training samples"), ("level_redraw", "training samples"),
-                            ("albedo_invert", "training samples"),
-                            ("level_swap", "timesteps")):
+        for name, share in (*((n, "training samples") for n in SAMPLE_SHARES), ("level_swap", "timesteps")):
             if not 0 <= getattr(self, name) <= 1:
                 raise InputError(f"{name} must be in [0, 1] (a share of the {share}), not {getattr(self, name)}")
         if self.control_lr_scale <= 0:

@@ -320,8 +320,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
                       relief_flip=cfg.relief_flip, relief_flatten=cfg.relief_flatten,
                       level_redraw=cfg.level_redraw, albedo_invert=cfg.albedo_invert)
     if ds.missing_envmaps and main and not quiet:
-        log(f"relief swap/flip/flatten, level redraw, albedo invert: the shards' environment maps ({ds.missing_envmaps}) are not there; the new photos use "
-            "procedural skies only")
+        log(f"the augmented samples photographed anew: the shards' environment maps ({ds.missing_envmaps}) are not "
+            "there; their new photos use procedural skies only")
     loader = DataLoader(ds, batch_size=cfg.batch_size, num_workers=cfg.num_workers, drop_last=True)
     batches = iter(loader)
     csv_log = CSVLog(run / "logs" / "train.csv", step) if main else None
