@@ -29,6 +29,7 @@ SECTIONS = {  # name: (title for a new section, command)
     "relief_direction": ("Can the photo tell raised from sunk? (`bench/relief_direction.py`)", ["bench/relief_direction.py"]),
     "relief_signal": ("Is a method's relief signal or noise? (`bench/relief_signal.py`)",
                       ["bench/relief_signal.py", "--method", "heuristic"]),
+    "roughness_signal": ("Can the photo tell the roughness? (`bench/roughness_signal.py`)", ["bench/roughness_signal.py"]),
     "tileability": ("Tileability of the outputs (`bench/tileability.py`)", ["bench/tileability.py"]),
     "categories": ("Contact sheet of the training data (`bench/categories.py`)", ["bench/categories.py"]),
     "vae_norm": ("Can the small VAE learn a flat colour? (`bench/vae_norm.py`)", ["bench/vae_norm.py"]),

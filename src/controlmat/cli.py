@@ -435,7 +435,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     methods = [m.strip() for m in args.method.split(",") if m.strip()]
     common = dict(size=args.size, photos=args.photos, steps=args.steps, seed=args.seed, overwrite=args.overwrite,
                   progress=progress, lpips=args.lpips, envmaps=args.envmaps, guidance=args.guidance,
-                  self_occlusion=not args.no_self_occlusion)
+                  self_occlusion=not args.no_self_occlusion, input_fov=args.input_fov)
     if len(methods) > 1:
         from controlmat.eval.report import compare
 
@@ -697,6 +697,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--photos", default=None, help="real photos named <material>.* (default: rendered)")
     p.add_argument("--no-self-occlusion", action="store_true",
                    help="render the input photos without the relief's own shadows (the photos of sessions 1-25)")
+    p.add_argument("--input-fov", type=float, default=None, metavar="DEG",
+                   help="render the input photos with a perspective camera of this horizontal field of view, as a "
+                   "phone's photo (default: orthographic, straight down, where a flat material's roughness cannot "
+                   "be seen; bench/roughness_signal.py)")
     p.add_argument("--size", type=int, default=512)
     p.add_argument("--steps", type=int, default=50)
     p.add_argument("--seed", type=int, default=0)

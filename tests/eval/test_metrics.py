@@ -111,6 +111,14 @@ def test_eval_cli_writes_report_and_figures(tmp_path):
                  "-o", str(tmp_path / "plain"), "--quiet", "--no-self-occlusion"]) == 0
     assert json.loads((tmp_path / "plain" / "metrics.json").read_text())["self_occlusion"] is False
     assert "--no-self-occlusion" in (tmp_path / "plain" / "report.md").read_text()
+    assert doc["input_fov"] is None and "orthographic" in text
+    assert main(["eval", "--materials", str(tmp_path / "mats"), "--method", "trivial", "--size", "32",
+                 "-o", str(tmp_path / "fov"), "--quiet", "--input-fov", "40"]) == 0
+    assert json.loads((tmp_path / "fov" / "metrics.json").read_text())["input_fov"] == 40.0
+    assert "perspective camera of 40 degrees" in (tmp_path / "fov" / "report.md").read_text()
+    assert main(["eval", "--materials", str(tmp_path / "mats"), "--method", "trivial", "--size", "32",
+                 "-o", str(tmp_path / "badfov"), "--quiet", "--input-fov", "180"]) == 2
+    assert not (tmp_path / "badfov").exists()
     assert main(["eval", "--materials", str(tmp_path / "nothing"), "--method", "trivial",
                  "-o", str(tmp_path / "r2"), "--quiet"]) == 2
 
@@ -125,6 +133,23 @@ def test_the_evaluation_photo_shows_the_reliefs_own_shadows():
     c = m.shape[0] // 2
     assert float(occluded[:, c, c].mean()) < float(plain[:, c, c].mean()) - 0.02  # the pit's floor is shaded
     assert float((occluded - plain)[:, 0, 0].abs().max()) < 0.02  # the open plane is not
+
+
+def test_the_perspective_evaluation_photo_shows_a_flat_materials_roughness():
+    # orthographically a flat material's roughness recolours the photo uniformly; in
+    # perspective the environment's reflection moves across it (bench/roughness_signal.py)
+    from controlmat.eval.report import eval_lights, input_photo
+
+    light = eval_lights()[0]
+
+    def photos(fov):
+        return [input_photo(MaterialMaps.from_maps(torch.full((3, 32, 32), 0.5), roughness=torch.full((1, 32, 32), r),
+                                                   metallic=torch.ones(1, 32, 32)), light, fov=fov) for r in (0.2, 0.8)]
+
+    for photo in photos(None):
+        assert float(photo.std(dim=(-2, -1)).max()) < 1e-4  # one colour at every pixel
+    smooth, rough = photos(40.0)
+    assert float((smooth - rough).std(dim=(-2, -1)).max()) > 0.01  # no uniform recolouring turns one into the other
 
 
 def test_eval_reads_a_depth_map_the_right_way_up(tmp_path):

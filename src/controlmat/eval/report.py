@@ -23,7 +23,7 @@ from controlmat.errors import InputError
 from controlmat.eval.metrics import flip, map_rmse, mean_ci95, rerender_rmse, ssim
 from controlmat.material.maps import MaterialMaps
 from controlmat.render.lights import FlashLight, load_environment, procedural_sky
-from controlmat.render.shading import render
+from controlmat.render.shading import Camera, render
 from controlmat.render.tonemap import to_display
 
 SHARED_ENVMAPS = Path(__file__).resolve().parents[3].parent / "shared" / "data" / "envmaps"
@@ -52,13 +52,24 @@ def eval_lights(envmap_dir: Path | None = None) -> tuple[list, list[list], list[
     return [envs[0].rotated(45)], setups, [f"{names[0]}", f"{names[1]} (rot 120)", "sky", "flash"]
 
 
-def input_photo(target: MaterialMaps, input_light: list, *, self_occlusion: bool = True) -> torch.Tensor:
+def input_photo(target: MaterialMaps, input_light: list, *, self_occlusion: bool = True,
+                fov: float | None = None) -> torch.Tensor:
     """The evaluation's photo of ``target`` (3, H, W), sRGB: rendered under the input light
     with the relief shadowing itself (render/occlusion.py), as in a photograph and in the
     training photos. Without it, shading alone cannot tell a raised relief from a sunk one
-    (render/occlusion.py); ``self_occlusion=False`` gives the photos of sessions 1-25."""
+    (render/occlusion.py); ``self_occlusion=False`` gives the photos of sessions 1-25.
+
+    ``fov``: None, the orthographic camera straight down (the evaluation's default), or a
+    perspective camera of that horizontal field of view (degrees) whose image the sample
+    fills, as a phone's photo. Orthographically a flat material's roughness only recolours
+    the photo uniformly, so no method can read it (bench/roughness_signal.py); in
+    perspective the environment's reflection moves across the image and shows it."""
+    if fov is not None and not 0 < fov < 180:
+        raise InputError(f"the input photos' field of view (--input-fov) must be between 0 and 180 degrees, "
+                         f"got {fov}")
+    camera = Camera(fov=None if fov is None else float(fov))
     with torch.no_grad():
-        return to_display(render(target, input_light, self_occlusion=self_occlusion))
+        return to_display(render(target, input_light, camera, self_occlusion=self_occlusion))
 
 
 def load_target(folder: Path, size: int) -> MaterialMaps:
@@ -183,10 +194,12 @@ def figure_row(photo: torch.Tensor, m: MaterialMaps, renders: list[torch.Tensor]
 
 def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int = 512, photos: str | Path | None = None,
              steps: int = 50, seed: int = 0, overwrite: bool = False, progress=None, lpips: str | None = None,
-             envmaps: str | Path | None = None, guidance: float | None = None, self_occlusion: bool = True) -> dict:
+             envmaps: str | Path | None = None, guidance: float | None = None, self_occlusion: bool = True,
+             input_fov: float | None = None) -> dict:
     """Evaluate ``method`` on every material folder under ``materials``; see the module.
     ``lpips``: LPIPS weights (safetensors) to add LPIPS of the renderings (Table 2).
-    ``self_occlusion``: the rendered input photos' relief shadows itself (:func:`input_photo`)."""
+    ``self_occlusion``: the rendered input photos' relief shadows itself; ``input_fov``:
+    their camera, orthographic (None) or perspective (:func:`input_photo`)."""
     from controlmat.material.images import write_image
     from controlmat.material.io import atomic_folder, load_photo
 
@@ -204,7 +217,8 @@ def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int =
 
         lp = LPIPS.from_file(lpips)
     results: dict = {"method": method, "size": size, "lights": light_names, "materials": {}, "lpips": bool(lp),
-                     "self_occlusion": None if photos is not None else bool(self_occlusion)}
+                     "self_occlusion": None if photos is not None else bool(self_occlusion),
+                     "input_fov": None if photos is not None or input_fov is None else float(input_fov)}
     with atomic_folder(out, overwrite=overwrite) as tmp:
         (tmp / "figures").mkdir()
         for folder in folders:
@@ -216,7 +230,7 @@ def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int =
                 photo = torch.nn.functional.interpolate(load_photo(candidates[0])[None], size=(size, size),
                                                         mode="bilinear", antialias=True)[0]
             else:
-                photo = input_photo(target, input_light, self_occlusion=self_occlusion)
+                photo = input_photo(target, input_light, self_occlusion=self_occlusion, fov=input_fov)
             with torch.no_grad():
                 pred = run(photo)
             scores = map_rmse(pred, target)
@@ -289,7 +303,11 @@ def _photo_line(results: dict) -> list[str]:
         return []
     how = ("the relief shadowing itself" if occluded
            else "without the relief's own shadows (`--no-self-occlusion`, the photos of sessions 1-25)")
-    return [f"Input photos: each target rendered under {results['lights'][0]} (rotated 45 degrees), {how}.", ""]
+    fov = results.get("input_fov")
+    camera = ("seen straight down by an orthographic camera" if fov is None
+              else f"seen by a perspective camera of {fov:g} degrees (`--input-fov`)")
+    return [f"Input photos: each target rendered under {results['lights'][0]} (rotated 45 degrees), {how}, "
+            f"{camera}.", ""]
 
 
 TABLE_KEYS = ("renderings", "basecolor", "normal", "height", "roughness", "metallic", "ssim_renderings",
