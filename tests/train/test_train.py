@@ -1027,6 +1027,14 @@ def test_a_controlnet_run_with_a_relief_augmentation_records_it(chain, shards, t
     assert len(losses(out)) == 2
 
 
+def test_the_cli_augmentation_flags_are_the_configs_sample_shares():
+    # two lists of one set of names: the CLI imports the config lazily, so neither derives the other
+    from controlmat.cli import AUGMENTATION_FLAGS
+    from controlmat.train.config import SAMPLE_SHARES
+
+    assert [flag.replace("-", "_") for flag in AUGMENTATION_FLAGS] == list(SAMPLE_SHARES)
+
+
 def test_a_map_weight_adds_the_map_loss_to_a_controlnet_run(chain, shards, tmp_path):
     """--map-weight: the ControlNet's loss is its noise MSE plus the weighted map loss (both
     logged), the run records the weight; other stages and negative weights are refused."""

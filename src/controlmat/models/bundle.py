@@ -155,7 +155,9 @@ def save_bundle(bundle: Bundle, dst: str | os.PathLike, *, dtype: torch.dtype | 
 def _copy_to(model: nn.Module, dtype: torch.dtype) -> nn.Module:
     import copy
 
-    return copy.deepcopy(model).to(dtype)
+    # nn.Module.to, not diffusers' override: that one warns about float32-only modules on
+    # every cast, and these networks have none
+    return nn.Module.to(copy.deepcopy(model), dtype)
 
 
 def default_card(doc: dict) -> str:
