@@ -64,12 +64,16 @@ def input_photo(target: MaterialMaps, input_light: list, *, self_occlusion: bool
     fills, as a phone's photo. Orthographically a flat material's roughness only recolours
     the photo uniformly, so no method can read it (bench/roughness_signal.py); in
     perspective the environment's reflection moves across the image and shows it."""
+    with torch.no_grad():
+        return to_display(render(target, input_light, input_camera(fov), self_occlusion=self_occlusion))
+
+
+def input_camera(fov: float | None) -> Camera:
+    """The input photos' camera: orthographic (None) or perspective of ``fov`` degrees."""
     if fov is not None and not 0 < fov < 180:
         raise InputError(f"the input photos' field of view (--input-fov) must be between 0 and 180 degrees, "
                          f"got {fov}")
-    camera = Camera(fov=None if fov is None else float(fov))
-    with torch.no_grad():
-        return to_display(render(target, input_light, camera, self_occlusion=self_occlusion))
+    return Camera(fov=None if fov is None else float(fov))
 
 
 def load_target(folder: Path, size: int) -> MaterialMaps:
@@ -209,6 +213,7 @@ def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int =
         raise InputError(f"{materials}: no material folders")
     if envmaps is not None and not Path(envmaps).is_dir():
         raise InputError(f"{envmaps}: no such folder of environment maps")
+    input_camera(input_fov)  # a bad field of view is refused before the method loads
     input_light, setups, light_names = eval_lights(Path(envmaps) if envmaps else None)
     run = method_fn(method, steps, seed, guidance)
     lp = None
