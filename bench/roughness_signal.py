@@ -57,8 +57,7 @@ def signal(target, light, camera) -> tuple[float, float]:
 
 
 def main() -> int:
-    from controlmat.eval.report import eval_lights, load_target
-    from controlmat.render.shading import Camera
+    from controlmat.eval.report import eval_lights, input_camera, load_target
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--size", type=int, default=256)
@@ -68,8 +67,8 @@ def main() -> int:
         print(f"{MATERIALS} is absent: no table (the real materials are not in this checkout)")
         return 0
     (light,), _, names = eval_lights()
-    cameras = {"orthographic (eval)": Camera()}
-    cameras.update({f"fov {f}": Camera(fov=float(f)) for f in a.fovs.split(",")})
+    cameras = {"orthographic (eval)": input_camera(None)}  # the cameras of `controlmat eval [--input-fov F]`
+    cameras.update({f"fov {f}": input_camera(float(f)) for f in a.fovs.split(",")})
     rows = {}
     with torch.no_grad():
         for folder in sorted(p for p in MATERIALS.iterdir() if p.is_dir()):
