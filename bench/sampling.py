@@ -52,6 +52,10 @@ DEFAULT_VARIANTS = {  # explicit: a field left out takes the model's recommended
                                                        "average": 4},
 }
 BASELINES = ("trivial", "heuristic")
+#: The held-out set of configs/README.md (session 26 on: self-occluded photos, mix 4).
+DEFAULT_VAL = Path.home() / ".cache" / "controlmat" / "data" / "val256-s1-m4o"
+VAL_COMMAND = (f"controlmat dataset synth --out {DEFAULT_VAL} --count 64 --size 256 --seed 1 --mix 4 "
+               "--envmaps ../shared/data/envmaps --jobs 2")
 ESTIMATOR = "estimator (the model's, alone)"
 #: White points (linear sRGB, relative to 6500 K) of blackbody light at these temperatures.
 TINTS = {"3000 K": (1.0, 0.71, 0.42), "4000 K": (1.0, 0.82, 0.64), "5000 K": (1.0, 0.90, 0.81),
@@ -85,7 +89,8 @@ def main() -> int:
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--model", default=None)
-    ap.add_argument("--val", default=str(Path.home() / ".cache" / "controlmat" / "data" / "val256-s1"))
+    ap.add_argument("--val", default=str(DEFAULT_VAL),
+                    help=f"held-out shard folder (default {DEFAULT_VAL}; made by: {VAL_COMMAND})")
     ap.add_argument("--count", type=int, default=24)
     ap.add_argument("--size", type=int, default=128)
     ap.add_argument("--steps", type=int, default=25)
@@ -111,6 +116,10 @@ def main() -> int:
         ap.error("--tints and --eval-light (or --relief-swap/-flip/-flatten) are two different photos of the samples: "
                  "choose one")
     variants = json.loads(a.variants) if a.variants else DEFAULT_VARIANTS
+    if not sorted(Path(a.val).glob("shard-*.tar")):
+        print(f"{a.val}: no held-out shards (shard-*.tar) there. Make them with\n  {VAL_COMMAND}\n"
+              "or name another folder with --val.", file=sys.stderr)
+        return 2
     bundle = load_bundle(a.model or default_model_dir()).channels_last()
     if a.estimator and bundle.estimator is None:
         ap.error(f"{a.model or 'the shipped model'}: no map estimator (estimator/) to score")
