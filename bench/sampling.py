@@ -77,6 +77,7 @@ def tinted(photos):
 def main() -> int:
     import torch
 
+    from controlmat.errors import InputError
     from controlmat.eval.baselines import heuristic, trivial
     from controlmat.eval.metrics import chroma_kept, map_rmse, rerender_rmse
     from controlmat.eval.report import eval_lights
@@ -116,14 +117,14 @@ def main() -> int:
         ap.error("--tints and --eval-light (or --relief-swap/-flip/-flatten) are two different photos of the samples: "
                  "choose one")
     variants = json.loads(a.variants) if a.variants else DEFAULT_VARIANTS
-    if not sorted(Path(a.val).glob("shard-*.tar")):
-        print(f"{a.val}: no held-out shards (shard-*.tar) there. Make them with\n  {VAL_COMMAND}\n"
-              "or name another folder with --val.", file=sys.stderr)
+    try:  # before the model loads: without its held-out set the bench has nothing to score
+        batch = val_batch(a.val, a.size, a.count)
+    except InputError as e:
+        print(f"{e}. Make them with\n  {VAL_COMMAND}\nor name another folder with --val.", file=sys.stderr)
         return 2
     bundle = load_bundle(a.model or default_model_dir()).channels_last()
     if a.estimator and bundle.estimator is None:
         ap.error(f"{a.model or 'the shipped model'}: no map estimator (estimator/) to score")
-    batch = val_batch(a.val, a.size, a.count)
     if a.tints:
         batch["photo"] = tinted(batch["photo"])
     input_light, setups, _ = eval_lights(None)
