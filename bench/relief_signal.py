@@ -2,7 +2,9 @@
 photographed as `controlmat eval` photographs it, the normal error (cosine distance, as
 eval.metrics) of the method's normals with their slopes scaled by a (0 is the flat normal,
 1 the method's own), the correlation of its height with the truth's, and of each with the
-photo's luminance (does the height follow the colours?).
+photo's luminance (does the height follow the colours?), and the correlation with the truth
+its height would need to tie the constant 0.5 (eval.metrics.height_correlation_needed: the
+metric stretches every height to [0, 1], so a faint relief cannot hedge).
 
 Why: for small slopes the cosine distance is about half the squared slope error, so scaling
 a relief whose slopes correlate with the truth's by a small enough a always beats the flat
@@ -28,13 +30,14 @@ SCALES = (0.0, 0.25, 0.5, 1.0, 2.0)
 
 def relief_rows(pred, target, photo) -> dict:
     from controlmat.data.procedural.mixes import scale_relief
-    from controlmat.eval.metrics import correlation, normal_cosine
+    from controlmat.eval.metrics import correlation, height_correlation_needed, normal_cosine
     from controlmat.render.tonemap import luminance
 
     lum = luminance(photo)
     return {"normal": [normal_cosine(dataclasses.replace(pred, normal=scale_relief(pred.normal, a)), target)
                        for a in SCALES],
             "height_truth": correlation(pred.height, target.height),
+            "height_needed": height_correlation_needed(pred.height, target.height),
             "height_photo": correlation(pred.height, lum),
             "truth_photo": correlation(target.height, lum)}
 
@@ -64,17 +67,23 @@ def main() -> int:
                 rows[n] = relief_rows(run(photos[n]), t, photos[n])
         print(f"### {report.method_label(method)}\n")
         print("| material | " + " | ".join(f"normal, slopes x {s:g}" for s in SCALES)
-              + " | height corr. truth | height corr. photo | truth corr. photo |")
-        print("|---" * (len(SCALES) + 4) + "|")
+              + " | height corr. truth | height corr. needed | height corr. photo | truth corr. photo |")
+        print("|---" * (len(SCALES) + 5) + "|")
         for n, r in rows.items():
             print(f"| {n} | " + " | ".join(f"{v:.4f}" for v in r["normal"])
-                  + f" | {r['height_truth']:+.2f} | {r['height_photo']:+.2f} | {r['truth_photo']:+.2f} |")
+                  + f" | {r['height_truth']:+.2f} | {r['height_needed']:+.2f} | {r['height_photo']:+.2f}"
+                  f" | {r['truth_photo']:+.2f} |")
         mean = [sum(r["normal"][i] for r in rows.values()) / len(rows) for i in range(len(SCALES))]
-        avg = {k: sum(r[k] for r in rows.values()) / len(rows) for k in ("height_truth", "height_photo", "truth_photo")}
+        keys = ("height_truth", "height_needed", "height_photo", "truth_photo")
+        avg = {k: sum(r[k] for r in rows.values()) / len(rows) for k in keys}
         print("| **mean** | " + " | ".join(f"**{v:.4f}**" for v in mean)
-              + f" | {avg['height_truth']:+.2f} | {avg['height_photo']:+.2f} | {avg['truth_photo']:+.2f} |\n")
+              + f" | {avg['height_truth']:+.2f} | {avg['height_needed']:+.2f} | {avg['height_photo']:+.2f}"
+                  f" | {avg['truth_photo']:+.2f} |\n")
         best = min(range(len(SCALES)), key=mean.__getitem__)
-        print(f"Best slope scale on the mean: x {SCALES[best]:g} ({mean[best]:.4f}; the flat normal {mean[0]:.4f}).\n")
+        print(f"Best slope scale on the mean: x {SCALES[best]:g} ({mean[best]:.4f}; the flat normal {mean[0]:.4f}).")
+        above = sum(r["height_truth"] > r["height_needed"] for r in rows.values())
+        print(f"Height: correlated with the truth above what it needs to beat the constant 0.5 on {above} of "
+              f"{len(rows)} materials.\n")
     return 0
 
 

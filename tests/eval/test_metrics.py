@@ -7,6 +7,8 @@ import torch
 from controlmat.eval.baselines import heuristic, trivial
 from controlmat.eval.metrics import (
     chroma_kept,
+    correlation,
+    height_correlation_needed,
     map_rmse,
     mean_ci95,
     normal_cosine,
@@ -33,6 +35,30 @@ def test_height_rmse_uses_normalised_heights():
     a = MaterialMaps.from_maps(torch.zeros(3, 4, 4), height=h)
     b = MaterialMaps.from_maps(torch.zeros(3, 4, 4), height=h * 0.5 + 0.2)  # same shape, other range
     assert map_rmse(a, b)["height"] == pytest.approx(0, abs=1e-6)
+
+
+def test_a_height_beats_the_constant_exactly_when_its_correlation_exceeds_the_one_needed():
+    g = torch.Generator().manual_seed(0)
+    constant = MaterialMaps.from_maps(torch.zeros(3, 32, 32), height=torch.full((1, 32, 32), 0.3))
+    wins = []
+    for i in range(40):
+        truth = torch.rand(1, 32, 32, generator=g) ** (1 + i % 3)  # skewed: the mean is not 0.5
+        noise = torch.rand(1, 32, 32, generator=g)
+        w = i / 39
+        pred = w * truth + (1 - w) * noise
+        a = MaterialMaps.from_maps(torch.zeros(3, 32, 32), height=pred)
+        b = MaterialMaps.from_maps(torch.zeros(3, 32, 32), height=truth)
+        beats = map_rmse(a, b)["height"] < map_rmse(constant, b)["height"]
+        needed = height_correlation_needed(pred, truth)
+        assert beats == (correlation(pred, truth) > needed)
+        wins.append(beats)
+    assert any(wins) and not all(wins)  # both sides of the threshold were tried
+    # a stretched height cannot hedge: one with the truth's own mean (0.5) and spread must be
+    # correlated at 0.5 to tie the constant, however faint it was before the stretch
+    h = torch.rand(1, 64, 64, generator=g)
+    assert height_correlation_needed(h, h) == pytest.approx(0.5, abs=0.01)
+    assert height_correlation_needed(0.01 * h, h) == pytest.approx(height_correlation_needed(h, h))
+    assert height_correlation_needed(torch.ones(1, 4, 4), h) == math.inf
 
 
 def test_normal_cosine_hand_computed():
@@ -107,6 +133,9 @@ def test_eval_cli_writes_report_and_figures(tmp_path):
     assert "Table 1" in text and "**mean**" in text and "paper" in text
     assert (tmp_path / "rep" / "figures" / "m0.png").exists()
     assert doc["self_occlusion"] is True and "the relief shadowing itself" in text
+    # the trivial height is constant: no correlation, none that could make it better
+    assert all(v["height_corr"] == 0 and v["height_corr_needed"] is None for v in doc["materials"].values())
+    assert "Height: constant on every material" in text
     assert main(["eval", "--materials", str(tmp_path / "mats"), "--method", "trivial", "--size", "32",
                  "-o", str(tmp_path / "plain"), "--quiet", "--no-self-occlusion"]) == 0
     assert json.loads((tmp_path / "plain" / "metrics.json").read_text())["self_occlusion"] is False
@@ -196,6 +225,9 @@ def test_eval_compares_several_methods_side_by_side(tmp_path):
     assert sheet.shape[0] == 3 * 32  # ground truth + two methods
     single = read_image(tmp_path / "cmp" / "heuristic" / "figures" / "m0.png").pixels
     assert np.allclose(sheet[64:], single[32:], atol=1 / 255)
+    heur = json.loads((tmp_path / "cmp" / "heuristic" / "metrics.json").read_text())["materials"]
+    above = sum(v["height_corr"] > v["height_corr_needed"] for v in heur.values())
+    assert f"the constant 0.5 on {above} of 2 materials" in (tmp_path / "cmp" / "heuristic" / "report.md").read_text()
 
 
 def test_flip_identities():

@@ -8,6 +8,8 @@
 - :func:`seam_score`, :func:`patch_seam_score`: seams at tile borders and at patch borders;
 - :func:`chroma_kept`: how much of the basecolors' colour (away from grey) an estimate keeps;
 - :func:`correlation`: Pearson correlation of two maps (does a height follow the colours?);
+- :func:`height_correlation_needed`: the correlation with the truth at which a normalised
+  height ties the constant 0.5 in RMSE;
 - :func:`ratio_ci95`: a method's mean error over a baseline's, with a paired bootstrap
   interval over the materials, and on how many materials it is the lower.
 """
@@ -19,7 +21,7 @@ import math
 import torch
 import torch.nn.functional as F
 
-from controlmat.material.maps import MaterialMaps, renormalize
+from controlmat.material.maps import MaterialMaps, normalize_range, renormalize
 
 
 def seam_score(image: torch.Tensor, period: int = 1) -> float:
@@ -119,6 +121,28 @@ def correlation(a: torch.Tensor, b: torch.Tensor) -> float:
     a, b = a - a.mean(), b - b.mean()
     den = float(a.norm() * b.norm())
     return float((a * b).sum()) / den if den > 1e-12 else 0.0
+
+
+def height_correlation_needed(pred: torch.Tensor, target: torch.Tensor, constant: float = 0.5) -> float:
+    """The correlation with ``target`` above which the height ``pred`` has the lower RMSE
+    than the constant map ``constant``, both heights first stretched to [0, 1] as
+    :func:`map_rmse` stretches them. An identity, not an estimate: with means m, population
+    standard deviations s and correlation r of the stretched maps,
+
+        RMSE(pred)^2 = (m_p - m_t)^2 + s_p^2 + s_t^2 - 2 r s_p s_t,
+        RMSE(c)^2    = (c - m_t)^2 + s_t^2,
+
+    so ``pred`` is the better exactly when r > ((m_p - m_t)^2 + s_p^2 - (c - m_t)^2) / (2 s_p s_t).
+    A stretched height spans [0, 1] however faint it was, so it cannot hedge: a relief that
+    is only half right (r = 0.5) is about the constant's equal. +inf where ``pred`` or
+    ``target`` is constant (no correlation can help)."""
+    p = normalize_range(pred.double())[0].flatten()
+    t = normalize_range(target.double())[0].flatten()
+    mp, mt = float(p.mean()), float(t.mean())
+    sp, st = float(p.std(unbiased=False)), float(t.std(unbiased=False))
+    if sp < 1e-12 or st < 1e-12:
+        return math.inf
+    return ((mp - mt) ** 2 + sp ** 2 - (constant - mt) ** 2) / (2 * sp * st)
 
 
 #: ratio_ci95's bootstrap: draws and seed (reports say them)

@@ -12,6 +12,7 @@ per material (input | basecolor | normal | height | roughness | metallic | clay 
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable
 from functools import lru_cache
 from pathlib import Path
@@ -20,7 +21,15 @@ import numpy as np
 import torch
 
 from controlmat.errors import InputError
-from controlmat.eval.metrics import flip, map_rmse, mean_ci95, rerender_rmse, ssim
+from controlmat.eval.metrics import (
+    correlation,
+    flip,
+    height_correlation_needed,
+    map_rmse,
+    mean_ci95,
+    rerender_rmse,
+    ssim,
+)
 from controlmat.material.maps import MaterialMaps
 from controlmat.render.lights import FlashLight, load_environment, procedural_sky
 from controlmat.render.shading import Camera, render
@@ -239,6 +248,9 @@ def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int =
             with torch.no_grad():
                 pred = run(photo)
             scores = map_rmse(pred, target)
+            needed = height_correlation_needed(pred.height, target.height)
+            scores["height_corr"] = correlation(pred.height, target.height)
+            scores["height_corr_needed"] = needed if math.isfinite(needed) else None
             rr = rerender_rmse(pred, target, setups)
             with torch.no_grad():
                 renders_p = [to_display(render(pred, s)) for s in setups]
@@ -294,12 +306,27 @@ def report_markdown(results: dict) -> str:
     for name, v in list(per.items()) + [("**mean**", m)]:
         lines.append(f"| {name} | {v['ssim_basecolor']:.3f} | {v['ssim_renderings']:.3f} | {v.get('flip_renderings', float('nan')):.3f} |"
                      + (f" {v['lpips_renderings']:.3f} |" if has_lp else ""))
+    lines += ["", *_height_line(per)]
     lines += ["", "Figures: `figures/<material>.png`, rows ground truth then estimate; columns input | basecolor | "
               "normal | height | roughness | metallic | clay | 3 renders."]
     notes = [n for ns in results.get("notes", {}).values() for n in ns]
     if notes:
         lines += ["", "## Notes on the ground truth", "", *(f"- {n}" for n in notes)]
     return "\n".join(lines) + "\n"
+
+
+def _height_line(per: dict) -> list[str]:
+    """How many heights beat the constant 0.5 by their correlation with the truth (the
+    metric stretches both to [0, 1], so only the correlation can make a height the better)."""
+    needed = {n: v.get("height_corr_needed") for n, v in per.items() if "height_corr" in v}
+    if not needed or all(x is None for x in needed.values()):
+        return ["Height: constant on every material (the constant 0.5's error)."] if needed else []
+    above = [n for n, x in needed.items() if x is not None and per[n]["height_corr"] > x]
+    mean_r = sum(per[n]["height_corr"] for n in needed) / len(needed)
+    return [f"Height: correlated with the truth above the correlation it needs to beat the constant 0.5 on "
+            f"{len(above)} of {len(needed)} materials (mean correlation {mean_r:+.2f}; per material in "
+            "metrics.json, `height_corr` and `height_corr_needed`). Both heights are stretched to [0, 1], "
+            "so a faint relief is scored as a full-range one."]
 
 
 def _photo_line(results: dict) -> list[str]:

@@ -320,10 +320,10 @@ class MaterialMaps:
         if height is not None and height_range is None and (
             float(height.min()) < 0.0 or float(height.max()) > 1.0
         ):
-            height, height_range = _normalize_range(height)
+            height, height_range = normalize_range(height)
         if height is None and normal is not None:
             # Range in relief units: 1 is ``depth`` times the width.
-            height, height_range = _normalize_range(height_from_normal(normal, depth))
+            height, height_range = normalize_range(height_from_normal(normal, depth))
             derived.append("height")
         if normal is None and height is not None:
             normal = normal_from_height(height, depth)
@@ -470,7 +470,7 @@ class MaterialMaps:
 
     def normalized_height(self) -> MaterialMaps:
         """Stretch the height to span [0, 1], recording the range it spanned before."""
-        height, (lo, hi) = _normalize_range(self.height)
+        height, (lo, hi) = normalize_range(self.height)
         old_lo, old_hi = self.height_range
         span = old_hi - old_lo
         new_range = (old_lo + lo * span, old_lo + hi * span)
@@ -516,7 +516,7 @@ def _fmt(shape) -> str:
     return f"{w}x{h}" + (f" (batch {tuple(lead)})" if len(lead) else "")
 
 
-def _normalize_range(x: torch.Tensor) -> tuple[torch.Tensor, tuple[float, float]]:
+def normalize_range(x: torch.Tensor) -> tuple[torch.Tensor, tuple[float, float]]:
     """Stretch to [0, 1] over the whole tensor; returns the (low, high) it spanned.
 
     A constant map becomes 0.5 (no relief), keeping its value as both ends of the range.
