@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import statistics
 import sys
 from pathlib import Path
 
@@ -74,10 +75,12 @@ def main() -> int:
                   + f" | {r['height_truth']:+.2f} | {r['height_needed']:+.2f} | {r['height_photo']:+.2f}"
                   f" | {r['truth_photo']:+.2f} |")
         mean = [sum(r["normal"][i] for r in rows.values()) / len(rows) for i in range(len(SCALES))]
-        keys = ("height_truth", "height_needed", "height_photo", "truth_photo")
-        avg = {k: sum(r[k] for r in rows.values()) / len(rows) for k in keys}
+        avg = {k: sum(r[k] for r in rows.values()) / len(rows) for k in ("height_truth", "height_photo", "truth_photo")}
+        # the correlation needed is a ratio that runs far past +-1 where the truth's stretched
+        # height is lopsided (a mean far from 0.5): the median, not the mean
+        avg["height_needed"] = statistics.median(r["height_needed"] for r in rows.values())
         print("| **mean** | " + " | ".join(f"**{v:.4f}**" for v in mean)
-              + f" | {avg['height_truth']:+.2f} | {avg['height_needed']:+.2f} | {avg['height_photo']:+.2f}"
+              + f" | {avg['height_truth']:+.2f} | median {avg['height_needed']:+.2f} | {avg['height_photo']:+.2f}"
                   f" | {avg['truth_photo']:+.2f} |\n")
         best = min(range(len(SCALES)), key=mean.__getitem__)
         print(f"Best slope scale on the mean: x {SCALES[best]:g} ({mean[best]:.4f}; the flat normal {mean[0]:.4f}).")

@@ -28,7 +28,7 @@ SECTIONS = {  # name: (title for a new section, command)
     "ablations": ("Ablations of Sec. 6.4 (`bench/ablations.py`)", ["bench/ablations.py"]),
     "relief_direction": ("Can the photo tell raised from sunk? (`bench/relief_direction.py`)", ["bench/relief_direction.py"]),
     "relief_signal": ("Is a method's relief signal or noise? (`bench/relief_signal.py`)",
-                      ["bench/relief_signal.py", "--method", "heuristic"]),
+                      ["bench/relief_signal.py", "--method", "heuristic,default"]),
     "roughness_signal": ("Can the photo tell the roughness? (`bench/roughness_signal.py`)", ["bench/roughness_signal.py"]),
     "tileability": ("Tileability of the outputs (`bench/tileability.py`)", ["bench/tileability.py"]),
     "categories": ("Contact sheet of the training data (`bench/categories.py`)", ["bench/categories.py"]),
