@@ -133,9 +133,11 @@ def height_correlation_needed(pred: torch.Tensor, target: torch.Tensor, constant
         RMSE(c)^2    = (c - m_t)^2 + s_t^2,
 
     so ``pred`` is the better exactly when r > ((m_p - m_t)^2 + s_p^2 - (c - m_t)^2) / (2 s_p s_t).
-    A stretched height spans [0, 1] however faint it was, so it cannot hedge: a relief that
-    is only half right (r = 0.5) is about the constant's equal. +inf where ``pred`` or
-    ``target`` is constant (no correlation can help)."""
+    A stretched height spans [0, 1] however faint it was, so it cannot hedge: against a
+    truth centred on 0.5, an estimate with the truth's own mean and spread must be correlated
+    at 0.5 to tie. The bound can lie below 0 (the estimate's histogram alone is closer to a
+    lopsided truth's than the constant) or above 1 (no layout can make up for it). +inf
+    where ``pred`` or ``target`` is constant (no correlation can help)."""
     p = normalize_range(pred.double())[0].flatten()
     t = normalize_range(target.double())[0].flatten()
     mp, mt = float(p.mean()), float(t.mean())

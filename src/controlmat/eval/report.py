@@ -316,8 +316,9 @@ def report_markdown(results: dict) -> str:
 
 
 def _height_line(per: dict) -> list[str]:
-    """How many heights beat the constant 0.5 by their correlation with the truth (the
-    metric stretches both to [0, 1], so only the correlation can make a height the better)."""
+    """On how many materials a height's correlation with the truth is above the one it needs
+    to beat the constant 0.5 (metrics.height_correlation_needed): the metric stretches both
+    heights to [0, 1], so a height wins by its layout or its histogram, never by being faint."""
     needed = {n: v.get("height_corr_needed") for n, v in per.items() if "height_corr" in v}
     if not needed or all(x is None for x in needed.values()):
         return ["Height: constant on every material (the constant 0.5's error)."] if needed else []
