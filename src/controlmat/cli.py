@@ -305,7 +305,7 @@ AUGMENTATION_FLAGS = {
 }
 
 
-TRAIN_FLAGS = ("preset", "init", "val_data", "max_steps", "batch_size", "grad_accum", "lr", "warmup", "size",
+TRAIN_FLAGS = ("preset", "init", "val_data", "max_steps", "max_minutes", "batch_size", "grad_accum", "lr", "warmup", "size",
                "mixed_precision", "seed", "save_every", "val_every", "log_every", "ema_decay", "gan_start",
                "lpips", "perceptual", "num_workers", "warm_start", "noise_offset", "level_swap", "map_weight",
                "schedule", "prediction", *(flag.replace("-", "_") for flag in AUGMENTATION_FLAGS))
@@ -313,7 +313,7 @@ TRAIN_FLAGS = ("preset", "init", "val_data", "max_steps", "batch_size", "grad_ac
 
 def cmd_train(args: argparse.Namespace) -> int:
     from controlmat.train.config import make_config
-    from controlmat.train.loop import train
+    from controlmat.train.loop import TrainingStopped, train
 
     overrides = {k: getattr(args, k) for k in TRAIN_FLAGS}
     if args.gradient_checkpointing:
@@ -329,7 +329,11 @@ def cmd_train(args: argparse.Namespace) -> int:
     cfg = make_config(args.stage, args.data, args.out, args.config, **overrides)
     if not Path(cfg.data).is_dir():
         raise InputError(f"{cfg.data}: no such data folder (make shards with `controlmat dataset synth`)")
-    run = train(cfg, resume=args.resume, quiet=args.quiet)
+    try:
+        run = train(cfg, resume=args.resume, quiet=args.quiet)
+    except TrainingStopped as e:  # SIGTERM / Ctrl-C: the state is saved; the shell's code for the signal
+        print(f"controlmat: {e}", file=sys.stderr)
+        return 128 + e.signum
     if not args.quiet:
         print(f"run folder: {run}")
     return EXIT_OK
@@ -598,6 +602,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "terms: basecolor, roughness, metallic L1, normal cosine, height correlation; 0 = off)")
     p.add_argument("--val-data", default=None, help="held-out shards for validation")
     p.add_argument("--max-steps", type=int, default=None)
+    p.add_argument("--max-minutes", type=float, default=None, metavar="MIN",
+                   help="stop after this many minutes of wall clock (at the last step that fits, by the mean step "
+                        "time), save the state and exit 0; --resume continues. SIGTERM and Ctrl-C also stop at the "
+                        "end of the step in progress and save (exit 143 and 130)")
     p.add_argument("--batch-size", type=int, default=None)
     p.add_argument("--grad-accum", type=int, default=None)
     p.add_argument("--lr", type=float, default=None)

@@ -1,5 +1,6 @@
-"""Training: the stages run and chain into a bundle, a SIGKILLed run resumes on the same
-loss curve with the same weights, two gloo processes stay in sync on different samples,
+"""Training: the stages run and chain into a bundle, a run stopped by SIGKILL, SIGTERM,
+Ctrl-C or its time budget resumes on the same loss curve with the same weights, two gloo
+processes stay in sync on different samples and stop together,
 and the pieces (masks, degradation, EMA, optimizer states, data skipping) do what they say."""
 
 from __future__ import annotations
@@ -148,36 +149,72 @@ def test_runs_record_their_architecture_and_are_rebuilt_from_it(chain, tmp_path)
     assert load_components(other)[0]["vae"].config.norm_num_groups == 2
 
 
-def test_resume_after_sigkill_follows_the_same_loss_curve(shards, tmp_path):
-    common = ["train", "vae", "--data", str(shards), "--max-steps", "6", "--save-every", "2", "--val-every", "100",
-              "--gan-start", "3", "--deterministic", *TINY]
-    ref, cut = tmp_path / "ref", tmp_path / "cut"
-    r = cli(*common, "--out", str(ref))
+RESUMABLE = ["train", "vae", "--max-steps", "6", "--save-every", "2", "--val-every", "100", "--gan-start", "3",
+             "--deterministic", *TINY]
+
+
+@pytest.fixture(scope="module")
+def reference(shards, tmp_path_factory) -> Path:
+    """An uninterrupted deterministic VAE run of six steps, the GAN on from step 3."""
+    ref = tmp_path_factory.mktemp("ref") / "ref"
+    r = cli(*RESUMABLE, "--data", str(shards), "--out", str(ref))
     assert r.returncode == 0, r.stderr
-    killed = cli(*common, "--out", str(cut), env={"CONTROLMAT_FAULT_AT_STEP": "3"})
-    assert killed.returncode == -signal.SIGKILL
-    assert json.loads((cut / "state" / "trainer.json").read_text())["step"] == 2
-    # without --resume the run refuses to start over the state
-    again = cli(*common, "--out", str(cut))
-    assert again.returncode == 2 and "--resume" in again.stderr
+    return ref
+
+
+@pytest.mark.parametrize("sig, code, saved", [("KILL", -signal.SIGKILL, 2), ("TERM", 128 + signal.SIGTERM, 3),
+                                              ("INT", 128 + signal.SIGINT, 3)])
+def test_a_run_stopped_at_step_3_resumes_on_the_same_loss_curve(shards, reference, tmp_path, sig, code, saved):
+    """SIGKILL loses the steps since the last save (every 2); SIGTERM and Ctrl-C finish the
+    step in progress, save it and exit with the shell's code for the signal."""
+    common = [*RESUMABLE, "--data", str(shards)]
+    cut = tmp_path / "cut"
+    stopped = cli(*common, "--out", str(cut), env={"CONTROLMAT_FAULT_AT_STEP": "3", "CONTROLMAT_FAULT_SIGNAL": sig})
+    assert stopped.returncode == code, stopped.stderr
+    assert json.loads((cut / "state" / "trainer.json").read_text())["step"] == saved
+    if sig == "KILL":  # without --resume the run refuses to start over the state
+        again = cli(*common, "--out", str(cut))
+        assert again.returncode == 2 and "--resume" in again.stderr
+    else:
+        assert f"stopped by SIG{sig} at step 3" in stopped.stderr and "--resume" in stopped.stderr
+        assert "Traceback" not in stopped.stderr
+        assert json.loads((cut / "logs" / "rank-0.json").read_text())["stopped"] == f"SIG{sig}"
     resumed = cli(*common, "--out", str(cut), "--resume")
     assert resumed.returncode == 0, resumed.stderr
-    assert losses(cut) == losses(ref)  # steps 1-6, step 3 logged once (the killed row dropped)
+    assert losses(cut) == losses(reference)  # steps 1-6, each logged once (a killed run's rows dropped)
     assert [s for s, _ in losses(cut)] == [1, 2, 3, 4, 5, 6]
-    assert digest(cut) == digest(ref)
+    assert digest(cut) == digest(reference)
 
 
-def test_two_gloo_processes_keep_identical_weights_and_read_different_samples(shards, tmp_path):
+def test_a_time_budget_stops_at_a_step_saves_and_resumes_on_the_same_curve(shards, reference, tmp_path):
+    common = [*RESUMABLE, "--data", str(shards)]
+    cut = tmp_path / "cut"
+    short = cli(*common, "--out", str(cut), "--max-minutes", "0.0001")  # shorter than any step: one step
+    assert short.returncode == 0, short.stderr
+    assert json.loads((cut / "state" / "trainer.json").read_text())["step"] == 1
+    assert json.loads((cut / "logs" / "rank-0.json").read_text())["stopped"] == "max_minutes"
+    resumed = cli(*common, "--out", str(cut), "--resume", "--max-minutes", "60")  # ample: runs to the end
+    assert resumed.returncode == 0, resumed.stderr
+    assert json.loads((cut / "logs" / "rank-0.json").read_text())["stopped"] is None
+    assert losses(cut) == losses(reference)
+    assert digest(cut) == digest(reference)
+
+
+def launch_two(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
+    """``accelerate launch`` of two gloo processes running ``controlmat ARGS``."""
     accelerate = shutil.which("accelerate", path=str(Path(PY).parent))
     if accelerate is None:
         pytest.skip("the accelerate launcher is not installed")
+    e = {**os.environ, "OMP_NUM_THREADS": "1", **(env or {})}
+    return subprocess.run([accelerate, "launch", "--multi_gpu", "--num_processes", "2", "--num_machines", "1",
+                           "--mixed_precision", "no", "--dynamo_backend", "no", "-m", "controlmat.cli", *args],
+                          capture_output=True, text=True, env=e, timeout=600)
+
+
+def test_two_gloo_processes_keep_identical_weights_and_read_different_samples(shards, tmp_path):
     out = tmp_path / "dist"
-    e = {**os.environ, "OMP_NUM_THREADS": "1"}
-    r = subprocess.run([accelerate, "launch", "--multi_gpu", "--num_processes", "2", "--num_machines", "1",
-                        "--mixed_precision", "no", "--dynamo_backend", "no", "-m", "controlmat.cli", "train", "matgen",
-                        "--data", str(shards), "--out", str(out), "--max-steps", "2", "--save-every", "2",
-                        "--val-every", "100", "--init", str(_vae_run(shards, tmp_path)), *TINY],
-                       capture_output=True, text=True, env=e, timeout=600)
+    r = launch_two("train", "matgen", "--data", str(shards), "--out", str(out), "--max-steps", "2", "--save-every", "2",
+                   "--val-every", "100", "--init", str(_vae_run(shards, tmp_path)), *TINY)
     assert r.returncode == 0, r.stderr[-3000:]
     a, b = (json.loads((out / "logs" / f"rank-{i}.json").read_text()) for i in (0, 1))
     assert a["world_size"] == b["world_size"] == 2
@@ -185,6 +222,20 @@ def test_two_gloo_processes_keep_identical_weights_and_read_different_samples(sh
     assert len(a["keys"]) == len(b["keys"]) == 4  # 2 steps x batch 2, one pass over each rank's shards
     assert not set(a["keys"]) & set(b["keys"])
     assert {(out / "state" / f"rng-{i}.safetensors").is_file() for i in (0, 1)} == {True}
+
+
+def test_a_sigterm_to_one_of_two_processes_stops_both_at_the_same_step(shards, tmp_path):
+    """The ranks agree after each step: one that stopped alone would leave the other waiting
+    in its next gradient all-reduce."""
+    out = tmp_path / "dist"
+    r = launch_two("train", "vae", "--data", str(shards), "--out", str(out), "--max-steps", "4", "--save-every", "4",
+                   "--val-every", "100", *TINY,
+                   env={"CONTROLMAT_FAULT_AT_STEP": "1", "CONTROLMAT_FAULT_SIGNAL": "TERM", "CONTROLMAT_FAULT_RANK": "1"})
+    assert r.returncode != 0  # the launcher reports its processes' exit 143
+    a, b = (json.loads((out / "logs" / f"rank-{i}.json").read_text()) for i in (0, 1))
+    assert a["step"] == b["step"] == 1 and a["stopped"] == b["stopped"] == "SIGTERM"
+    assert a["weights_sha256"] == b["weights_sha256"]
+    assert json.loads((out / "state" / "trainer.json").read_text())["step"] == 1
 
 
 def _vae_run(shards: Path, tmp_path: Path) -> Path:
@@ -204,6 +255,9 @@ def test_bad_training_inputs_are_clear_errors(shards, tmp_path, capsys):
     bad.write_text("learning_rat = 3\n")
     assert main(["train", "vae", "--data", str(shards), "--out", str(tmp_path / "z"), "--config", str(bad)]) == 2
     assert "learning_rat" in capsys.readouterr().err
+    assert main(["train", "vae", "--data", str(shards), "--out", str(tmp_path / "w"), "--max-minutes", "0"]) == 2
+    assert "--max-minutes must be positive" in capsys.readouterr().err
+    assert not (tmp_path / "w").exists()
     assert main(["export-model", str(tmp_path / "nothing"), "-o", str(tmp_path / "m")]) == 2
     assert not (tmp_path / "m").exists()
 

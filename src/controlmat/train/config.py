@@ -29,6 +29,8 @@ class TrainConfig:
     init: str | None = None  # the parent run (vae for matgen; matgen for controlnet and prior) or a model folder
     val_data: str | None = None  # held-out shards (default: the first samples of ``data``)
     max_steps: int = 1000
+    max_minutes: float | None = None  # wall-clock budget of this invocation: stop at the last step that fits
+    #                                   (by the mean step time), save the state, exit; --resume continues
     batch_size: int = 8
     grad_accum: int = 1
     lr: float | None = None  # None: the stage's default
@@ -122,6 +124,8 @@ class TrainConfig:
         for name in ("max_steps", "batch_size", "grad_accum", "save_every", "val_every", "log_every"):
             if getattr(self, name) < 1:
                 raise InputError(f"{name.replace('_', '-')} must be at least 1")
+        if self.max_minutes is not None and not self.max_minutes > 0:
+            raise InputError(f"--max-minutes must be positive, got {self.max_minutes}")
         if self.mixed_precision not in ("no", "fp16", "bf16"):
             raise InputError("--mixed-precision must be no, fp16 or bf16")
         if self.perceptual not in ("auto", "lpips", "render", "none"):

@@ -35,9 +35,72 @@ from controlmat.train.runs import (
     run_preset,
 )
 
-#: Fault injection for the resume test: the process SIGKILLs itself after this step.
+#: Fault injection for the resume tests: after this step the process sends itself the signal
+#: named by FAULT_SIGNAL_ENV (KILL by default; TERM and INT test the stop that saves).
 FAULT_ENV = "CONTROLMAT_FAULT_AT_STEP"
+FAULT_SIGNAL_ENV = "CONTROLMAT_FAULT_SIGNAL"
+FAULT_RANK_ENV = "CONTROLMAT_FAULT_RANK"  # only this rank (default: every rank)
 MAX_KEYS = 512  # sample keys kept per rank for the rank summary
+
+
+class TrainingStopped(Exception):
+    """A run stopped by SIGTERM or SIGINT after saving its state at ``step`` (the CLI exits
+    128 + ``signum``)."""
+
+    def __init__(self, signum: int, step: int, run: Path):
+        self.signum, self.step, self.run = signum, step, run
+        super().__init__(f"{run}: stopped by {signal.Signals(signum).name} at step {step}; the state is saved, "
+                         "continue with --resume")
+
+
+class Stopper:
+    """When a run stops before ``max_steps``: at the last step that fits a wall-clock budget
+    (by the mean step time so far), or at the end of the step in progress when SIGTERM or
+    SIGINT comes (a second one acts at once, as it would without this). Under several
+    processes every rank stops at the same step: after each step the ranks agree on the
+    largest of their codes (0 go on, 1 the budget, 128 + the signal's number, the shell's
+    exit code for it)."""
+
+    SIGNALS = (signal.SIGTERM, signal.SIGINT)
+    BUDGET = 1
+
+    def __init__(self, max_minutes: float | None, started: float):
+        self.budget = None if max_minutes is None else 60.0 * max_minutes
+        self.started = started
+        self.signum = 0
+        self._old: dict = {}
+
+    def __enter__(self) -> Stopper:
+        for s in self.SIGNALS:
+            try:
+                self._old[s] = signal.signal(s, self._handle)
+            except ValueError:  # not the main thread: the signals keep their handlers
+                pass
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for s, handler in self._old.items():
+            signal.signal(s, handler)
+
+    def _handle(self, signum: int, frame) -> None:
+        if self.signum:  # the second: what it would have done without us
+            signal.signal(signum, self._old.get(signum, signal.SIG_DFL))
+            signal.raise_signal(signum)
+            return
+        self.signum = signum
+
+    def poll(self, steps_here: int, loop_seconds: float, device) -> int:
+        """The agreed stop code after a step (0: go on)."""
+        code = 128 + self.signum if self.signum else 0
+        if not code and self.budget is not None and steps_here > 0:
+            mean = loop_seconds / steps_here
+            if time.perf_counter() - self.started + mean > self.budget:
+                code = self.BUDGET
+        if torch.distributed.is_available() and torch.distributed.is_initialized():
+            flag = torch.tensor([code], device=device, dtype=torch.int64)
+            torch.distributed.all_reduce(flag, op=torch.distributed.ReduceOp.MAX)
+            code = int(flag.item())
+        return code
 
 
 class EMA:
@@ -210,6 +273,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
     from controlmat.train.stages import STAGE_CLASSES
     from controlmat.train.validate import validate
 
+    started = time.perf_counter()
     cfg = cfg.check()
     check_height_convention(cfg, run_dir(cfg.init) if cfg.init else None)
     run = run_dir(cfg.out)
@@ -328,8 +392,14 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
     tb = _tensorboard(run / "logs") if main else None
     keys_seen: list[str] = []
     fault = int(os.environ.get(FAULT_ENV, "0") or 0)
+    if os.environ.get(FAULT_RANK_ENV, str(rank)) != str(rank):
+        fault = 0
+    fault_signal = getattr(signal, "SIG" + os.environ.get(FAULT_SIGNAL_ENV, "KILL").upper())
+    saved_at = step
 
     def save() -> None:
+        nonlocal saved_at
+        saved_at = step
         tmp = st.begin_save(run, str(step)) if main else run / f".{st.STATE}.tmp-{step}"
         acc.wait_for_everyone()
         st.rng_to_files(tmp, rank, g)
@@ -349,74 +419,95 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
 
     bar = tqdm(total=cfg.max_steps, initial=step, disable=quiet or not main, desc=f"train {cfg.stage}",
                dynamic_ncols=True)
-    while step < cfg.max_steps:
-        t0 = time.perf_counter()
-        model.train()
-        logs: dict = {}
-        total = 0.0
-        for micro in range(cfg.grad_accum):
-            batch = _to(next(batches), device)
-            if len(keys_seen) < MAX_KEYS:
-                keys_seen += list(batch.get("key", []))
-            sync = contextlib.nullcontext() if micro == cfg.grad_accum - 1 else acc.no_sync(model)
-            with sync, acc.autocast():
-                loss, parts = model(batch, g, step, "main")
-                acc.backward(loss / cfg.grad_accum)
-            total += float(loss.detach()) / cfg.grad_accum
-            for k, v in parts.items():
-                logs[k] = logs.get(k, 0.0) + v / cfg.grad_accum
-            position += cfg.batch_size
-        if cfg.grad_clip > 0:
-            acc.clip_grad_norm_(clipped, cfg.grad_clip)
-        prepared["main"].step()
-        scheds["main"].step()
-        prepared["main"].zero_grad(set_to_none=True)
-        if "disc" in prepared:
-            prepared["disc"].zero_grad(set_to_none=True)
-            if inner.gan_on(step):
-                with acc.autocast():
-                    d_loss, d_parts = model(batch, g, step, "disc")
-                    acc.backward(d_loss)
-                prepared["disc"].step()
+    stopper = Stopper(cfg.max_minutes, started)
+    stop, first_step, loop_start = 0, step, time.perf_counter()
+    with stopper:
+        while step < cfg.max_steps:
+            t0 = time.perf_counter()
+            model.train()
+            logs: dict = {}
+            total = 0.0
+            for micro in range(cfg.grad_accum):
+                batch = _to(next(batches), device)
+                if len(keys_seen) < MAX_KEYS:
+                    keys_seen += list(batch.get("key", []))
+                sync = contextlib.nullcontext() if micro == cfg.grad_accum - 1 else acc.no_sync(model)
+                with sync, acc.autocast():
+                    loss, parts = model(batch, g, step, "main")
+                    acc.backward(loss / cfg.grad_accum)
+                total += float(loss.detach()) / cfg.grad_accum
+                for k, v in parts.items():
+                    logs[k] = logs.get(k, 0.0) + v / cfg.grad_accum
+                position += cfg.batch_size
+            if cfg.grad_clip > 0:
+                acc.clip_grad_norm_(clipped, cfg.grad_clip)
+            prepared["main"].step()
+            scheds["main"].step()
+            prepared["main"].zero_grad(set_to_none=True)
+            if "disc" in prepared:
                 prepared["disc"].zero_grad(set_to_none=True)
-                scheds["disc"].step()
-                logs.update(d_parts)
-        step += 1
-        ema.update(inner.components(), step)
-        wall += time.perf_counter() - t0
-        last_logs = {"loss": round(total, 6), **{k: round(v, 6) for k, v in logs.items()}}
-        bar.update(1)
-        bar.set_postfix(loss=f"{total:.4f}")
-        if main and (step % cfg.log_every == 0 or step == cfg.max_steps):
-            row = {"step": step, "wall_time": round(wall, 2), "lr": scheds["main"].get_last_lr()[0], **last_logs}
-            csv_log.append(row)
-            if tb is not None:
-                for k, v in row.items():
-                    if k != "step":
-                        tb.add_scalar(f"train/{k}", float(v), step)
-        if step % cfg.val_every == 0 or step == cfg.max_steps:
-            if main:
-                model.eval()
-                with ema.applied(inner.components()), torch.no_grad():
-                    metrics = validate(inner, _to(val, device), run / "val" / f"step-{step:07d}.png", cfg)
-                csv_log.append({"step": step, **{f"val_{k}": v for k, v in metrics.items()}})
+                if inner.gan_on(step):
+                    with acc.autocast():
+                        d_loss, d_parts = model(batch, g, step, "disc")
+                        acc.backward(d_loss)
+                    prepared["disc"].step()
+                    prepared["disc"].zero_grad(set_to_none=True)
+                    scheds["disc"].step()
+                    logs.update(d_parts)
+            step += 1
+            ema.update(inner.components(), step)
+            wall += time.perf_counter() - t0
+            last_logs = {"loss": round(total, 6), **{k: round(v, 6) for k, v in logs.items()}}
+            bar.update(1)
+            bar.set_postfix(loss=f"{total:.4f}")
+            if main and (step % cfg.log_every == 0 or step == cfg.max_steps):
+                row = {"step": step, "wall_time": round(wall, 2), "lr": scheds["main"].get_last_lr()[0], **last_logs}
+                csv_log.append(row)
                 if tb is not None:
-                    for k, v in metrics.items():
-                        tb.add_scalar(f"val/{k}", v, step)
-            acc.wait_for_everyone()
-        if step % cfg.save_every == 0 or step == cfg.max_steps:
-            save()
-        if fault and step == fault:
-            os.kill(os.getpid(), signal.SIGKILL)
+                    for k, v in row.items():
+                        if k != "step":
+                            tb.add_scalar(f"train/{k}", float(v), step)
+            if step % cfg.val_every == 0 or step == cfg.max_steps:
+                if main:
+                    model.eval()
+                    with ema.applied(inner.components()), torch.no_grad():
+                        metrics = validate(inner, _to(val, device), run / "val" / f"step-{step:07d}.png", cfg)
+                    csv_log.append({"step": step, **{f"val_{k}": v for k, v in metrics.items()}})
+                    if tb is not None:
+                        for k, v in metrics.items():
+                            tb.add_scalar(f"val/{k}", v, step)
+                acc.wait_for_everyone()
+            if step % cfg.save_every == 0 or step == cfg.max_steps:
+                save()
+            if fault and step == fault:
+                os.kill(os.getpid(), fault_signal)
+            stop = stopper.poll(step - first_step, time.perf_counter() - loop_start, device)
+            if stop:
+                if saved_at != step:
+                    save()
+                break
     bar.close()
     summary = {"rank": rank, "world_size": world, "step": step, "weights_sha256": weights_digest(trainables),
-               "keys": keys_seen}
+               "keys": keys_seen, "stopped": _stop_name(stop)}
     (run / "logs" / f"rank-{rank}.json").write_text(json.dumps(summary, indent=1))
     if tb is not None:
         tb.close()
     acc.wait_for_everyone()
     acc.end_training()
+    if stop == Stopper.BUDGET:
+        if main and not quiet:
+            log(f"{run}: stopped at step {step} of {cfg.max_steps}, the last that fits {cfg.max_minutes:g} "
+                "minutes; the state is saved, continue with --resume")
+    elif stop:
+        raise TrainingStopped(stop - 128, step, run)
     return run
+
+
+def _stop_name(code: int) -> str | None:
+    """What the rank summary records of a stop code (Stopper.poll)."""
+    if code == Stopper.BUDGET:
+        return "max_minutes"
+    return signal.Signals(code - 128).name if code else None
 
 
 def _data_info(root: str) -> dict:
