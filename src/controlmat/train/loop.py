@@ -263,7 +263,9 @@ def warm_start(stage: nn.Module, src: Path, stage_name: str) -> None:
 
 
 def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=print) -> Path:
-    """Train one stage; returns the run folder. See the module docstring."""
+    """Train one stage; returns the run folder (raises TrainingStopped after saving, when a
+    signal stopped it). See the module docstring."""
+    started = time.perf_counter()  # --max-minutes counts from here
     from accelerate import Accelerator
     from accelerate.utils import DistributedDataParallelKwargs
     from torch.utils.data import DataLoader
@@ -273,7 +275,6 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
     from controlmat.train.stages import STAGE_CLASSES
     from controlmat.train.validate import validate
 
-    started = time.perf_counter()
     cfg = cfg.check()
     check_height_convention(cfg, run_dir(cfg.init) if cfg.init else None)
     run = run_dir(cfg.out)
