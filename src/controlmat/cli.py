@@ -437,7 +437,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
                   f"normal {scores['normal']:.3f}, roughness {scores['roughness']:.3f}", flush=True)
 
     methods = [m.strip() for m in args.method.split(",") if m.strip()]
-    common = dict(size=args.size, photos=args.photos, steps=args.steps, seed=args.seed, overwrite=args.overwrite,
+    common = dict(size=args.size, photos=args.photos, steps=args.steps, seed=args.seed, seeds=args.seeds,
+                  overwrite=args.overwrite,
                   progress=progress, lpips=args.lpips, envmaps=args.envmaps, guidance=args.guidance,
                   self_occlusion=not args.no_self_occlusion, input_fov=args.input_fov)
     if len(methods) > 1:
@@ -712,6 +713,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", type=int, default=512)
     p.add_argument("--steps", type=int, default=50)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seeds", type=int, default=1, metavar="N",
+                   help="capture each photo N times, at seeds --seed to --seed + N - 1, and score each material by the "
+                        "mean over them; the report gives the spread of the means over the seeds (one seed shares "
+                        "one draw of the noise's overall levels over every material)")
     p.add_argument("-o", "--output", required=True, help="report folder")
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--quiet", action="store_true")

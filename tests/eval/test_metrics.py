@@ -399,3 +399,40 @@ def test_a_comparison_with_a_baseline_gives_each_methods_ratios(tmp_path):
                  "-o", str(tmp_path / "base"), "--quiet"]) == 0
     assert not (tmp_path / "base" / "ratios.json").exists()
     assert "Against the baselines" not in (tmp_path / "base" / "comparison.md").read_text()
+
+
+def test_eval_over_several_seeds_scores_each_material_by_the_mean_of_its_draws(tmp_path):
+    """Equivalence: --seed 0 --seeds 2 gives each material the mean of the --seed 0 and
+    --seed 1 evaluations' scores; the baselines, which have no seed, are evaluated once."""
+    import json
+
+    from controlmat.cli import main
+    from controlmat.eval.report import RATIO_KEYS
+    from controlmat.material.io import write_material
+    from controlmat.models.bundle import build_bundle, save_bundle
+
+    for k in range(2):
+        write_material(random_material(size=(72, 72), seed=k), tmp_path / "mats" / f"m{k}")
+    model = tmp_path / "tiny"
+    save_bundle(build_bundle("tiny", seed=0), model)
+    common = ["eval", "--materials", str(tmp_path / "mats"), "--size", "64", "--steps", "2", "--quiet"]
+    for s in (0, 1):
+        assert main([*common, "--method", str(model), "--seed", str(s), "-o", str(tmp_path / f"s{s}")]) == 0
+    assert main([*common, "--method", f"{model},trivial", "--seeds", "2", "-o", str(tmp_path / "both")]) == 0
+    one = [json.loads((tmp_path / f"s{s}" / "metrics.json").read_text()) for s in (0, 1)]
+    both = json.loads((tmp_path / "both" / "tiny" / "metrics.json").read_text())
+    assert both["seeds"] == [0, 1] and one[0]["seeds"] == [0] and "mean_per_seed" not in one[0]
+    for name in ("m0", "m1"):
+        draws = [r["materials"][name] for r in one]
+        assert draws[0]["roughness"] != draws[1]["roughness"]  # two different captures
+        for key in (*RATIO_KEYS, "ssim_renderings", "height_corr"):
+            assert both["materials"][name][key] == pytest.approx((draws[0][key] + draws[1][key]) / 2)
+        assert both["materials"][name]["per_seed"] == [{k: d[k] for k in RATIO_KEYS} for d in draws]
+    assert both["mean_per_seed"][1]["roughness"] == pytest.approx(one[1]["mean"]["roughness"])
+    trivial = json.loads((tmp_path / "both" / "trivial" / "metrics.json").read_text())
+    assert trivial["seeds"] is None and "per_seed" not in trivial["materials"]["m0"]
+    assert "draws per photo, seeds 0-1" in (tmp_path / "both" / "tiny" / "report.md").read_text()
+    assert "## Over the seeds" in (tmp_path / "both" / "comparison.md").read_text()
+    assert "one draw per photo, seed 1" in (tmp_path / "s1" / "report.md").read_text()
+    assert main([*common, "--method", str(model), "--seeds", "0", "-o", str(tmp_path / "bad")]) == 2
+    assert not (tmp_path / "bad").exists()

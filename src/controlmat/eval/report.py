@@ -206,13 +206,17 @@ def figure_row(photo: torch.Tensor, m: MaterialMaps, renders: list[torch.Tensor]
 
 
 def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int = 512, photos: str | Path | None = None,
-             steps: int = 50, seed: int = 0, overwrite: bool = False, progress=None, lpips: str | None = None,
-             envmaps: str | Path | None = None, guidance: float | None = None, self_occlusion: bool = True,
-             input_fov: float | None = None) -> dict:
+             steps: int = 50, seed: int = 0, seeds: int = 1, overwrite: bool = False, progress=None,
+             lpips: str | None = None, envmaps: str | Path | None = None, guidance: float | None = None,
+             self_occlusion: bool = True, input_fov: float | None = None) -> dict:
     """Evaluate ``method`` on every material folder under ``materials``; see the module.
     ``lpips``: LPIPS weights (safetensors) to add LPIPS of the renderings (Table 2).
     ``self_occlusion``: the rendered input photos' relief shadows itself; ``input_fov``:
-    their camera, orthographic (None) or perspective (:func:`input_photo`)."""
+    their camera, orthographic (None) or perspective (:func:`input_photo`). ``seeds``: a
+    model captures each photo at seeds ``seed .. seed + seeds - 1`` and each material is
+    scored by the mean over them (``per_seed`` keeps each draw's; the figures show the
+    first); one seed for all twelve shares one draw of the noise, whose overall levels the
+    bootstrap over materials does not see (docs/benchmarks.md, "Quality", session 33)."""
     from controlmat.material.images import write_image
     from controlmat.material.io import atomic_folder, load_photo
 
@@ -224,7 +228,10 @@ def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int =
         raise InputError(f"{envmaps}: no such folder of environment maps")
     input_camera(input_fov)  # a bad field of view is refused before the method loads
     input_light, setups, light_names = eval_lights(Path(envmaps) if envmaps else None)
-    run = method_fn(method, steps, seed, guidance)
+    if seeds < 1:
+        raise InputError(f"--seeds must be at least 1, got {seeds}")
+    seed_list = [seed + k for k in range(seeds)] if is_seeded(method) else [seed]
+    runs = [method_fn(method, steps, s, guidance) for s in seed_list]
     lp = None
     if lpips:
         from controlmat.eval.lpips import LPIPS
@@ -232,7 +239,8 @@ def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int =
         lp = LPIPS.from_file(lpips)
     results: dict = {"method": method, "size": size, "lights": light_names, "materials": {}, "lpips": bool(lp),
                      "self_occlusion": None if photos is not None else bool(self_occlusion),
-                     "input_fov": None if photos is not None or input_fov is None else float(input_fov)}
+                     "input_fov": None if photos is not None or input_fov is None else float(input_fov),
+                     "seeds": seed_list if is_seeded(method) else None}
     with atomic_folder(out, overwrite=overwrite) as tmp:
         (tmp / "figures").mkdir()
         for folder in folders:
@@ -245,24 +253,15 @@ def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int =
                                                         mode="bilinear", antialias=True)[0]
             else:
                 photo = input_photo(target, input_light, self_occlusion=self_occlusion, fov=input_fov)
-            with torch.no_grad():
-                pred = run(photo)
-            scores = map_rmse(pred, target)
-            needed = height_correlation_needed(pred.height, target.height)
-            scores["height_corr"] = correlation(pred.height, target.height)
-            scores["height_corr_needed"] = needed if math.isfinite(needed) else None
-            rr = rerender_rmse(pred, target, setups)
-            with torch.no_grad():
-                renders_p = [to_display(render(pred, s)) for s in setups]
-                renders_t = [to_display(render(target, s)) for s in setups]
-            scores["renderings"], scores["renderings_ci95"] = rr["mean"], rr["ci95"]
-            scores["ssim_basecolor"] = ssim(pred.basecolor, target.basecolor)
-            pairs = list(zip(renders_p, renders_t, strict=True))
-            scores["ssim_renderings"] = sum(ssim(a, b) for a, b in pairs) / len(setups)
-            scores["flip_renderings"] = sum(flip(a, b) for a, b in pairs) / len(setups)
-            if lp is not None:
+            draws = []
+            for run in runs:
                 with torch.no_grad():
-                    scores["lpips_renderings"] = float(lp(torch.stack(renders_p), torch.stack(renders_t)).mean())
+                    pred = run(photo)
+                draws.append((pred, *_scores(pred, target, setups, lp)))
+            pred, _, renders_p, renders_t = draws[0]
+            scores = _mean_scores([d[1] for d in draws])
+            if len(draws) > 1:
+                scores["per_seed"] = [{k: d[1][k] for k in RATIO_KEYS} for d in draws]
             results["materials"][folder.name] = scores
             if target.meta.get("eval_notes"):
                 results.setdefault("notes", {})[folder.name] = target.meta["eval_notes"]
@@ -276,9 +275,63 @@ def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int =
         results["mean"] = {k: sum(v[k] for v in per.values()) / len(per) for k in keys}
         m_r, ci = mean_ci95([v["renderings"] for v in per.values()])
         results["mean"]["renderings_ci95_over_materials"] = ci
+        if len(runs) > 1:  # the means over the materials at each seed: how far one draw moves them
+            results["mean_per_seed"] = [{k: sum(v["per_seed"][i][k] for v in per.values()) / len(per)
+                                         for k in RATIO_KEYS} for i in range(len(runs))]
         (tmp / "metrics.json").write_text(json.dumps(results, indent=2) + "\n")
         (tmp / "report.md").write_text(report_markdown(results))
     return results
+
+
+def is_seeded(method: str) -> bool:
+    """Whether ``method``'s estimate depends on the seed (a model's capture does; the
+    baselines and a direct estimate do not)."""
+    return method not in ("trivial", "heuristic") and not method.startswith("estimator:")
+
+
+def _scores(pred: MaterialMaps, target: MaterialMaps, setups, lp) -> tuple[dict, list, list]:
+    """One estimate's scores against the truth, and both sets of renderings."""
+    scores = map_rmse(pred, target)
+    needed = height_correlation_needed(pred.height, target.height)
+    scores["height_corr"] = correlation(pred.height, target.height)
+    scores["height_corr_needed"] = needed if math.isfinite(needed) else None
+    rr = rerender_rmse(pred, target, setups)
+    with torch.no_grad():
+        renders_p = [to_display(render(pred, s)) for s in setups]
+        renders_t = [to_display(render(target, s)) for s in setups]
+    scores["renderings"], scores["renderings_ci95"] = rr["mean"], rr["ci95"]
+    scores["ssim_basecolor"] = ssim(pred.basecolor, target.basecolor)
+    pairs = list(zip(renders_p, renders_t, strict=True))
+    scores["ssim_renderings"] = sum(ssim(a, b) for a, b in pairs) / len(setups)
+    scores["flip_renderings"] = sum(flip(a, b) for a, b in pairs) / len(setups)
+    if lp is not None:
+        with torch.no_grad():
+            scores["lpips_renderings"] = float(lp(torch.stack(renders_p), torch.stack(renders_t)).mean())
+    return scores, renders_p, renders_t
+
+
+def _mean_scores(draws: list[dict]) -> dict:
+    """Each score's mean over the draws (None where any draw has none)."""
+    return {k: (None if any(d[k] is None for d in draws) else sum(d[k] for d in draws) / len(draws))
+            for k in draws[0]}
+
+
+def _seed_line(results: dict) -> list[str]:
+    seeds = results.get("seeds")
+    if not seeds:
+        return []
+    if len(seeds) == 1:
+        return [f"Captures: one draw per photo, seed {seeds[0]}, the same for every material (`--seeds N` "
+                "scores each material by the mean of N draws and gives the spread).", ""]
+    return [f"Captures: {len(seeds)} draws per photo, seeds {seeds[0]}-{seeds[-1]}; each material's scores are "
+            f"the means over them (each draw's in metrics.json, `per_seed`). The means over the materials at "
+            f"each seed, lowest to highest: {seed_spread(results)}.", ""]
+
+
+def seed_spread(results: dict) -> str:
+    """The lowest and highest mean over the materials at each seed, per map."""
+    per = results["mean_per_seed"]
+    return "; ".join(f"{k} {min(p[k] for p in per):.3f}-{max(p[k] for p in per):.3f}" for k in RATIO_KEYS)
 
 
 def report_markdown(results: dict) -> str:
@@ -286,7 +339,7 @@ def report_markdown(results: dict) -> str:
     lines = [f"# Evaluation: method `{results['method']}` at {results['size']} px", "",
              f"Re-render lights (never used in training): {', '.join(results['lights'])}. "
              + ("" if results.get("lpips") else "LPIPS: not computed (no LPIPS weights given: `--lpips FILE`)."), "",
-             *_photo_line(results),
+             *_photo_line(results), *_seed_line(results),
              "## Table 1: RMSE (normal: cosine distance), lower is better", "",
              "| material | renderings | basecolor | normal | height | roughness | metallic |",
              "|---|---|---|---|---|---|---|"]
@@ -444,6 +497,12 @@ def compare(materials: str | Path, methods: list[str], out: str | Path, *, overw
         if ratios:
             lines += ratio_lines(ratios, len(first["materials"]))
             (tmp / "ratios.json").write_text(json.dumps(ratios, indent=2) + "\n")
+        seeded = {label: r for label, r in all_results.items() if r.get("mean_per_seed")}
+        if seeded:
+            lines += ["", "## Over the seeds", "", "A seeded method's scores above are, per material, the means over "
+                      "its seeds. The means over the materials at each seed, lowest to highest:", ""]
+            lines += [f"- `{label}`, seeds {r['seeds'][0]}-{r['seeds'][-1]}: {seed_spread(r)}."
+                      for label, r in seeded.items()]
         (tmp / "comparison.md").write_text("\n".join(lines) + "\n")
         (tmp / "comparison.json").write_text(json.dumps({k: v["mean"] for k, v in all_results.items()}, indent=2) + "\n")
     return all_results
