@@ -331,7 +331,9 @@ def _seed_line(results: dict) -> list[str]:
 def seed_spread(results: dict) -> str:
     """The lowest and highest mean over the materials at each seed, per map."""
     per = results["mean_per_seed"]
-    return "; ".join(f"{k} {min(p[k] for p in per):.3f}-{max(p[k] for p in per):.3f}" for k in RATIO_KEYS)
+    digits = {"normal": 4}  # cosine distances are hundredths
+    return "; ".join(f"{k} {min(p[k] for p in per):.{digits.get(k, 3)}f}-{max(p[k] for p in per):.{digits.get(k, 3)}f}"
+                     for k in RATIO_KEYS)
 
 
 def report_markdown(results: dict) -> str:
