@@ -230,7 +230,8 @@ def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int =
     input_light, setups, light_names = eval_lights(Path(envmaps) if envmaps else None)
     if seeds < 1:
         raise InputError(f"--seeds must be at least 1, got {seeds}")
-    seed_list = [seed + k for k in range(seeds)] if is_seeded(method) else [seed]
+    seeded = is_seeded(method)
+    seed_list = [seed + k for k in range(seeds)] if seeded else [seed]
     runs = [method_fn(method, steps, s, guidance) for s in seed_list]
     lp = None
     if lpips:
@@ -240,7 +241,7 @@ def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int =
     results: dict = {"method": method, "size": size, "lights": light_names, "materials": {}, "lpips": bool(lp),
                      "self_occlusion": None if photos is not None else bool(self_occlusion),
                      "input_fov": None if photos is not None or input_fov is None else float(input_fov),
-                     "seeds": seed_list if is_seeded(method) else None}
+                     "seeds": seed_list if seeded else None}
     with atomic_folder(out, overwrite=overwrite) as tmp:
         (tmp / "figures").mkdir()
         for folder in folders:

@@ -102,6 +102,18 @@ class Stopper:
             code = int(flag.item())
         return code
 
+    @classmethod
+    def name(cls, code: int) -> str | None:
+        """What the rank summary records of a stop code: ``max_minutes``, the signal's name, or
+        None (the run reached ``max_steps``)."""
+        if code == cls.BUDGET:
+            return "max_minutes"
+        return cls.signal_of(code).name if code else None
+
+    @staticmethod
+    def signal_of(code: int) -> signal.Signals:
+        return signal.Signals(code - 128)
+
 
 class EMA:
     """Exponential moving average of a set of modules' weights (float32), with the usual
@@ -489,7 +501,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
                 break
     bar.close()
     summary = {"rank": rank, "world_size": world, "step": step, "weights_sha256": weights_digest(trainables),
-               "keys": keys_seen, "stopped": _stop_name(stop)}
+               "keys": keys_seen, "stopped": Stopper.name(stop)}
     (run / "logs" / f"rank-{rank}.json").write_text(json.dumps(summary, indent=1))
     if tb is not None:
         tb.close()
@@ -500,15 +512,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
             log(f"{run}: stopped at step {step} of {cfg.max_steps}, the last that fits {cfg.max_minutes:g} "
                 "minutes; the state is saved, continue with --resume")
     elif stop:
-        raise TrainingStopped(stop - 128, step, run)
+        raise TrainingStopped(Stopper.signal_of(stop), step, run)
     return run
-
-
-def _stop_name(code: int) -> str | None:
-    """What the rank summary records of a stop code (Stopper.poll)."""
-    if code == Stopper.BUDGET:
-        return "max_minutes"
-    return signal.Signals(code - 128).name if code else None
 
 
 def _data_info(root: str) -> dict:
