@@ -178,7 +178,7 @@ def cmd_capture(args: argparse.Namespace) -> int:
                 if not args.quiet:
                     w, h = result.meta["size"]
                     print(f"{path.name}: wrote {out / name} ({w}x{h}, seed {result.meta['seed']}, "
-                          f"{result.meta['seconds']:.1f} s)")
+                          f"{result.meta['seconds']:.1f} s{tiling_note(result.meta)})")
         except InputError as e:
             failures.append(str(e) if str(path) in str(e) else f"{path}: {e}")
             print(f"controlmat: error: {e}", file=sys.stderr)
@@ -217,7 +217,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
         write_result(result.maps, out / name, meta=result.meta, exports=exports, previews=args.preview,
                      overwrite=args.overwrite)
         if not args.quiet:
-            print(f"wrote {out / name} (seed {result.meta['seed']}, {result.meta['seconds']:.1f} s)")
+            print(f"wrote {out / name} (seed {result.meta['seed']}, {result.meta['seconds']:.1f} s{tiling_note(result.meta)})")
     return EXIT_OK
 
 
@@ -327,8 +327,12 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.normalize_height:
         overrides["normalize_height"] = True
     cfg = make_config(args.stage, args.data, args.out, args.config, **overrides)
-    if not Path(cfg.data).is_dir():
-        raise InputError(f"{cfg.data}: no such data folder (make shards with `controlmat dataset synth`)")
+    from controlmat.data.datasets import parse_data_mix
+
+    for root, _ in parse_data_mix(cfg.data):
+        if not Path(root).is_dir():
+            raise InputError(f"{root}: no such data folder (make shards with `controlmat dataset synth` "
+                             "or `controlmat dataset real`)")
     try:
         run = train(cfg, resume=args.resume, quiet=args.quiet)
     except TrainingStopped as e:  # SIGTERM / Ctrl-C: the state is saved; the shell's code for the signal
@@ -380,22 +384,52 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def tiling_note(meta: dict) -> str:
+    """``, seam 1.02, border band 0.93`` for a tileable result (the worst map of each), else ''."""
+    t = meta.get("tiling")
+    if not t:
+        return ""
+    return f", seam {max(t['seam'].values()):.2f}, border band {min(t['band'].values()):.2f}"
+
+
 # --------------------------------------------------------------------------- dataset
-def cmd_dataset_synth(args: argparse.Namespace) -> int:
-    from controlmat.data.shards import synth
-
+def _shard_arg(text: str) -> tuple[int, int]:
     try:
-        i, n = (int(v) for v in args.shard.split("/"))
+        i, n = (int(v) for v in text.split("/"))
     except ValueError:
-        raise InputError(f"--shard must be I/N (e.g. 0/4), got {args.shard!r}") from None
+        raise InputError(f"--shard must be I/N (e.g. 0/4), got {text!r}") from None
+    return i, n
 
+
+def _shard_progress(args: argparse.Namespace):
     def progress(j: int, seconds: float) -> None:
         if not args.quiet:
             print(f"shard {j}: {args.per_shard / seconds:.2f} samples/s", flush=True)
 
-    written = synth(args.out, args.count, args.size, args.seed, shard=(i, n), per_shard=args.per_shard,
-                    envmap_dir=args.envmaps, photo_format=args.photo_format, progress=progress, mix=args.mix,
-                    jobs=args.jobs, self_occlusion=not args.no_self_occlusion)
+    return progress
+
+
+def cmd_dataset_synth(args: argparse.Namespace) -> int:
+    from controlmat.data.shards import synth
+
+    written = synth(args.out, args.count, args.size, args.seed, shard=_shard_arg(args.shard),
+                    per_shard=args.per_shard, envmap_dir=args.envmaps, photo_format=args.photo_format,
+                    progress=_shard_progress(args), mix=args.mix, jobs=args.jobs,
+                    self_occlusion=not args.no_self_occlusion)
+    return _shards_written(args, written)
+
+
+def cmd_dataset_real(args: argparse.Namespace) -> int:
+    from controlmat.data.shards import real
+
+    written = real(args.materials, args.out, args.count, args.size, args.seed, split=args.split,
+                   balance=args.balance, shard=_shard_arg(args.shard), per_shard=args.per_shard,
+                   envmap_dir=args.envmaps, photo_format=args.photo_format, progress=_shard_progress(args),
+                   jobs=args.jobs, self_occlusion=not args.no_self_occlusion)
+    return _shards_written(args, written)
+
+
+def _shards_written(args: argparse.Namespace, written: list) -> int:
     if not args.quiet:
         print(f"{args.out}: {len(written)} shards written (finished ones are kept and skipped)")
     return EXIT_OK
@@ -440,7 +474,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     common = dict(size=args.size, photos=args.photos, steps=args.steps, seed=args.seed, seeds=args.seeds,
                   overwrite=args.overwrite,
                   progress=progress, lpips=args.lpips, envmaps=args.envmaps, guidance=args.guidance,
-                  self_occlusion=not args.no_self_occlusion, input_fov=args.input_fov)
+                  self_occlusion=not args.no_self_occlusion, input_fov=args.input_fov, only=args.only_file)
     if len(methods) > 1:
         from controlmat.eval.report import compare
 
@@ -462,6 +496,26 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 # --------------------------------------------------------------------------- parser
+def _shard_flags(q: argparse.ArgumentParser) -> None:
+    """The flags every dataset command shares: where, how many, and how the photos are made."""
+    q.add_argument("--out", required=True, help="dataset folder (resumable)")
+    q.add_argument("--count", type=int, required=True, help="number of samples")
+    q.add_argument("--size", type=int, default=256)
+    q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--shard", default="0/1", help="I/N: make only the shards j with j %% N == I")
+    q.add_argument("--per-shard", type=int, default=100, help="samples per shard")
+    q.add_argument("--envmaps", default=None, help="folder of training HDRs (held-out ones are skipped)")
+    q.add_argument("--photo-format", choices=["png", "jpg"], default="png")
+    q.add_argument("--jobs", type=int, default=1,
+                   help="write this many shards at once, in worker processes of one thread each (e.g. the "
+                        "number of cores; default 1); the materials are the same whatever it is, the photos "
+                        "within float rounding")
+    q.add_argument("--no-self-occlusion", action="store_true",
+                   help="photos without the relief's own shadows and ambient occlusion; by default the relief "
+                        "shadows itself, as in a photograph")
+    q.add_argument("--quiet", action="store_true")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from controlmat import __version__
     from controlmat.material.presets import PRESETS, WRITE_PRESETS
@@ -569,7 +623,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("train", help="train a stage: vae | matgen | controlnet | prior | levels | estimator (Accelerate; "
                        "run under `accelerate launch` for several processes)")
     p.add_argument("stage", choices=list(STAGES))
-    p.add_argument("--data", required=True, help="folder of training shards")
+    p.add_argument("--data", required=True,
+                   help="folder of training shards, or several weighted as DIR@W,DIR@W (e.g. real@0.8,proc@0.2: "
+                        "that share of the samples from each; no @W weighs 1)")
     p.add_argument("--out", required=True, help="run folder (a bare name goes under ~/.cache/controlmat/runs)")
     p.add_argument("--config", default=None, help="JSON or TOML file of settings (flags override it)")
     p.add_argument("--resume", action="store_true", help="continue the run from its latest state")
@@ -663,28 +719,24 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("dataset", help="training data: procedural materials and photos in tar shards")
     dsub = p.add_subparsers(dest="dataset_command", metavar="ACTION", required=True)
     q = dsub.add_parser("synth", help="generate WebDataset shards of procedural (material, photo) pairs")
-    q.add_argument("--out", required=True, help="dataset folder (resumable)")
-    q.add_argument("--count", type=int, required=True, help="number of samples")
-    q.add_argument("--size", type=int, default=256)
-    q.add_argument("--seed", type=int, default=0)
-    q.add_argument("--shard", default="0/1", help="I/N: make only the shards j with j %% N == I")
-    q.add_argument("--per-shard", type=int, default=100, help="samples per shard")
-    q.add_argument("--envmaps", default=None, help="folder of training HDRs (held-out ones are skipped)")
-    q.add_argument("--photo-format", choices=["png", "jpg"], default="png")
-    q.add_argument("--jobs", type=int, default=1,
-                   help="write this many shards at once, in worker processes of one thread each (e.g. the "
-                        "number of cores; default 1); the materials are the same whatever it is, the photos "
-                        "within float rounding")
+    _shard_flags(q)
     q.add_argument("--mix", type=int, choices=[1, 2, 3, 4], default=1,
                    help="data mix: 1, the recipes' own levels (default); 2, more metal and overall levels "
                         "(brightness, chroma, roughness, relief) drawn independently of the category; "
                         "3, mix 1 with the relief scaled by a log-uniform draw from 0.5 to 4; "
                         "4, mix 3 with natural rock faces added (a 14th category)")
-    q.add_argument("--no-self-occlusion", action="store_true",
-                   help="photos without the relief's own shadows and ambient occlusion (as datasets made "
-                        "before session 26 were); by default the relief shadows itself, as in a photograph")
-    q.add_argument("--quiet", action="store_true")
     q.set_defaults(func=cmd_dataset_synth)
+    q = dsub.add_parser("real", help="generate WebDataset shards of views of real materials and their photos")
+    q.add_argument("--materials", required=True,
+                   help="folder of material folders (ambientCG, Poly Haven, controlmat, ... layouts); a val.txt "
+                        "beside them names the validation materials")
+    _shard_flags(q)
+    q.add_argument("--split", choices=["train", "val", "all"], default="train",
+                   help="train: the materials val.txt does not name (default); val: those it names; all")
+    q.add_argument("--balance", choices=["none", "category"], default="none",
+                   help="category: each sample's category drawn uniformly, then one of its materials "
+                        "(meta.json's category); none: every material alike (default)")
+    q.set_defaults(func=cmd_dataset_real)
     q = dsub.add_parser("preview", help="contact sheet of a dataset (photo and maps per row)")
     q.add_argument("folder")
     q.add_argument("-o", "--output", required=True)
@@ -694,6 +746,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("eval", help="evaluate a method on real materials (the paper's metrics)")
     p.add_argument("--materials", required=True, help="folder of material folders (ground truth)")
+    p.add_argument("--only-file", default=None, metavar="LIST",
+                   help="evaluate only the materials this file names, one a line (a bare name is looked for "
+                        "beside the materials too: --only-file val.txt)")
     p.add_argument("--method", default="default",
                    help="default | trivial | heuristic | MODEL_DIR, a model optionally with @off, @mean or "
                         "@local (capture colour anchoring) | estimator:MODEL_DIR (the model's direct estimate "

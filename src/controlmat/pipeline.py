@@ -552,6 +552,8 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
     for r in results:  # the optional colour anchoring (off by default; recorded in the options)
         r.maps = replace(r.maps, basecolor=match_photo_colour(r.maps.basecolor, photo.cpu(), options.colour,
                                                               tileable=options.tileable))
+        if options.tileable:
+            r.meta["tiling"] = tiling_scores(r.maps)
     return results
 
 
@@ -594,8 +596,22 @@ def generate(bundle: Bundle, options: SamplingOptions | None = None, *, prompt: 
         return Condition(tokens, null, None)
 
     meta = {"task": "generate", "prompt": prompt, "image": image is not None}
-    return [mean_of_draws(bundle, sizes, cond_at, options, k, False, progress, meta, guess_at)
-            for k in range(options.samples)]
+    results = [mean_of_draws(bundle, sizes, cond_at, options, k, False, progress, meta, guess_at)
+               for k in range(options.samples)]
+    for r in results:  # a generation always tiles
+        r.meta["tiling"] = tiling_scores(r.maps)
+    return results
+
+
+def tiling_scores(maps: MaterialMaps) -> dict[str, dict[str, float]]:
+    """How a tileable result tiles, per map that tiling shows (basecolor, normal, height):
+    the 2x2 tiling's seam score (1.0 = none) and the border band's sharpness (1.0 = as much
+    detail as inside; material.seams); material.json and the capture line report them."""
+    from controlmat.material.seams import band_sharpness, seam_score
+
+    chosen = {"basecolor": maps.basecolor, "normal": maps.normal, "height": maps.height}
+    return {"seam": {k: round(seam_score(v), 3) for k, v in chosen.items()},
+            "band": {k: round(band_sharpness(v), 3) for k, v in chosen.items()}}
 
 
 def mean_of_draws(bundle, sizes, cond_at, options, k, use_control, progress, meta, guess_at=None) -> Result:

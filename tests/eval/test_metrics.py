@@ -152,6 +152,26 @@ def test_eval_cli_writes_report_and_figures(tmp_path):
                  "-o", str(tmp_path / "r2"), "--quiet"]) == 2
 
 
+def test_eval_only_the_listed_materials(tmp_path):
+    """--only-file LIST scores the materials the list names (a bare name found beside the
+    materials, as val.txt), and a name with no folder is refused before anything is written."""
+    import json
+
+    from controlmat.cli import main
+    from controlmat.material.io import write_material
+
+    for k in range(3):
+        write_material(random_material(size=(40, 40), seed=k), tmp_path / "mats" / f"m{k}")
+    (tmp_path / "mats" / "val.txt").write_text("# validation\nm2\nm0\n")
+    assert main(["eval", "--materials", str(tmp_path / "mats"), "--method", "trivial", "--size", "32",
+                 "--only-file", "val.txt", "-o", str(tmp_path / "rep"), "--quiet"]) == 0
+    assert sorted(json.loads((tmp_path / "rep" / "metrics.json").read_text())["materials"]) == ["m0", "m2"]
+    (tmp_path / "bad.txt").write_text("m1\nm9\n")
+    assert main(["eval", "--materials", str(tmp_path / "mats"), "--method", "trivial,heuristic", "--size", "32",
+                 "--only-file", str(tmp_path / "bad.txt"), "-o", str(tmp_path / "bad"), "--quiet"]) == 2
+    assert not (tmp_path / "bad").exists()
+
+
 def test_the_evaluation_photo_shows_the_reliefs_own_shadows():
     from controlmat.eval.report import eval_lights, input_photo
     from tests.render.test_occlusion import pits

@@ -9,7 +9,9 @@ the material is augmented first and the photo rendered from it.
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
+import itertools
 import json
 import math
 import random
@@ -197,9 +199,6 @@ class ShardDataset(IterableDataset):
         #: from the workers in turn, so worker w skips its own share.
         self.start_batches = start_batches
 
-    def set_epoch(self, epoch: int) -> None:
-        self.epoch = epoch
-
     def _slot(self) -> tuple[int, int, int]:
         rank, world = _rank()
         info = get_worker_info()
@@ -315,3 +314,70 @@ class FolderMaterials(IterableDataset):
                        "key": folder.name}
             if not self.loop:
                 return
+
+
+def parse_data_mix(text: str) -> list[tuple[str, float]]:
+    """``DIR[@W],DIR[@W],...`` as (folder, share) pairs, the shares normalised to sum to 1
+    (a folder without ``@W`` weighs 1): ``real256@0.8,proc256@0.2`` trains on 80% real
+    and 20% procedural samples. One folder is the plain ``--data DIR``."""
+    parts = []
+    for item in (p.strip() for p in text.split(",")):
+        if not item:
+            raise InputError(f"--data {text!r}: an empty entry; give DIR or DIR@WEIGHT, separated by commas")
+        path, at, weight = item.rpartition("@") if "@" in item else (item, "", "1")
+        try:
+            w = float(weight)
+        except ValueError:
+            raise InputError(f"--data {item!r}: the weight after @ must be a number, not {weight!r}") from None
+        if not math.isfinite(w) or w <= 0:
+            raise InputError(f"--data {item!r}: the weight after @ must be above 0")
+        parts.append((path, w))
+    total = sum(w for _, w in parts)
+    return [(p, w / total) for p, w in parts]
+
+
+class MixedDataset(IterableDataset):
+    """Samples drawn from several datasets by share: item i of the stream comes from the
+    dataset that a draw seeded by (seed, reader, i) picks, so the stream is a pure function
+    of (seed, epoch, reader) as each part's is, and a resumed run (``start_batches``) replays
+    the draws of the items it skips to start each part where it stopped."""
+
+    def __init__(self, parts: list[tuple[IterableDataset, float]], *, seed: int = 0,
+                 start_batches: tuple[int, int] | None = None):
+        if not parts:
+            raise ValueError("MixedDataset needs at least one dataset")
+        self.parts, self.seed, self.start_batches = parts, seed, start_batches
+        self.cumulative = list(itertools.accumulate(w for _, w in parts))
+
+    def _pick(self, slot: int, i: int) -> int:
+        u = random.Random(f"controlmat-mix:{self.seed}:{slot}:{i}").random() * self.cumulative[-1]
+        return min(bisect.bisect_right(self.cumulative, u), len(self.parts) - 1)
+
+    def _skip(self) -> int:
+        if self.start_batches is None:
+            return 0
+        n, bs = self.start_batches
+        info = get_worker_info()
+        if info is None:
+            return n * bs
+        return -(-(n - info.id) // info.num_workers) * bs if n > info.id else 0
+
+    def __iter__(self) -> Iterator[dict]:
+        rank, world = _rank()
+        info = get_worker_info()
+        slot = rank * (info.num_workers if info else 1) + (info.id if info else 0)
+        skip = self._skip()
+        counts = [0] * len(self.parts)
+        for i in range(skip):
+            counts[self._pick(slot, i)] += 1
+        streams = []
+        for (ds, _), n in zip(self.parts, counts, strict=True):
+            ds.start, ds.start_batches = n, None  # this reader's copy: start where it stopped
+            streams.append(iter(ds))
+        i = skip
+        while True:
+            try:
+                yield next(streams[self._pick(slot, i)])
+            except StopIteration:
+                return
+            i += 1

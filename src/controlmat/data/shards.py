@@ -21,6 +21,7 @@ import os
 import tarfile
 import time
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -122,15 +123,27 @@ def shard_name(j: int) -> str:
     return f"shard-{j:06d}.tar"
 
 
-def write_shard(out: Path, j: int, seed: int, per_shard: int, count: int, size: int,
-                config: PhotoConfig | None = None, photo_format: str = "png", mix: int = 1) -> Path:
-    """Write shard j atomically; returns its path."""
+@dataclass
+class ProceduralSource:
+    """The samples of a procedural dataset: ``source(k)`` is make_sample's sample k."""
+
+    seed: int
+    size: int
+    config: PhotoConfig | None = None
+    mix: int = 1
+
+    def __call__(self, k: int) -> tuple[MaterialMaps, torch.Tensor, dict]:
+        return make_sample(self.seed, k, self.size, self.config, mix=self.mix)
+
+
+def write_shard(out: Path, j: int, source, per_shard: int, count: int, photo_format: str = "png") -> Path:
+    """Write shard j (samples ``source(k)``) atomically; returns its path."""
     path = out / shard_name(j)
     tmp = out / f".{shard_name(j)}.tmp-{os.getpid()}"
     try:
         with tarfile.open(tmp, "w") as tar:
             for k in range(j * per_shard, min(count, (j + 1) * per_shard)):
-                maps, photo, meta = make_sample(seed, k, size, config, mix=mix)
+                maps, photo, meta = source(k)
                 for ext, data in encode_sample(maps, photo, meta, photo_format).items():
                     info = tarfile.TarInfo(f"{meta['key']}.{ext}")
                     info.size, info.mtime = len(data), 0
@@ -139,6 +152,58 @@ def write_shard(out: Path, j: int, seed: int, per_shard: int, count: int, size: 
     finally:
         tmp.unlink(missing_ok=True)
     return path
+
+
+def check_shard_args(count: int, size: int, shard: tuple[int, int], jobs: int) -> None:
+    """Refuse what no dataset command can make, before anything is written."""
+    if count < 1:
+        raise InputError("--count must be at least 1")
+    if jobs < 1:
+        raise InputError(f"--jobs must be at least 1, got {jobs}")
+    if not 16 <= size <= 2048 or size % 8:
+        raise InputError(f"--size must be a multiple of 8 between 16 and 2048, got {size}")
+    i, n = shard
+    if not 0 <= i < n:
+        raise InputError(f"--shard I/N needs 0 <= I < N, got {i}/{n}")
+
+
+def write_dataset(out: str | os.PathLike, info: dict, source, *, keys: tuple[str, ...], shard: tuple[int, int],
+                  per_shard: int, config: PhotoConfig, photo_format: str = "png", progress=None,
+                  jobs: int = 1, old_info=None) -> list[Path]:
+    """The shards of ``shard`` (I, N) not yet written (every shard j with j % N == I),
+    ``source(k)`` giving sample k, in ``jobs`` one-thread processes; ``info`` goes to
+    dataset.json, and a folder whose dataset.json differs from it on ``keys`` is refused
+    (``old_info`` normalises an older record first)."""
+    count = info["count"]
+    i, n = shard
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    info_path = out / "dataset.json"
+    if info_path.exists():
+        old = json.loads(info_path.read_text())
+        if old_info is not None:
+            old = old_info(old)
+        for key in keys:
+            if old.get(key) != info[key]:
+                raise InputError(f"{out} holds a dataset made with {key}={old.get(key)}, not {info[key]}; "
+                                 "use another --out or the same settings to resume")
+    else:
+        tmp = out / f".dataset.json.tmp-{os.getpid()}"
+        tmp.write_text(json.dumps(info, indent=2) + "\n")
+        os.replace(tmp, info_path)
+    shards = [j for j in range(i, -(-count // per_shard), n) if not (out / shard_name(j)).exists()]
+    if shards and count >= 2 * per_shard:
+        from controlmat.data.photos import warm_up
+
+        warm_up(config)  # the one-off prefiltering, before the first shard
+    tasks = [(out, j, source, per_shard, count, photo_format) for j in shards]
+    written = []
+    with _shard_pool(min(jobs, len(tasks))) as pool:
+        for path, j, seconds in (pool.imap_unordered if pool else map)(_timed_shard, tasks):
+            written.append(path)
+            if progress:
+                progress(j, seconds)
+    return sorted(written)
 
 
 def synth(out: str | os.PathLike, count: int, size: int = 256, seed: int = 0, *, shard: tuple[int, int] = (0, 1),
@@ -156,48 +221,48 @@ def synth(out: str | os.PathLike, count: int, size: int = 256, seed: int = 0, *,
     ``jobs`` is, the materials, metadata and captions are the same byte for byte (sample k
     depends on (seed, k) only); a photo can differ by an 8-bit step or two, because the
     renderer's float sums run in another order at another thread count."""
-    if count < 1:
-        raise InputError("--count must be at least 1")
-    if jobs < 1:
-        raise InputError(f"--jobs must be at least 1, got {jobs}")
-    if not 16 <= size <= 2048 or size % 8:
-        raise InputError(f"--size must be a multiple of 8 between 16 and 2048, got {size}")
+    check_shard_args(count, size, shard, jobs)
     check_mix(mix)
-    i, n = shard
-    if not 0 <= i < n:
-        raise InputError(f"--shard I/N needs 0 <= I < N, got {i}/{n}")
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    info_path = out / "dataset.json"
     info = {"format": "controlmat-shards", "version": 1, "count": count, "size": size, "seed": seed,
             "per_shard": per_shard, "mix": mix, "categories": list(mix_categories(mix)), "envmap_dir": envmap_dir,
             "self_occlusion": bool(self_occlusion)}
-    if info_path.exists():
-        old = json.loads(info_path.read_text())
-        old["mix"] = recorded_mix(old)
-        old["self_occlusion"] = bool(old.get("self_occlusion", False))
-        for key in ("count", "size", "seed", "per_shard", "mix", "self_occlusion"):
-            if old.get(key) != info[key]:
-                raise InputError(f"{out} holds a dataset made with {key}={old.get(key)}, not {info[key]}; "
-                                 "use another --out or the same settings to resume")
-    else:
-        tmp = out / f".dataset.json.tmp-{os.getpid()}"
-        tmp.write_text(json.dumps(info, indent=2) + "\n")
-        os.replace(tmp, info_path)
-    config = PhotoConfig(envmap_dir=envmap_dir, self_occlusion=bool(self_occlusion))
-    shards = [j for j in range(i, -(-count // per_shard), n) if not (out / shard_name(j)).exists()]
-    if shards and count >= 2 * per_shard:
-        from controlmat.data.photos import warm_up
 
-        warm_up(config)  # the one-off prefiltering, before the first shard
-    tasks = [(out, j, seed, per_shard, count, size, config, photo_format, mix) for j in shards]
-    written = []
-    with _shard_pool(min(jobs, len(tasks))) as pool:
-        for path, j, seconds in (pool.imap_unordered if pool else map)(_timed_shard, tasks):
-            written.append(path)
-            if progress:
-                progress(j, seconds)
-    return sorted(written)
+    def normalised(old: dict) -> dict:
+        return {**old, "mix": recorded_mix(old), "self_occlusion": bool(old.get("self_occlusion", False))}
+
+    config = PhotoConfig(envmap_dir=envmap_dir, self_occlusion=bool(self_occlusion))
+    return write_dataset(out, info, ProceduralSource(seed, size, config, mix),
+                         keys=("count", "size", "seed", "per_shard", "mix", "self_occlusion"), shard=shard,
+                         per_shard=per_shard, config=config, photo_format=photo_format, progress=progress,
+                         jobs=jobs, old_info=normalised)
+
+
+def real(materials: str | os.PathLike, out: str | os.PathLike, count: int, size: int = 256, seed: int = 0, *,
+         split: str = "train", balance: str = "none", shard: tuple[int, int] = (0, 1), per_shard: int = 100,
+         envmap_dir: str | None = None, photo_format: str = "png", progress=None, jobs: int = 1,
+         self_occlusion: bool = True) -> list[Path]:
+    """Generate the shards of a dataset of ``count`` views of the real materials under
+    ``materials`` (data.real: the ``split`` by its val.txt, a material per sample drawn
+    uniformly or by category with ``balance``), sharded, resumable and deterministic as
+    :func:`synth` is. dataset.json records the materials' names, so that a resumed run
+    over another set of materials is refused."""
+    from controlmat.data.real import RealSource, material_category, material_folders
+
+    check_shard_args(count, size, shard, jobs)
+    folders = material_folders(materials, split)
+    config = PhotoConfig(envmap_dir=envmap_dir, self_occlusion=bool(self_occlusion))
+    source = RealSource(folders, seed, size, config, balance)
+    names = [f.name for f in folders]
+    info = {"format": "controlmat-shards", "version": 1, "source": "real", "count": count, "size": size,
+            "seed": seed, "per_shard": per_shard, "materials_dir": str(materials), "split": split,
+            "balance": balance, "materials": names,
+            "categories": sorted({material_category(f) for f in folders}), "envmap_dir": envmap_dir,
+            "self_occlusion": bool(self_occlusion)}
+    return write_dataset(out, info, source,
+                         keys=("source", "count", "size", "seed", "per_shard", "split", "balance", "materials",
+                               "self_occlusion"),
+                         shard=shard, per_shard=per_shard, config=config, photo_format=photo_format,
+                         progress=progress, jobs=jobs)
 
 
 def _shard_pool(workers: int):

@@ -5,7 +5,8 @@
 - :func:`rerender_rmse`: RMSE of renders under several lights, mean and 95% confidence
   interval over the lights (Table 1's "Renderings" row);
 - :func:`ssim`: structural similarity (Wang et al. 2004; 11-tap Gaussian window, sigma 1.5);
-- :func:`seam_score`, :func:`patch_seam_score`: seams at tile borders and at patch borders;
+- :func:`seam_score`, :func:`patch_seam_score`, :func:`band_sharpness`: seams at tile borders
+  and at patch borders, and a blurred tile-border band (material.seams);
 - :func:`chroma_kept`: how much of the basecolors' colour (away from grey) an estimate keeps;
 - :func:`correlation`: Pearson correlation of two maps (does a height follow the colours?);
 - :func:`height_correlation_needed`: the correlation with the truth at which a normalised
@@ -22,52 +23,7 @@ import torch
 import torch.nn.functional as F
 
 from controlmat.material.maps import MaterialMaps, normalize_range, renormalize
-
-
-def seam_score(image: torch.Tensor, period: int = 1) -> float:
-    """How visible the tiling seam of a (C, H, W) or (B, C, H, W) image is; 1.0 = none.
-
-    The mean absolute difference between neighbouring pixels across the tile borders
-    (last column against first, last row against first), over the same quantity between
-    neighbours everywhere else. A periodic 256² noise scores about 1.04; one image's score
-    is noisy, so judge a mean over many images and maps.
-
-    ``period`` > 1 compares the border only with the interior lines at the same phase of a
-    ``period``-pixel grid (lines between pixel c - 1 and c with c a multiple of ``period``):
-    a decoder with an 8-pixel block structure (f = 8) draws a slightly larger step at every
-    block boundary, and the tile border is always one; ``period=8`` asks whether the border
-    is worse than the other block boundaries.
-    """
-    x = image.to(torch.float64)
-    inner_x = (x[..., :, 1:] - x[..., :, :-1]).abs()
-    inner_y = (x[..., 1:, :] - x[..., :-1, :]).abs()
-    if period > 1:
-        inner_x = inner_x[..., :, (torch.arange(1, x.shape[-1]) % period) == 0]
-        inner_y = inner_y[..., (torch.arange(1, x.shape[-2]) % period) == 0, :]
-    border_x = (x[..., :, 0] - x[..., :, -1]).abs()
-    border_y = (x[..., 0, :] - x[..., -1, :]).abs()
-    if inner_x.numel() + inner_y.numel() == 0:
-        raise ValueError(f"an image of {tuple(x.shape[-2:])} has no interior lines at period {period}")
-    interior = (inner_x.sum() + inner_y.sum()) / (inner_x.numel() + inner_y.numel())
-    border = (border_x.sum() + border_y.sum()) / (border_x.numel() + border_y.numel())
-    if float(interior) < 1e-12:
-        return 1.0 if float(border) < 1e-12 else float("inf")
-    return float(border / interior)
-
-
-def patch_seam_score(image: torch.Tensor, patch: int) -> float:
-    """The same ratio at the internal borders of a ``patch``-pixel grid (patched diffusion
-    or decoding seams): differences across the grid lines over those elsewhere."""
-    x = image.to(torch.float64)
-    dx = (x[..., :, 1:] - x[..., :, :-1]).abs()
-    dy = (x[..., 1:, :] - x[..., :-1, :]).abs()
-    cols = torch.arange(1, x.shape[-1]) % patch == 0  # difference between col c-1 and c
-    rows = torch.arange(1, x.shape[-2]) % patch == 0
-    on = torch.cat([dx[..., :, cols].reshape(-1), dy[..., rows, :].reshape(-1)])
-    off = torch.cat([dx[..., :, ~cols].reshape(-1), dy[..., ~rows, :].reshape(-1)])
-    if on.numel() == 0:
-        return 1.0
-    return float(on.mean() / off.mean().clamp_min(1e-12))
+from controlmat.material.seams import band_sharpness, patch_seam_score, seam_score  # noqa: F401 (the metrics' API)
 
 
 def map_rmse(pred: MaterialMaps, target: MaterialMaps) -> dict[str, float]:

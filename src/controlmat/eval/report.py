@@ -85,42 +85,35 @@ def input_camera(fov: float | None) -> Camera:
     return Camera(fov=None if fov is None else float(fov))
 
 
-def load_target(folder: Path, size: int) -> MaterialMaps:
-    from controlmat.material.io import read_material
+def only_listed(folders: list[Path], only: str | Path) -> list[Path]:
+    """The ``folders`` named in the list file ``only`` (a name a line; a bare file name is
+    looked for beside the folders too, as ``--only-file val.txt``); a name with no folder
+    is refused."""
+    from controlmat.data.real import read_list
 
-    meta_path = folder / "meta.json"
-    normal = "auto"
-    if meta_path.is_file():
-        try:
-            normal = json.loads(meta_path.read_text())["normal_convention"]["final"].lower()
-        except (KeyError, TypeError, json.JSONDecodeError):
-            normal = "auto"
-    m = read_material(folder, normal=normal, resize=True)
+    path = Path(only)
+    if not path.is_file() and folders and (folders[0].parent / path).is_file():
+        path = folders[0].parent / path
+    names = read_list(path)
+    if not names:
+        raise InputError(f"{path}: names no materials")
+    by_name = {f.name: f for f in folders}
+    missing = [n for n in names if n not in by_name]
+    if missing:
+        raise InputError(f"{path} names {len(missing)} material(s) not under {folders[0].parent}: "
+                         f"{', '.join(missing[:5])}")
+    return [by_name[n] for n in sorted(set(names))]
+
+
+def load_target(folder: Path, size: int) -> MaterialMaps:
+    from controlmat.data.real import read_training_material
+
+    m = read_training_material(folder)
     h, w = m.shape
     s = min(h, w)
     m = m.crop((h - s) // 2, (w - s) // 2, s, s, wrap=False)
     m = m.resize(size) if s != size else m
-    return _height_up(m, folder)
-
-
-def _height_up(m: MaterialMaps, folder: Path) -> MaterialMaps:
-    """The target with its height the right way up: some sets ship a depth map (dark =
-    high) as their height (godot_rock's rock_depth.jpg), which would score every method
-    against an upside-down truth. The normals decide: a given height whose own normals
-    anti-correlate with the set's normal map is inverted, and the target says so in
-    ``meta["eval_notes"]``."""
-    from dataclasses import replace
-
-    from controlmat.material.maps import DEPTH_AGREEMENT, height_normal_agreement
-
-    if "height" in m.meta.get("derived", []):
-        return m
-    agreement = height_normal_agreement(m.height, m.normal)
-    if agreement > DEPTH_AGREEMENT:
-        return m
-    note = (f"{folder.name}: the height map's slopes anti-correlate with the normal map's ({agreement:+.2f}): "
-            "read as a depth map and inverted")
-    return replace(m, height=1.0 - m.height, meta={**m.meta, "eval_notes": [*m.meta.get("eval_notes", []), note]})
+    return m
 
 
 _CAPTURES: dict[tuple, MaterialMaps] = {}  # (model, steps, seed, guidance, photo digest) -> capture, colour off
@@ -208,8 +201,9 @@ def figure_row(photo: torch.Tensor, m: MaterialMaps, renders: list[torch.Tensor]
 def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int = 512, photos: str | Path | None = None,
              steps: int = 50, seed: int = 0, seeds: int = 1, overwrite: bool = False, progress=None,
              lpips: str | None = None, envmaps: str | Path | None = None, guidance: float | None = None,
-             self_occlusion: bool = True, input_fov: float | None = None) -> dict:
-    """Evaluate ``method`` on every material folder under ``materials``; see the module.
+             self_occlusion: bool = True, input_fov: float | None = None, only: str | Path | None = None) -> dict:
+    """Evaluate ``method`` on every material folder under ``materials`` (those named in the
+    list file ``only``, one a line, when given: ``val.txt``); see the module.
     ``lpips``: LPIPS weights (safetensors) to add LPIPS of the renderings (Table 2).
     ``self_occlusion``: the rendered input photos' relief shadows itself; ``input_fov``:
     their camera, orthographic (None) or perspective (:func:`input_photo`). ``seeds``: a
@@ -224,6 +218,8 @@ def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int =
     folders = sorted(p for p in materials.iterdir() if p.is_dir()) if materials.is_dir() else []
     if not folders:
         raise InputError(f"{materials}: no material folders")
+    if only is not None:
+        folders = only_listed(folders, only)
     if envmaps is not None and not Path(envmaps).is_dir():
         raise InputError(f"{envmaps}: no such folder of environment maps")
     input_camera(input_fov)  # a bad field of view is refused before the method loads

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from controlmat.eval.metrics import seam_score
 from controlmat.material.images import image_size
 from controlmat.material.io import read_material
 from controlmat.material.maps import (
@@ -16,10 +15,14 @@ from controlmat.material.maps import (
     measure_normal_convention,
 )
 from controlmat.material.presets import IGNORED_ROLES, ROLES
+from controlmat.material.seams import band_sharpness, seam_score
 
 #: Above this 2x2-tiling seam score a map is reported as not tiling (DESIGN.md: library
 #: "seamless" maps score 1.2-2.3, non-tileable crops 3-8).
 SEAM_WARNING = 2.5
+#: Below this border-band sharpness a map is reported as having a blurred tile border (a real
+#: texture scores about 1; a band inpainted as a blur 0.5-0.6).
+BAND_WARNING = 0.85
 
 
 def inspect_material(folder: Path, *, preset: str | None = None, normal: str | None = None,
@@ -40,11 +43,15 @@ def inspect_material(folder: Path, *, preset: str | None = None, normal: str | N
         listing = ", ".join(f"{f['file']} {f['width']}x{f['height']}" for f in files.values())
         warnings.append(f"maps of different sizes ({listing}); reading refuses them unless "
                         "--resize is given" if not resize else "maps of different sizes, resized")
-    seams = _seam_scores(maps, source)
+    seams, bands = _tiling_scores(maps, source)
     for name, score in seams.items():
         if score > SEAM_WARNING:
             warnings.append(f"{name}: edges do not tile (seam score {score:.2f}, "
                             f"above {SEAM_WARNING}; 1.0 = seamless)")
+    for name, score in bands.items():
+        if score < BAND_WARNING:
+            warnings.append(f"{name}: the band along the tile border is blurred (border-band sharpness {score:.2f}, "
+                            f"below {BAND_WARNING}; 1.0 = as sharp as the rest)")
     measured = None
     if _has_normal_file(source):
         # Measure the normal map as stored in the file: undo the convention applied at read.
@@ -82,6 +89,7 @@ def inspect_material(folder: Path, *, preset: str | None = None, normal: str | N
         "metallic_fraction": float((maps.metallic > 0.5).float().mean()),
         "opaque": bool((maps.opacity >= 1.0).all()),
         "seam_scores": seams,
+        "band_sharpness": bands,
         "warnings": warnings,
     }
 
@@ -90,17 +98,19 @@ def _has_normal_file(source: dict) -> bool:
     return any(r.startswith("normal") for r in source["files"])
 
 
-def _seam_scores(maps: MaterialMaps, source: dict) -> dict[str, float]:
-    """2x2-tiling seam score of each map that came from a file and is not constant."""
+def _tiling_scores(maps: MaterialMaps, source: dict) -> tuple[dict[str, float], dict[str, float]]:
+    """The 2x2-tiling seam score and the border-band sharpness of each map that came from a
+    file and is not constant."""
     roles = set(source["files"])
-    out = {}
+    out, bands = {}, {}
     for name in MAP_NAMES:
         from_file = name in roles or (name == "normal" and _has_normal_file(source)) or (
             name in ("roughness", "metallic") and "arm" in roles)
         value = maps.maps()[name]
         if from_file and float(value.max() - value.min()) > 1e-6:
             out[name] = round(seam_score(value), 3)
-    return out
+            bands[name] = round(band_sharpness(value), 3)
+    return out, bands
 
 
 def describe(folder: Path, *, preset: str | None = None, normal: str | None = None,
@@ -129,6 +139,9 @@ def describe(folder: Path, *, preset: str | None = None, normal: str | None = No
     if d["seam_scores"]:
         seams = ", ".join(f"{k} {v:.2f}" for k, v in d["seam_scores"].items())
         lines.append(f"  seams       {seams}  (2x2 tiling; 1.0 = seamless)")
+    if d["band_sharpness"]:
+        bands = ", ".join(f"{k} {v:.2f}" for k, v in d["band_sharpness"].items())
+        lines.append(f"  border band {bands}  (detail along the tile border; 1.0 = as the rest)")
     if d["warnings"]:
         lines.append("  warnings")
         lines += [f"    - {w}" for w in d["warnings"]]

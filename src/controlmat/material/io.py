@@ -547,3 +547,23 @@ __all__ = [
     "unpack_arm",
     "write_material",
 ]
+
+
+def upright_height(m: MaterialMaps, name: str) -> MaterialMaps:
+    """``m`` with its height the right way up: some sets ship a depth map (dark = high) as
+    their height (godot_rock's rock_depth.jpg), which would train or score against an
+    upside-down truth. The normals decide: a given height whose own normals anti-correlate
+    with the set's normal map is inverted, and ``meta["eval_notes"]`` says so (``name``
+    names the material there). A height derived from the normals is kept."""
+    from dataclasses import replace
+
+    from controlmat.material.maps import DEPTH_AGREEMENT, height_normal_agreement
+
+    if "height" in m.meta.get("derived", []):
+        return m
+    agreement = height_normal_agreement(m.height, m.normal)
+    if agreement > DEPTH_AGREEMENT:
+        return m
+    note = (f"{name}: the height map's slopes anti-correlate with the normal map's ({agreement:+.2f}): "
+            "read as a depth map and inverted")
+    return replace(m, height=1.0 - m.height, meta={**m.meta, "eval_notes": [*m.meta.get("eval_notes", []), note]})

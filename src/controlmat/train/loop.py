@@ -283,7 +283,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
     from torch.utils.data import DataLoader
     from tqdm import tqdm
 
-    from controlmat.data.datasets import ShardDataset
+    from controlmat.data.datasets import MixedDataset, ShardDataset, parse_data_mix
     from controlmat.train.stages import STAGE_CLASSES
     from controlmat.train.validate import validate
 
@@ -328,7 +328,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
         for m in stage.components().values():
             if hasattr(m, "enable_gradient_checkpointing"):
                 m.enable_gradient_checkpointing()
-    data_root = cfg.data
+    data_mix = parse_data_mix(cfg.data)
+    data_root = data_mix[0][0]  # validation defaults to the first set's first samples
     val = val_batch(cfg.val_data or data_root, size, cfg.num_val, cfg.normalize_height)
     run_doc = read_run(run) if (run / RUN_JSON).is_file() else None
     if run_doc is None:
@@ -337,7 +338,9 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
                    **({"parent_model": model_record(init)} if from_model else {}),
                    "config": cfg.to_dict(), "created": time.strftime("%Y-%m-%d %H:%M:%S"),
                    **({"diffusion": {"schedule": cfg.schedule, "prediction": cfg.prediction}} if cfg.schedule else {}),
-                   "data_info": _data_info(data_root), "val_data": cfg.val_data or f"{data_root} (first samples)"}
+                   "data_info": _data_info(data_root) if len(data_mix) == 1 else
+                   [{**_data_info(root), "share": round(w, 6)} for root, w in data_mix],
+                   "val_data": cfg.val_data or f"{data_root} (first samples)"}
         if cfg.stage == "matgen":  # from a model: its latent scale and means, as its networks know them
             scale = float(parent["vae"].config.scaling_factor) if from_model else _scaling_factor(stage.vae, val["material"])
             run_doc["vae_scaling_factor"] = scale
@@ -391,13 +394,23 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
     device = acc.device
 
     # 3. data: this rank's shards, skipping what the resumed run had consumed
-    ds = ShardDataset(data_root, size=size, shuffle_buffer=cfg.shuffle_buffer, seed=cfg.seed, loop=True,
-                      start_batches=(position // cfg.batch_size, cfg.batch_size), hue=cfg.hue_aug, zoom=cfg.zoom_aug,
-                      normalize_height=cfg.normalize_height, relief_swap=cfg.relief_swap,
-                      relief_flip=cfg.relief_flip, relief_flatten=cfg.relief_flatten,
-                      level_redraw=cfg.level_redraw, albedo_invert=cfg.albedo_invert)
-    if ds.missing_envmaps and main and not quiet:
-        log(f"the augmented samples photographed anew: the shards' environment maps ({ds.missing_envmaps}) are not "
+    def shards(root: str, start_batches=None) -> ShardDataset:
+        return ShardDataset(root, size=size, shuffle_buffer=cfg.shuffle_buffer, seed=cfg.seed, loop=True,
+                            start_batches=start_batches, hue=cfg.hue_aug, zoom=cfg.zoom_aug,
+                            normalize_height=cfg.normalize_height, relief_swap=cfg.relief_swap,
+                            relief_flip=cfg.relief_flip, relief_flatten=cfg.relief_flatten,
+                            level_redraw=cfg.level_redraw, albedo_invert=cfg.albedo_invert)
+
+    consumed = (position // cfg.batch_size, cfg.batch_size)
+    if len(data_mix) == 1:
+        ds = shards(data_root, consumed)
+        parts = [ds]
+    else:
+        parts = [shards(root) for root, _ in data_mix]
+        ds = MixedDataset(list(zip(parts, (w for _, w in data_mix), strict=True)), seed=cfg.seed, start_batches=consumed)
+    missing = sorted({p.missing_envmaps for p in parts if p.missing_envmaps})
+    if missing and main and not quiet:
+        log(f"the augmented samples photographed anew: the shards' environment maps ({', '.join(missing)}) are not "
             "there; their new photos use procedural skies only")
     loader = DataLoader(ds, batch_size=cfg.batch_size, num_workers=cfg.num_workers, drop_last=True)
     batches = iter(loader)
@@ -522,9 +535,12 @@ def _data_info(root: str) -> dict:
     if p.is_file():
         doc = json.loads(p.read_text())
         info.update({k: doc.get(k) for k in ("count", "size", "seed", "per_shard", "categories")})
-        from controlmat.data.procedural.mixes import recorded_mix
+        if doc.get("source") == "real":  # views of real materials (`dataset real`)
+            info.update({k: doc.get(k) for k in ("source", "split", "balance", "materials")})
+        else:
+            from controlmat.data.procedural.mixes import recorded_mix
 
-        info["mix"] = recorded_mix(doc)
+            info["mix"] = recorded_mix(doc)
     return info
 
 

@@ -405,6 +405,10 @@ def _latent_mean(runs: list[str], vae: nn.Module) -> list[float] | None:
                 return [float(v) for v in doc["latent_mean"]]
             cfg = doc.get("config", {})
             root = cfg.get("val_data") or cfg.get("data")
+            if root and not cfg.get("val_data"):
+                from controlmat.data.datasets import parse_data_mix
+
+                root = parse_data_mix(root)[0][0]
             try:
                 batch = val_batch(root, int(cfg.get("size") or 64), 64)
             except Exception as e:  # data moved or deleted: sample from N(0, I) as before

@@ -1,0 +1,85 @@
+"""How well a map tiles: the step across its tile border (:func:`seam_score`), the steps
+across a patch grid (:func:`patch_seam_score`), and whether the band along the border is as
+sharp as the rest (:func:`band_sharpness`). Low in the package's layers, so that reading a
+material (material.info), capturing one and evaluating one all score it the same way.
+"""
+
+from __future__ import annotations
+
+import torch
+
+#: The tileable capture regenerates a border band of this fraction of each side (Sec. 5.2).
+BAND_FRACTION = 1 / 16
+
+
+def seam_score(image: torch.Tensor, period: int = 1) -> float:
+    """How visible the tiling seam of a (C, H, W) or (B, C, H, W) image is; 1.0 = none.
+
+    The mean absolute difference between neighbouring pixels across the tile borders
+    (last column against first, last row against first), over the same quantity between
+    neighbours everywhere else. A periodic 256² noise scores about 1.04; one image's score
+    is noisy, so judge a mean over many images and maps.
+
+    ``period`` > 1 compares the border only with the interior lines at the same phase of a
+    ``period``-pixel grid (lines between pixel c - 1 and c with c a multiple of ``period``):
+    a decoder with an 8-pixel block structure (f = 8) draws a slightly larger step at every
+    block boundary, and the tile border is always one; ``period=8`` asks whether the border
+    is worse than the other block boundaries.
+    """
+    x = image.to(torch.float64)
+    inner_x = (x[..., :, 1:] - x[..., :, :-1]).abs()
+    inner_y = (x[..., 1:, :] - x[..., :-1, :]).abs()
+    if period > 1:
+        inner_x = inner_x[..., :, (torch.arange(1, x.shape[-1]) % period) == 0]
+        inner_y = inner_y[..., (torch.arange(1, x.shape[-2]) % period) == 0, :]
+    border_x = (x[..., :, 0] - x[..., :, -1]).abs()
+    border_y = (x[..., 0, :] - x[..., -1, :]).abs()
+    if inner_x.numel() + inner_y.numel() == 0:
+        raise ValueError(f"an image of {tuple(x.shape[-2:])} has no interior lines at period {period}")
+    interior = (inner_x.sum() + inner_y.sum()) / (inner_x.numel() + inner_y.numel())
+    border = (border_x.sum() + border_y.sum()) / (border_x.numel() + border_y.numel())
+    if float(interior) < 1e-12:
+        return 1.0 if float(border) < 1e-12 else float("inf")
+    return float(border / interior)
+
+
+def patch_seam_score(image: torch.Tensor, patch: int) -> float:
+    """The same ratio at the internal borders of a ``patch``-pixel grid (patched diffusion
+    or decoding seams): differences across the grid lines over those elsewhere."""
+    x = image.to(torch.float64)
+    dx = (x[..., :, 1:] - x[..., :, :-1]).abs()
+    dy = (x[..., 1:, :] - x[..., :-1, :]).abs()
+    cols = torch.arange(1, x.shape[-1]) % patch == 0  # difference between col c-1 and c
+    rows = torch.arange(1, x.shape[-2]) % patch == 0
+    on = torch.cat([dx[..., :, cols].reshape(-1), dy[..., rows, :].reshape(-1)])
+    off = torch.cat([dx[..., :, ~cols].reshape(-1), dy[..., ~rows, :].reshape(-1)])
+    if on.numel() == 0:
+        return 1.0
+    return float(on.mean() / off.mean().clamp_min(1e-12))
+
+
+def band_sharpness(image: torch.Tensor, fraction: float = BAND_FRACTION) -> float:
+    """How much detail the band along the tile border holds against the rest; 1.0 = as much.
+
+    The mean absolute Laplacian (4-neighbour, periodic, so the tile's wrap counts) of the
+    pixels within ``fraction`` of each side, over that of the pixels inside. A seam score
+    only sees the step across the border, so a border band inpainted as a smooth blur
+    scores as better than seamless there; this sees the blur. A real texture scores about 1,
+    a blurred band well below (0.47-0.61 on early tileable captures).
+    """
+    x = image.to(torch.float64)
+    if x.dim() == 2:
+        x = x[None]
+    h, w = x.shape[-2:]
+    by, bx = max(1, round(h * fraction)), max(1, round(w * fraction))
+    if h <= 2 * by or w <= 2 * bx:
+        raise ValueError(f"an image of {h}x{w} has no interior inside a border band of {by}x{bx}")
+    lap = (4 * x - x.roll(1, -1) - x.roll(-1, -1) - x.roll(1, -2) - x.roll(-1, -2)).abs()
+    lap = lap.reshape(-1, h, w).mean(0)
+    band = torch.ones(h, w, dtype=torch.bool)
+    band[by : h - by, bx : w - bx] = False
+    inside = float(lap[~band].mean())
+    border = float(lap[band].mean())
+    if inside < 1e-12:
+        return 1.0 if border < 1e-12 else float("inf")
+    return border / inside
