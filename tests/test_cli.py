@@ -3,6 +3,7 @@ import subprocess
 import sys
 
 import pytest
+import torch
 
 from controlmat.cli import main
 from controlmat.material.io import write_material
@@ -24,6 +25,23 @@ def test_info_text_and_json(tmp_path, capsys):
     assert d["resolution"] == [48, 32] and d["preset"] == "controlmat"
     assert d["normal_convention"] == "gl"
     assert set(d["seam_scores"]) >= {"basecolor", "roughness"}
+    assert set(d["band_sharpness"]) == set(d["seam_scores"])
+    assert all(0.8 < v < 1.2 for v in d["band_sharpness"].values())  # random maps: the band as sharp as the rest
+
+
+def test_info_warns_about_a_blurred_tile_border(tmp_path, capsys):
+    import dataclasses
+
+    import torch.nn.functional as F
+
+    m = random_material(size=(64, 64))
+    blurred = F.avg_pool2d(m.basecolor[None], 9, stride=1, padding=4, count_include_pad=False)[0]
+    band = torch.ones(1, 64, 64, dtype=torch.bool)
+    band[:, 4:-4, 4:-4] = False
+    write_material(dataclasses.replace(m, basecolor=torch.where(band, blurred, m.basecolor)), tmp_path / "m")
+    assert main(["info", str(tmp_path / "m")]) == 0
+    out = capsys.readouterr().out
+    assert "basecolor: the band along the tile border is blurred" in out and "border band" in out
 
 
 def test_info_warns_about_edges_that_do_not_tile(tmp_path, capsys):

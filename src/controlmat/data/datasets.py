@@ -1,10 +1,11 @@
-"""Training data loaders: shards of (material, photo) pairs, and folders of real materials
-rendered on the fly.
+"""Training data loaders: shards of (material, photo) pairs (`dataset synth`, `dataset
+real`), alone or several mixed by share.
 
-Both yield dicts: ``material`` (9, S, S) in [-1, 1], ``photo`` (3, S, S) sRGB in [0, 1],
-``caption`` and ``category``. Augmentation keeps maps and photo aligned: for shards the
-same crop, rotation and flip are applied to both (normals rotated as vectors); for folders
-the material is augmented first and the photo rendered from it.
+They yield dicts: ``material`` (9, S, S) in [-1, 1], ``photo`` (3, S, S) sRGB in [0, 1],
+``caption`` and ``category``. Augmentation keeps maps and photo aligned: the same crop,
+rotation and flip are applied to both (normals rotated as vectors). Real materials are
+photographed when their shards are written rather than on the fly: a photo costs more than
+a training step's share of a sample, and the shards serve every stage.
 """
 
 from __future__ import annotations
@@ -276,44 +277,6 @@ class ShardDataset(IterableDataset):
                 m = m.normalized_height()
             yield {"material": m.to_tensor(), "photo": photo, "caption": meta.get("caption", ""),
                    "category": meta.get("category", ""), "key": meta.get("key", "")}
-
-
-class FolderMaterials(IterableDataset):
-    """Real materials (ambientCG, Poly Haven, MatSynth or controlmat folders, detected by
-    the foundation's reader) under ``root``, cropped and augmented, with a photo rendered on
-    the fly. ``normal`` forces a convention (else 'auto', measured per material)."""
-
-    def __init__(self, root: str | Path, *, size: int = 256, seed: int = 0, normal: str | None = "auto",
-                 photo_config: PhotoConfig | None = None, loop: bool = True):
-        from controlmat.material.presets import image_files
-
-        self.root = Path(root)
-        self.folders = sorted(p for p in self.root.iterdir() if p.is_dir() and image_files(p)) if self.root.is_dir() else []
-        if not self.folders:
-            raise InputError(f"{root}: no material folders found")
-        self.size, self.seed, self.normal, self.config, self.loop = size, seed, normal, photo_config, loop
-
-    def __iter__(self) -> Iterator[dict]:
-        from controlmat.data.augment import random_augment
-        from controlmat.material.io import read_material
-
-        info = get_worker_info()
-        rank, world = _rank()
-        slot, slots = rank * (info.num_workers if info else 1) + (info.id if info else 0), world * (info.num_workers if info else 1)
-        g = torch.Generator().manual_seed(self.seed + slot)
-        folders = self.folders[slot::slots] or self.folders
-        cache: dict[Path, MaterialMaps] = {}
-        while True:
-            for folder in folders:
-                if folder not in cache:
-                    m = read_material(folder, normal=self.normal, resize=True)
-                    cache[folder] = m.resize(min(m.shape[0], 2 * self.size)) if max(m.shape) > 2 * self.size else m
-                m = random_augment(cache[folder], g, size=self.size)
-                photo, _ = synthesize(m, g, self.config)
-                yield {"material": m.to_tensor(), "photo": photo, "caption": "", "category": folder.name,
-                       "key": folder.name}
-            if not self.loop:
-                return
 
 
 def parse_data_mix(text: str) -> list[tuple[str, float]]:
