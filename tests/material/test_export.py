@@ -5,6 +5,7 @@ import zipfile
 from pathlib import Path
 
 import pytest
+import torch
 
 from controlmat.material.export import export_glb, validate_mtlx, write_exports
 from controlmat.material.io import read_material, write_material
@@ -53,6 +54,12 @@ def test_glb_contents(tmp_path):
     assert mat.pbrMetallicRoughness.metallicRoughnessTexture.index == 2
     assert [im.name for im in g.images] == ["basecolor", "normal", "orm"]
     assert g.samplers[0].wrapS == pygltflib.REPEAT
+    # opaque but for noise (a decoded 0.957 here and there): no cut-outs, so no blending
+    import dataclasses
+
+    noisy = dataclasses.replace(m, opacity=torch.where(torch.rand_like(m.opacity) < 0.02, 0.957, 1.0))
+    g = pygltflib.GLTF2().load_binary(str(export_glb(noisy, tmp_path / "n.glb")))
+    assert g.materials[0].alphaMode == "OPAQUE"
 
 
 @pytest.mark.parametrize("preset", ["controlmat", "polyhaven", "gltf"])

@@ -300,5 +300,18 @@ def test_material_mean_is_the_mean_of_the_maps_and_of_the_normal_directions():
 def test_snap_opacity_makes_near_opaque_and_near_clear_exact():
     from controlmat.material.maps import OPACITY_SNAP, snap_opacity
 
-    o = torch.tensor([0.0, 0.5 * OPACITY_SNAP, 0.01, 0.5, 0.99, 1 - 0.5 * OPACITY_SNAP, 1.0])
-    assert snap_opacity(o).tolist() == pytest.approx([0.0, 0.0, 0.01, 0.5, 0.99, 1.0, 1.0])
+    o = torch.tensor([0.0, 0.5 * OPACITY_SNAP, 0.05, 0.5, 0.9, 1 - 0.5 * OPACITY_SNAP, 1.0])
+    assert snap_opacity(o).tolist() == pytest.approx([0.0, 0.0, 0.05, 0.5, 0.9, 1.0, 1.0])
+
+
+def test_opacity_without_real_cutouts_is_opaque():
+    """A decoded map that is opaque but for noise (0.957 on 1.3% of the pixels, as a captured
+    wood carving had) is written opaque and never exported as alphaMode BLEND."""
+    from controlmat.material.maps import has_cutouts, snap_opacity
+
+    o = torch.ones(1, 100, 100)
+    o[0, :13, :10] = 0.957  # 1.3% of the pixels a little below 1
+    o[0, 50, 50] = 0.2  # and one stray pixel clearly below: 0.01%, under the share of a cut-out
+    assert not has_cutouts(o) and torch.equal(snap_opacity(o), torch.ones_like(o))
+    o[0, 60:70, 60:70] = 0.0  # a real hole: 1% of the pixels
+    assert has_cutouts(o) and float(snap_opacity(o).min()) == 0.0

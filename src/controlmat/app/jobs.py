@@ -26,8 +26,6 @@ from typing import Any
 from controlmat.errors import InputError
 
 ID_RE = re.compile(r"^[0-9a-f]{16}$")
-STATES = ("queued", "running", "done", "failed", "cancelled")
-EXPORTS = ("glb", "mtlx", "zip")
 
 
 class Cancelled(Exception):

@@ -130,6 +130,7 @@ class Runner:
 
     def __call__(self, job: Job, folder: Path, progress) -> list[dict]:
         from controlmat.material.io import load_photo
+        from controlmat.material.maps import has_cutouts
         from controlmat.outputs import write_result
         from controlmat.pipeline import (
             SamplingOptions,
@@ -177,7 +178,7 @@ class Runner:
                 "previews": {p: f"{p}.png" for p in ("render", "clay", "tiled")},
                 "downloads": {"zip": f"{name}.zip", "glb": f"{name}.glb", "mtlx": f"{name}.mtlx"},
                 "size": r.meta["size"], "seed": r.meta["seed"], "seconds": r.meta["seconds"],
-                "has_alpha": bool(float(r.maps.opacity.min()) < 0.99) if r.maps.opacity is not None else False,
+                "has_alpha": has_cutouts(r.maps.opacity) if r.maps.opacity is not None else False,
                 "displacement_scale": doc.get("height", {}).get("displacement_scale"),
             })
         return out

@@ -26,7 +26,7 @@ from PIL import Image
 
 from controlmat.errors import InputError
 from controlmat.material.io import pack_arm, read_material_json
-from controlmat.material.maps import DEFAULT_DEPTH, MaterialMaps
+from controlmat.material.maps import DEFAULT_DEPTH, MaterialMaps, has_cutouts
 
 EXPORT_FORMATS = ("glb", "mtlx", "usda", "zip")
 
@@ -89,7 +89,7 @@ def export_glb(maps: MaterialMaps, path: str | Path, *, shape: str = "plane", ti
         raise InputError(f"glb shape must be 'plane' or 'sphere', got {shape!r}")
     h, w = maps.shape
     pos, nrm, tan, uv, idx = plane_mesh(h / w, tile) if shape == "plane" else sphere_mesh(tile=tile)
-    opaque = bool((maps.opacity >= 1.0).all())
+    opaque = not has_cutouts(maps.opacity)  # noise below 1 is no reason to blend
     base = maps.basecolor if opaque else torch.cat([maps.basecolor, maps.opacity], dim=0)
     orm = pack_arm(torch.ones_like(maps.roughness), maps.roughness, maps.metallic)
     images = [_png_bytes(base), _png_bytes(maps.normal * 0.5 + 0.5), _png_bytes(orm)]

@@ -11,6 +11,7 @@ from controlmat.material.maps import (
     DEPTH_AGREEMENT,
     MAP_NAMES,
     MaterialMaps,
+    has_cutouts,
     height_normal_agreement,
     measure_normal_convention,
 )
@@ -87,7 +88,7 @@ def inspect_material(folder: Path, *, preset: str | None = None, normal: str | N
         "height_range": list(maps.height_range),
         "height_normal_agreement": agreement,
         "metallic_fraction": float((maps.metallic > 0.5).float().mean()),
-        "opaque": bool((maps.opacity >= 1.0).all()),
+        "opaque": not has_cutouts(maps.opacity),
         "seam_scores": seams,
         "band_sharpness": bands,
         "warnings": warnings,

@@ -55,10 +55,14 @@ COLORSPACE: dict[str, str] = {
 }
 #: Value of a map that a material does not have.
 DEFAULTS: dict[str, float] = {"metallic": 0.0, "opacity": 1.0, "roughness": 0.5, "height": 0.5}
-#: Decoded opacity within this of 1 (or 0) is made exactly 1 (or 0): two 8-bit steps, below
-#: what the VAE resolves, so that a material a network decodes as 0.996 opaque is opaque
+#: Decoded opacity within this of 1 (or 0) is made exactly 1 (or 0): eight 8-bit steps, below
+#: what the VAE resolves, so that a material a network decodes as 0.97 opaque is opaque
 #: (PNG alpha dropped, glTF alphaMode OPAQUE) rather than blended.
-OPACITY_SNAP = 2 / 255
+OPACITY_SNAP = 8 / 255
+#: A pixel below this opacity is a cut-out; a map with cut-outs on fewer than CUTOUT_SHARE of
+#: its pixels has none (noise, such as a decoded 0.957 on 1% of a wood carving) and is opaque.
+CUTOUT = 0.5
+CUTOUT_SHARE = 1e-3
 
 
 def resize_image(img: torch.Tensor, w: int, h: int) -> torch.Tensor:
@@ -69,8 +73,17 @@ def resize_image(img: torch.Tensor, w: int, h: int) -> torch.Tensor:
     return F.interpolate(img[None], size=(h, w), mode="bilinear", align_corners=False, antialias=True)[0]
 
 
+def has_cutouts(opacity: torch.Tensor) -> bool:
+    """Whether an opacity map has real cut-outs: at least CUTOUT_SHARE of its pixels clearly
+    transparent (below CUTOUT). The minimum would call a map with one noisy pixel transparent."""
+    return float((opacity < CUTOUT).float().mean()) >= CUTOUT_SHARE
+
+
 def snap_opacity(opacity: torch.Tensor, tol: float = OPACITY_SNAP) -> torch.Tensor:
-    """Opacity with the values within ``tol`` of 1 or of 0 set to exactly 1 or 0."""
+    """Opacity with no real cut-outs (has_cutouts) made exactly 1 everywhere; otherwise the
+    values within ``tol`` of 1 or of 0 set to exactly 1 or 0."""
+    if not has_cutouts(opacity):
+        return torch.ones_like(opacity)
     return torch.where(opacity >= 1 - tol, torch.ones_like(opacity),
                        torch.where(opacity <= tol, torch.zeros_like(opacity), opacity))
 #: Number of channels of the network tensor.

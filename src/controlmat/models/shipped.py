@@ -1,5 +1,5 @@
-"""Where the model shipped inside the package lives (absent until the training issue
-ships one)."""
+"""Where the model shipped inside the package lives (a source checkout or a build may lack
+it: then every command that needs a model says so and asks for --model DIR)."""
 
 from __future__ import annotations
 
@@ -11,10 +11,10 @@ SHIPPED = Path(__file__).resolve().parent.parent / "assets" / "model"
 
 
 def default_model_dir() -> Path:
-    """The shipped model's folder, or a clear error while none is shipped."""
+    """The shipped model's folder, or a clear error where it is missing."""
     if not (SHIPPED / "bundle.json").is_file():
         raise InputError(
-            "no trained model is shipped with this version of controlmat yet: pass --model DIR "
+            f"the shipped model is missing ({SHIPPED}): pass --model DIR "
             "(a bundle from `controlmat export-model`, or `controlmat init-model -o DIR` for an "
             "untrained one to try the pipeline)")
     return SHIPPED

@@ -72,13 +72,6 @@ def smith_ggx_visibility(n_dot_v: torch.Tensor, n_dot_l: torch.Tensor,
     return 0.5 / (gv + gl)
 
 
-def smith_ggx_g1(n_dot_x: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:
-    """Smith masking G1 for GGX in one direction (used by importance sampling weights)."""
-    a2 = alpha * alpha
-    c = n_dot_x.clamp_min(1e-4)
-    return 2.0 * c / (c + torch.sqrt(a2 + (1.0 - a2) * c * c))
-
-
 def schlick_fresnel(f0: torch.Tensor, v_dot_h: torch.Tensor) -> torch.Tensor:
     """Schlick's Fresnel: F0 + (1 - F0)(1 - v.h)^5; ``f0`` linear RGB (..., 3, H, W)."""
     w = (1.0 - v_dot_h.clamp(0.0, 1.0)) ** 5

@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, field
-from functools import cached_property, lru_cache
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -144,9 +144,6 @@ class EnvironmentLight:
     def rotation_rad(self) -> float:
         return math.radians(self.rotation)
 
-    def scaled_radiance(self) -> torch.Tensor:
-        return self.radiance * self.intensity
-
     def lookup(self, d: torch.Tensor) -> torch.Tensor:
         """Radiance in directions ``d`` (..., 3, H, W), env frame; bilinear."""
         return sample_equirect(self.radiance, d, self.rotation_rad) * self.intensity
@@ -159,11 +156,6 @@ class EnvironmentLight:
     def scaled(self, factor: float) -> EnvironmentLight:
         return EnvironmentLight(self.radiance, self.rotation, self.intensity * factor, self.name,
                                 self._cache)
-
-    @cached_property
-    def mean_radiance(self) -> float:
-        sa = equirect_solid_angles(*self.radiance.shape[-2:])
-        return float((self.radiance.mean(0, keepdim=True) * sa).sum() / (4 * math.pi))
 
 
 def load_environment(path: str | Path, *, rotation: float = 0.0, intensity: float = 1.0) -> EnvironmentLight:

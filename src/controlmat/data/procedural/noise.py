@@ -142,16 +142,3 @@ def remap(x: torch.Tensor, lo: float, hi: float) -> torch.Tensor:
     """Smoothstep from lo to hi."""
     t = ((x - lo) / max(hi - lo, 1e-8)).clamp(0, 1)
     return t * t * (3 - 2 * t)
-
-
-def blur_wrap(x: torch.Tensor, radius: int) -> torch.Tensor:
-    """Box blur with wrap-around (periodic), radius in pixels, (H, W)."""
-    if radius <= 0:
-        return x
-    out = x
-    for dim in (0, 1):
-        acc = torch.zeros_like(out)
-        for s in range(-radius, radius + 1):
-            acc += torch.roll(out, s, dims=dim)
-        out = acc / (2 * radius + 1)
-    return out
