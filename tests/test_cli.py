@@ -123,3 +123,15 @@ def test_demo_without_a_shipped_model_writes_the_procedural_material(tmp_path, m
 def test_help_and_version(argv):
     r = run(*argv)
     assert r.returncode == 0 and r.stdout
+
+
+def test_help_imports_no_torch():
+    """`controlmat --help` and each command's --help build the parser without torch (it takes
+    seconds to import): the package, the CLI module and the parser stay light."""
+    code = "import sys; from controlmat.cli import build_parser; build_parser(); print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "False", out.stderr
+    for cmd in ([], ["capture"], ["train"], ["eval"]):
+        r = subprocess.run([sys.executable, "-m", "controlmat.cli", *cmd, "--help"], capture_output=True, text=True,
+                           timeout=120)
+        assert r.returncode == 0 and "usage: controlmat" in r.stdout, (cmd, r.stderr)

@@ -11,10 +11,9 @@ import sys
 import warnings
 from pathlib import Path
 
+from controlmat.choices import COLOUR_MODES as COLOUR_CHOICES
+from controlmat.choices import DECODE_MODES, INIT_MODES, PATCH_MODES, STAGES, TONEMAPS
 from controlmat.errors import InputError
-
-COLOUR_CHOICES = ("off", "mean", "local", "detail", "photo")  # material.colour.COLOUR_MODES, without importing torch
-INIT_MODES = ("mean", "noise", "photo", "heuristic", "levels", "estimate", "estimator")  # pipeline.INIT_MODES, likewise
 
 EXIT_OK, EXIT_INTERNAL, EXIT_INPUT = 0, 1, 2
 
@@ -234,9 +233,6 @@ def cmd_init_model(args: argparse.Namespace) -> int:
 
 
 def _sampling_args(p: argparse.ArgumentParser) -> None:
-    from controlmat.diffusion.decode import DECODE_MODES
-    from controlmat.diffusion.patching import PATCH_MODES
-
     p.add_argument("-o", "--output", required=True, help="output folder (one subfolder per material)")
     p.add_argument("--size", default=None, help="output size: N or WxH (default: 512 on the longer side)")
     p.add_argument("--steps", type=int, default=50, help="DDIM steps (default 50, as in the paper)")
@@ -519,7 +515,6 @@ def _shard_flags(q: argparse.ArgumentParser) -> None:
 def build_parser() -> argparse.ArgumentParser:
     from controlmat import __version__
     from controlmat.material.presets import PRESETS, WRITE_PRESETS
-    from controlmat.train.config import STAGES
 
     parser = argparse.ArgumentParser(
         prog="controlmat",
@@ -565,7 +560,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="print nothing on success")
     p.set_defaults(func=cmd_convert)
 
-    from controlmat.render.tonemap import TONEMAPS
 
     p = sub.add_parser("render", help="render a material folder: named light rigs or an HDR, "
                        "clay, tiling, sphere")

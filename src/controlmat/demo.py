@@ -13,11 +13,15 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import torch
+if TYPE_CHECKING:
+    import torch
 
 
 def _photo(maps) -> torch.Tensor:
+    import torch
+
     from controlmat.render.lights import procedural_sky
     from controlmat.render.shading import Camera, render
     from controlmat.render.tonemap import to_display
@@ -28,6 +32,8 @@ def _photo(maps) -> torch.Tensor:
 
 
 def run(out: Path, size: int, seed: int, steps: int = 50) -> int:
+    import torch
+
     from controlmat.data.procedural.recipes import make
     from controlmat.material.images import write_image
     from controlmat.material.info import describe

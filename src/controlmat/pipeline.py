@@ -18,6 +18,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import torch
 
+from controlmat.choices import INIT_MODES  # noqa: F401 (re-exported)
 from controlmat.diffusion.decode import (
     DECODE_MODES,
     border_mask,
@@ -51,7 +52,7 @@ from controlmat.models.vae import encode as vae_encode
 MIN_SIZE, MAX_SIZE = 64, 8192
 MAX_AVERAGE = 64
 UPSAMPLE_MODES = ("latent", "decode")
-#: Where the base scale starts, at t = start x T:
+#: Where the base scale starts, at t = start x T (INIT_MODES):
 #: - mean: q(x_t) around the latents' channel means (see initial_latent);
 #: - noise: N(0, I) at t = T (the textbook start; start must be 1);
 #: - photo, heuristic (capture only): q(x_t) around the latent of a first guess made from
@@ -67,7 +68,6 @@ UPSAMPLE_MODES = ("latent", "decode")
 #: - estimator (capture only): q(x_t) around the latent of the maps that the model's direct
 #:   estimator (models.estimator, not in the paper) reads from the photo, a guess like photo
 #:   and heuristic but learnt.
-INIT_MODES = ("mean", "noise", "photo", "heuristic", "levels", "estimate", "estimator")
 GUESS_INITS = ("photo", "heuristic", "estimator")
 
 

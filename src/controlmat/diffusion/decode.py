@@ -20,10 +20,9 @@ from collections.abc import Callable
 import torch
 import torch.nn.functional as F
 
+from controlmat.choices import DECODE_MODES  # noqa: F401 (re-exported)
 from controlmat.material.maps import _resize_wrap
 from controlmat.models.presets import DOWNSAMPLE
-
-DECODE_MODES = ("full", "naive", "overlap", "mean-match")
 
 Coder = Callable[[torch.Tensor], torch.Tensor]
 

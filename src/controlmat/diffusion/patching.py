@@ -29,10 +29,9 @@ from dataclasses import dataclass, replace
 
 import torch
 
+from controlmat.choices import PATCH_MODES  # noqa: F401 (re-exported)
 from controlmat.diffusion.decode import border_band
 from controlmat.models.presets import DOWNSAMPLE
-
-PATCH_MODES = ("grid", "overlap", "full")
 
 
 @dataclass

@@ -17,12 +17,12 @@ from dataclasses import dataclass
 
 import torch
 
+from controlmat.choices import PREDICTIONS, SCHEDULES  # noqa: F401 (re-exported)
+
 #: Training timesteps and the "scaled linear" betas of latent diffusion / Stable Diffusion.
 NUM_TRAIN_TIMESTEPS = 1000
 BETA_START = 0.00085
 BETA_END = 0.012
-SCHEDULES = ("scaled_linear", "zero_snr")
-PREDICTIONS = ("epsilon", "v")
 #: The convention of every model and run made before it was recorded (the paper's).
 PAPER_DIFFUSION = {"schedule": "scaled_linear", "prediction": "epsilon"}
 

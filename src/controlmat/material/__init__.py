@@ -1,5 +1,12 @@
 """Materials: MaterialMaps (conventions), map files and presets, exports."""
 
-from controlmat.material.maps import MaterialMaps
-
 __all__ = ["MaterialMaps"]
+
+
+def __getattr__(name: str):
+    # imported when asked for: MaterialMaps needs torch, the presets and image files do not
+    if name == "MaterialMaps":
+        from controlmat.material.maps import MaterialMaps
+
+        return MaterialMaps
+    raise AttributeError(f"module 'controlmat.material' has no attribute {name!r}")

@@ -31,10 +31,10 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from controlmat.choices import COLOUR_MODES  # noqa: F401 (re-exported)
 from controlmat.errors import InputError
 from controlmat.material.maps import linear_to_srgb, resize_image, srgb_to_linear
 
-COLOUR_MODES = ("off", "mean", "local", "detail", "photo")
 PHOTO_MODES = ("detail", "photo")  # the modes that take the photo's pixels
 EPS = 1e-4
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import torch
 
+from controlmat.choices import TONEMAPS  # noqa: F401 (re-exported)
 from controlmat.material.maps import linear_to_srgb
 
-TONEMAPS = ("clip", "reinhard", "aces")
 #: Mean linear luminance automatic exposure aims for (18% grey).
 TARGET_MEAN = 0.18
 

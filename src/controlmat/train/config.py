@@ -8,10 +8,9 @@ import os
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
-from controlmat.diffusion.schedule import PREDICTIONS, SCHEDULES
+from controlmat.choices import PREDICTIONS, SCHEDULES, STAGES
 from controlmat.errors import InputError
 
-STAGES = ("vae", "matgen", "controlnet", "prior", "levels", "estimator")
 #: Where run folders go when --out is a bare name.
 RUNS_DIR = Path(os.environ.get("CONTROLMAT_RUNS", Path.home() / ".cache" / "controlmat" / "runs"))
 
