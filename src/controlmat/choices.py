@@ -1,6 +1,8 @@
-"""The names of the options that the command line offers, in a module without torch, so that
-`controlmat --help` builds its parser at once; the modules that implement them import their
-names from here."""
+"""The names and bounds of the options that the command line offers, in a module without
+torch, so that `controlmat --help` builds its parser at once and bad options are refused
+before anything heavy loads; the modules that implement them import them from here."""
+
+from controlmat.errors import InputError
 
 #: Capture colour anchoring (material.colour).
 COLOUR_MODES = ("off", "mean", "local", "detail", "photo")
@@ -17,3 +19,59 @@ PREDICTIONS = ("epsilon", "v")
 STAGES = ("vae", "matgen", "controlnet", "prior", "levels", "estimator")
 #: Tone mappings of the renders (render.tonemap).
 TONEMAPS = ("clip", "reinhard", "aces")
+#: Export formats (material.export).
+EXPORT_FORMATS = ("glb", "mtlx", "usda", "zip")
+#: Output sides in pixels, and the multiple they are rounded to (8 x 8: three halvings of
+#: multiscale stay on the latent grid; deeper ladders round each scale to 8).
+MIN_SIZE, MAX_SIZE = 64, 8192
+SIZE_UNIT = 64
+#: A photo's short side must have at least this many pixels to be captured.
+MIN_PHOTO = 64
+
+
+def parse_exports(value: str | None) -> list[str]:
+    """'glb,mtlx' -> ['glb', 'mtlx'], refusing unknown formats."""
+    if not value:
+        return []
+    formats = [v.strip().lower() for v in value.split(",") if v.strip()]
+    bad = [f for f in formats if f not in EXPORT_FORMATS]
+    if bad:
+        raise InputError(f"unknown export format {', '.join(bad)}; choose from {', '.join(EXPORT_FORMATS)}")
+    return formats
+
+
+def round_size(w: float, h: float) -> tuple[int, int]:
+    """Each side rounded to a multiple of SIZE_UNIT (at least one unit)."""
+    return tuple(max(SIZE_UNIT, int(round(v / SIZE_UNIT)) * SIZE_UNIT) for v in (w, h))
+
+
+def parse_size(value: str | None) -> tuple[str, tuple[int, int]] | None:
+    """``--size``: ``N`` -> ("long", (N, N)), the longer side (the photo's aspect kept);
+    ``WxH`` -> ("exact", (W, H)); each side within MIN_SIZE .. MAX_SIZE."""
+    if value is None:
+        return None
+    try:
+        if "x" in value.lower():
+            w, h = value.lower().split("x")
+            kind, wh = "exact", (int(w), int(h))
+        else:
+            kind, wh = "long", (int(value), int(value))
+    except ValueError:
+        raise InputError(f"--size must be N or WxH (e.g. 1024 or 1024x768), got {value!r}") from None
+    for side in wh:
+        if not MIN_SIZE <= side <= MAX_SIZE:
+            raise InputError(f"--size must be between {MIN_SIZE} and {MAX_SIZE} pixels per side, got {value}")
+    return kind, wh
+
+
+def output_size(size: tuple[str, tuple[int, int]] | None, photo_wh: tuple[int, int] | None,
+                square: bool = False) -> tuple[tuple[int, int], tuple[float, float]]:
+    """The output (W, H), rounded to SIZE_UNIT, and the size asked for before rounding: an
+    exact ``WxH``; ``N`` (default 512) on the longer side of the photo (``photo_wh``, after
+    any ``square`` crop), or N x N without a photo."""
+    kind, (w, h) = size or ("long", (512, 512))
+    if kind == "long" and photo_wh is not None and not square:
+        pw, ph = photo_wh
+        scale = w / max(pw, ph)
+        w, h = pw * scale, ph * scale
+    return round_size(w, h), (w, h)

@@ -87,16 +87,47 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 
 # --------------------------------------------------------------------------- capture / generate
-def _size(value: str | None) -> tuple[int, int] | None:
-    if value is None:
-        return None
-    try:
-        if "x" in value.lower():
-            w, h = value.lower().split("x")
-            return int(w), int(h)
-        return int(value), int(value)
-    except ValueError:
-        raise InputError(f"--size must be N or WxH (e.g. 1024 or 1024x768), got {value!r}") from None
+def check_output(out: Path) -> None:
+    """Refuse an output path that cannot become a folder, before anything heavy runs."""
+    import os
+
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: exists and is not a folder; give -o a folder (new or existing)")
+    parent = out
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise InputError(f"{out}: cannot make the folder, {parent} is a file")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"{out}: cannot write in {parent} (permission denied)")
+
+
+def check_photo(path: Path) -> tuple[int, int]:
+    """A photo's (W, H) as it will be read (EXIF orientation applied), from its header alone;
+    InputError naming the file when it is missing, not an image, or too small."""
+    from controlmat.choices import MIN_PHOTO
+    from controlmat.material.images import oriented_size
+
+    w, h = oriented_size(path)
+    if min(w, h) < MIN_PHOTO:
+        raise InputError(f"{path}: {w}x{h} is too small to capture; a photo needs at least {MIN_PHOTO} px on its "
+                         "shorter side")
+    return w, h
+
+
+def planned_size(args: argparse.Namespace, photo_wh: tuple[int, int] | None, label: str) -> tuple[int, int]:
+    """The output size for one photo (or none: generate), saying so when --size (or the
+    default 512 on the longer side) had to be rounded to the model's multiples."""
+    from controlmat.choices import SIZE_UNIT, output_size, parse_size
+
+    square = getattr(args, "square", False)
+    if photo_wh is not None and square:
+        photo_wh = (min(photo_wh),) * 2
+    (w, h), (aw, ah) = output_size(parse_size(args.size), photo_wh, square)
+    if (abs(w - aw) > 0.5 or abs(h - ah) > 0.5) and not args.quiet:
+        print(f"{label}: size {aw:.0f}x{ah:.0f} rounded to {w}x{h} (sides are multiples of {SIZE_UNIT} px)",
+              file=sys.stderr)
+    return w, h
 
 
 def _load_model(args: argparse.Namespace):
@@ -118,7 +149,7 @@ def _options(args: argparse.Namespace):
     from controlmat.pipeline import SamplingOptions
 
     return SamplingOptions(
-        size=_size(args.size), steps=args.steps, guidance=args.guidance, seed=args.seed,
+        size=None, steps=args.steps, guidance=args.guidance, seed=args.seed,
         samples=args.samples, average=args.average, tileable=getattr(args, "tileable", False), patch_mode=args.patch_mode,
         rolling=not args.no_rolling, max_batch=args.max_batch, multiscale=not args.no_multiscale, base=args.base,
         upsample=args.upsample, decode_mode=args.decode_mode, square=getattr(args, "square", False),
@@ -145,26 +176,51 @@ class _Bar:
 
 
 def cmd_capture(args: argparse.Namespace) -> int:
-    from controlmat.material.export import parse_exports
+    from controlmat.choices import parse_exports, parse_size
+
+    # 1. every input checked from headers and flags alone, before torch and the model load
+    exports = parse_exports(args.export)
+    parse_size(args.size)
+    out = Path(args.output)
+    check_output(out)
+    failures: list[str] = []
+    planned: list[tuple[Path, tuple[int, int]]] = []
+    for path in map(Path, args.photos):
+        try:
+            planned.append((path, planned_size(args, check_photo(path), path.name)))
+        except InputError as e:
+            failures.append(str(e))
+            print(f"controlmat: error: {e}", file=sys.stderr)
+    if planned:
+        failures += _capture_all(args, planned, out, exports)
+    if failures:
+        print(f"controlmat: {len(failures)} of {len(args.photos)} photos failed:", file=sys.stderr)
+        for f in failures:
+            print(f"  - {f}", file=sys.stderr)
+        return EXIT_INPUT
+    return EXIT_OK
+
+
+def _capture_all(args: argparse.Namespace, planned: list, out: Path, exports: list[str]) -> list[str]:
+    """2. the captures, one photo after another; the failures, each naming its photo."""
+    from dataclasses import replace
+
     from controlmat.material.io import load_photo
     from controlmat.outputs import output_name, write_result
-    from controlmat.pipeline import capture, scales, target_size, total_units
+    from controlmat.pipeline import capture, scales, total_units
 
-    exports = parse_exports(args.export)
-    options = _options(args)
+    base = _options(args)
     bundle = _load_model(args)
-    out = Path(args.output)
     failures: list[str] = []
-    for path in args.photos:
-        path = Path(path)
+    for path, size in planned:
         try:
-            photo = load_photo(path)
+            options = replace(base, size=size).check()
             names = [output_name(path.stem, k, options.samples) for k in range(options.samples)]
             for name in names:
                 if (out / name).exists() and not args.overwrite:
                     raise InputError(f"{out / name}: already exists; pass --overwrite to replace it")
-            target = target_size((photo.shape[-1], photo.shape[-2]), options)
-            sizes = scales(bundle, target, options)
+            photo = load_photo(path, reduce_to=max(size))
+            sizes = scales(bundle, size, options)
             bar = _Bar(total_units(bundle, sizes, options) * options.samples, path.name, args.quiet)
             try:
                 results = capture(photo, bundle, options, progress=bar)
@@ -181,32 +237,35 @@ def cmd_capture(args: argparse.Namespace) -> int:
         except InputError as e:
             failures.append(str(e) if str(path) in str(e) else f"{path}: {e}")
             print(f"controlmat: error: {e}", file=sys.stderr)
-    if failures:
-        print(f"controlmat: {len(failures)} of {len(args.photos)} photos failed:", file=sys.stderr)
-        for f in failures:
-            print(f"  - {f}", file=sys.stderr)
-        return EXIT_INPUT
-    return EXIT_OK
+    return failures
 
 
 def cmd_generate(args: argparse.Namespace) -> int:
-    from controlmat.material.export import parse_exports
-    from controlmat.material.io import load_photo
-    from controlmat.outputs import output_name, write_result
-    from controlmat.pipeline import generate, scales, target_size, total_units
+    from dataclasses import replace
+
+    from controlmat.choices import parse_exports, parse_size
 
     exports = parse_exports(args.export)
-    options = _options(args)
-    image = load_photo(args.image) if args.image else None
-    bundle = _load_model(args)
+    parse_size(args.size)
     out = Path(args.output)
+    check_output(out)
+    if args.image:
+        check_photo(Path(args.image))
+    w, h = planned_size(args, None, "generate")
     stem = args.name or (Path(args.image).stem if args.image else "material")
+
+    from controlmat.material.io import load_photo
+    from controlmat.outputs import output_name, write_result
+    from controlmat.pipeline import generate, scales, total_units
+
+    options = replace(_options(args), size=(w, h)).check()
     names = [output_name(stem, k, options.samples) for k in range(options.samples)]
     for name in names:
         if (out / name).exists() and not args.overwrite:
             raise InputError(f"{out / name}: already exists; pass --overwrite to replace it")
-    w, h = options.size or (512, 512)
-    sizes = scales(bundle, target_size((w, h), options), options, photo=False)
+    image = load_photo(args.image) if args.image else None
+    bundle = _load_model(args)
+    sizes = scales(bundle, (w, h), options, photo=False)
     bar = _Bar(total_units(bundle, sizes, options, photo=False) * options.samples, "generate", args.quiet)
     try:
         results = generate(bundle, options, prompt=args.prompt, image=image, progress=bar)
@@ -777,9 +836,34 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class Terminated(BaseException):
+    """SIGTERM, raised where the program is, so that it unwinds as Ctrl-C does: every output
+    is written to a temporary name and renamed when complete, so nothing half-written stays."""
+
+
+def _terminated(signum, frame) -> None:
+    raise Terminated()
+
+
 def main(argv: list[str] | None = None) -> int:
+    import signal
+
     parser = build_parser()
     args = parser.parse_args(argv)
+    previous = None
+    if signal.getsignal(signal.SIGTERM) in (signal.SIG_DFL, None):  # not where a caller has its own
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            previous = signal.signal(signal.SIGTERM, _terminated)
+    try:
+        return _run(args)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _run(args: argparse.Namespace) -> int:
     debug = args.debug
     try:
         with warnings.catch_warnings():
@@ -794,6 +878,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("controlmat: interrupted", file=sys.stderr)
         return 130
+    except Terminated:
+        print("controlmat: terminated", file=sys.stderr)
+        return 143
     except Exception as e:  # a bug: say so, and how to get the details
         if debug:
             raise

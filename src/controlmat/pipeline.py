@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import torch
 
-from controlmat.choices import INIT_MODES  # noqa: F401 (re-exported)
+from controlmat.choices import INIT_MODES, MAX_SIZE, MIN_SIZE, SIZE_UNIT, round_size  # noqa: F401 (re-exported)
 from controlmat.diffusion.decode import (
     DECODE_MODES,
     border_mask,
@@ -49,7 +49,6 @@ from controlmat.models.vae import decode as vae_decode
 from controlmat.models.vae import decode_periodic
 from controlmat.models.vae import encode as vae_encode
 
-MIN_SIZE, MAX_SIZE = 64, 8192
 MAX_AVERAGE = 64
 UPSAMPLE_MODES = ("latent", "decode")
 #: Where the base scale starts, at t = start x T (INIT_MODES):
@@ -174,26 +173,14 @@ def scales(bundle: Bundle, target: tuple[int, int], options: SamplingOptions, *,
     return plan_sizes(target, options.base, options.multiscale)
 
 
-#: Output sides are multiples of this (8 x 8: three halvings of multiscale stay on the
-#: latent grid; deeper ladders round each scale to 8).
-SIZE_UNIT = 64
-
-
 def target_size(photo_wh: tuple[int, int], options: SamplingOptions) -> tuple[int, int]:
     """The output size: ``options.size``, or 512 on the longer side keeping the photo's
     aspect; each side rounded to a multiple of SIZE_UNIT pixels."""
     if options.size is not None:
-        w, h = options.size
-    else:
-        pw, ph = photo_wh
-        scale = 512 / max(pw, ph)
-        w, h = pw * scale, ph * scale
-    unit = SIZE_UNIT
-
-    def rnd(v: float) -> int:
-        return max(unit, int(round(v / unit)) * unit)
-
-    return rnd(w), rnd(h)
+        return round_size(*options.size)
+    pw, ph = photo_wh
+    scale = 512 / max(pw, ph)
+    return round_size(pw * scale, ph * scale)
 
 
 def centre_square(photo: torch.Tensor) -> torch.Tensor:

@@ -24,22 +24,10 @@ import numpy as np
 import torch
 from PIL import Image
 
+from controlmat.choices import EXPORT_FORMATS, parse_exports  # noqa: F401 (re-exported)
 from controlmat.errors import InputError
 from controlmat.material.io import pack_arm, read_material_json
 from controlmat.material.maps import DEFAULT_DEPTH, MaterialMaps, has_cutouts
-
-EXPORT_FORMATS = ("glb", "mtlx", "usda", "zip")
-
-
-def parse_exports(value: str | None) -> list[str]:
-    """'glb,mtlx' -> ['glb', 'mtlx'], refusing unknown formats."""
-    if not value:
-        return []
-    formats = [v.strip().lower() for v in value.split(",") if v.strip()]
-    bad = [f for f in formats if f not in EXPORT_FORMATS]
-    if bad:
-        raise InputError(f"unknown export format {', '.join(bad)}; choose from {', '.join(EXPORT_FORMATS)}")
-    return formats
 
 
 # --------------------------------------------------------------------------- glTF

@@ -8,6 +8,7 @@ Pillow reduces them to 8 bits.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import warnings
 from dataclasses import dataclass
@@ -87,18 +88,40 @@ def image_size(path: str | os.PathLike) -> tuple[int, int, str]:
         raise InputError(f"{path}: cannot read the image ({e})") from None
 
 
+#: EXIF orientations that turn an image by 90 degrees (width and height swap).
+_TRANSPOSING = (5, 6, 7, 8)
+
+
+def oriented_size(path: str | os.PathLike) -> tuple[int, int]:
+    """(width, height) of an image as a photo is read (its EXIF orientation applied), from
+    the header alone; InputError naming the file when it is missing or not an image."""
+    w, h, _ = image_size(path)
+    if Path(path).suffix.lower() != ".exr":
+        with contextlib.suppress(OSError, SyntaxError, ValueError), Image.open(path) as im:
+            if im.getexif().get(0x0112, 1) in _TRANSPOSING:
+                w, h = h, w
+    if w == 0 or h == 0:
+        raise InputError(f"{path}: the image has no pixels ({w}x{h})")
+    return w, h
+
+
 def read_image(
     path: str | os.PathLike,
     *,
     max_pixels: int = DEFAULT_MAX_PIXELS,
     exif_transpose: bool = False,
     to_srgb: bool = False,
+    reduce_to: int | None = None,
 ) -> ImageData:
     """Decode an image file to float32 (H, W, C) in [0, 1].
 
     Grayscale stays 1 channel, gray + alpha becomes 2 -> (L, L, L, A) as 4 channels, palette
     images are expanded, CMYK is converted to RGB. ``exif_transpose`` applies the EXIF
     orientation (photos); ``to_srgb`` converts an embedded ICC profile to sRGB (photos).
+    ``reduce_to`` (8-bit images) decodes a large image at a reduced size whose shorter side
+    is still at least that many pixels: a JPEG through its DCT scaling (Pillow's draft mode),
+    others by an integer box reduction after decoding; so that the memory a capture needs is
+    bounded by its output size, not by the photo's (a 100 MP JPEG at 512 px decodes at 1/8).
     Raises InputError naming the file for anything that is not a readable image.
     """
     path = Path(path)
@@ -116,9 +139,13 @@ def read_image(
                 if exif_transpose:
                     pixels = _exif_transpose_array(im, pixels)
                 return ImageData(pixels, 16, im.mode)
+            if reduce_to and im.format == "JPEG" and min(im.size) > 2 * reduce_to:
+                im.draft(im.mode, (reduce_to, reduce_to))  # a 1/2, 1/4 or 1/8 decode, both sides >= reduce_to
             if exif_transpose:
                 im = ImageOps.exif_transpose(im)
             im.load()
+            if reduce_to and min(im.size) >= 2 * reduce_to:
+                im = im.reduce(min(im.size) // reduce_to)
             if to_srgb:
                 im = _icc_to_srgb(im)
             return _from_pillow(im, bits)

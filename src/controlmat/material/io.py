@@ -508,16 +508,19 @@ def material_json(maps: MaterialMaps, preset: Preset, files: dict, *, normal: st
 
 
 # --------------------------------------------------------------------------- photos
-def load_photo(path: str | os.PathLike, *, max_pixels: int = DEFAULT_MAX_PIXELS) -> torch.Tensor:
+def load_photo(path: str | os.PathLike, *, max_pixels: int = DEFAULT_MAX_PIXELS,
+               reduce_to: int | None = None) -> torch.Tensor:
     """A photograph as a (3, H, W) float32 sRGB tensor in [0, 1].
 
     Applies the EXIF orientation, converts an embedded ICC profile to sRGB, expands
     grayscale and palette images, converts CMYK, drops alpha (with a warning when it is
-    not opaque) and scales 16-bit input. Errors name the file and the problem.
+    not opaque) and scales 16-bit input. ``reduce_to``: decode a large photo at a reduced
+    size whose shorter side keeps at least that many pixels (images.read_image). Errors
+    name the file and the problem.
     """
     path = Path(path)
     check_file(path)
-    img = read_image(path, max_pixels=max_pixels, exif_transpose=True, to_srgb=True)
+    img = read_image(path, max_pixels=max_pixels, exif_transpose=True, to_srgb=True, reduce_to=reduce_to)
     t = _to_tensor(img)
     if img.bits == 32:  # float (EXR/TIFF): treat as linear HDR, tonemap softly into sRGB
         from controlmat.material.maps import linear_to_srgb
