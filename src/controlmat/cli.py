@@ -14,6 +14,7 @@ from pathlib import Path
 from controlmat.choices import COLOUR_MODES as COLOUR_CHOICES
 from controlmat.choices import DECODE_MODES, INIT_MODES, PATCH_MODES, STAGES, TONEMAPS
 from controlmat.errors import InputError
+from controlmat.progress import ProgressBar, install_warnings
 
 EXIT_OK, EXIT_INTERNAL, EXIT_INPUT = 0, 1, 2
 
@@ -158,23 +159,6 @@ def _options(args: argparse.Namespace):
     ).check()
 
 
-class _Bar:
-    """A progress bar over model calls (scales x steps x patch batches) with an ETA."""
-
-    def __init__(self, total: int, desc: str, quiet: bool):
-        from tqdm import tqdm
-
-        self.bar = None if quiet else tqdm(total=total, desc=desc, unit="batch", leave=False)
-
-    def __call__(self, n: int) -> None:
-        if self.bar is not None:
-            self.bar.update(n)
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-
-
 def cmd_capture(args: argparse.Namespace) -> int:
     from controlmat.choices import parse_exports, parse_size
 
@@ -221,7 +205,7 @@ def _capture_all(args: argparse.Namespace, planned: list, out: Path, exports: li
                     raise InputError(f"{out / name}: already exists; pass --overwrite to replace it")
             photo = load_photo(path, reduce_to=max(size))
             sizes = scales(bundle, size, options)
-            bar = _Bar(total_units(bundle, sizes, options) * options.samples, path.name, args.quiet)
+            bar = ProgressBar(total_units(bundle, sizes, options) * options.samples, path.name, args.quiet)
             try:
                 results = capture(photo, bundle, options, progress=bar)
             finally:
@@ -266,7 +250,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
     image = load_photo(args.image) if args.image else None
     bundle = _load_model(args)
     sizes = scales(bundle, (w, h), options, photo=False)
-    bar = _Bar(total_units(bundle, sizes, options, photo=False) * options.samples, "generate", args.quiet)
+    bar = ProgressBar(total_units(bundle, sizes, options, photo=False) * options.samples, "generate", args.quiet)
     try:
         results = generate(bundle, options, prompt=args.prompt, image=image, progress=bar)
     finally:
@@ -867,8 +851,7 @@ def _run(args: argparse.Namespace) -> int:
     debug = args.debug
     try:
         with warnings.catch_warnings():
-            warnings.simplefilter("default")
-            warnings.formatwarning = lambda m, *a, **k: f"warning: {m}\n"
+            install_warnings()
             return args.func(args)
     except InputError as e:
         if debug:

@@ -54,13 +54,20 @@ def run(out: Path, size: int, seed: int, steps: int = 50) -> int:
         return 0
     from controlmat.eval.metrics import map_rmse, seam_score
     from controlmat.models.bundle import load_bundle
-    from controlmat.pipeline import SamplingOptions, capture
+    from controlmat.pipeline import SamplingOptions, capture, scales, total_units
+    from controlmat.progress import ProgressBar
 
     photo = _photo(maps)
     write_image(out / "demo_photo.png", photo.numpy().transpose(1, 2, 0))
     bundle = load_bundle(SHIPPED).channels_last()
+    options = SamplingOptions(size=(size, size), steps=steps, seed=0, tileable=True)
+    print(f"capturing a {size} px demo material from {out / 'demo_photo.png'} with the shipped model", flush=True)
+    bar = ProgressBar(total_units(bundle, scales(bundle, (size, size), options), options), "demo")
     t0 = time.perf_counter()
-    result = capture(photo, bundle, SamplingOptions(size=(size, size), steps=steps, seed=0, tileable=True))[0]
+    try:
+        result = capture(photo, bundle, options, progress=bar)[0]
+    finally:
+        bar.close()
     seconds = time.perf_counter() - t0
     dst = out / "demo_bricks"
     result.meta["photo"] = str(out / "demo_photo.png")
