@@ -5,6 +5,9 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 NODE_STAMP := node_modules/.installed-stamp
 PYTEST_ARGS ?=
+# TORCH_INDEX=https://download.pytorch.org/whl/cpu installs torch from that index first
+# (PyTorch's CPU-only wheels: a much smaller environment than PyPI's CUDA build).
+TORCH_INDEX ?=
 
 .PHONY: demo test bench lint setup clean
 
@@ -13,6 +16,7 @@ setup: $(STAMP) $(NODE_STAMP)
 # The virtual environment is rebuilt only when pyproject.toml changes.
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	@if [ -n "$(TORCH_INDEX)" ]; then $(PY) -m pip install --disable-pip-version-check -q torch --index-url "$(TORCH_INDEX)"; fi
 	$(PY) -m pip install --disable-pip-version-check -q -e '.[dev]'
 	@touch $@
 

@@ -135,3 +135,28 @@ def test_help_imports_no_torch():
         r = subprocess.run([sys.executable, "-m", "controlmat.cli", *cmd, "--help"], capture_output=True, text=True,
                            timeout=120)
         assert r.returncode == 0 and "usage: controlmat" in r.stdout, (cmd, r.stderr)
+
+
+def test_every_command_and_flag_is_in_the_reference():
+    """docs/cli.md names every command and every flag the parser has."""
+    import argparse
+    from pathlib import Path
+
+    from controlmat.cli import build_parser
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "cli.md").read_text()
+    missing = []
+
+    def walk(parser: argparse.ArgumentParser, prefix: str) -> None:
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for name, sub in action.choices.items():
+                    if f"controlmat {prefix}{name}" not in text:
+                        missing.append(f"command `{prefix}{name}`")
+                    walk(sub, f"{prefix}{name} ")
+            names = [f for f in action.option_strings if f.startswith("--") or f == "-o"]
+            if names and "--help" not in names and not any(f in text for f in names):
+                missing.append(f"{prefix or '(global) '}{names[0]}")
+
+    walk(build_parser(), "")
+    assert not missing, "docs/cli.md lacks: " + ", ".join(missing)
