@@ -49,7 +49,7 @@ TABLES = ("errors", "reference", "levels", "leak")
 def main() -> int:
     from controlmat.models.bundle import load_bundle
     from controlmat.models.shipped import default_model_dir
-    from controlmat.train.loop import val_batch
+    from controlmat.train.batches import val_batch
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--model", default=None)

@@ -38,7 +38,7 @@ def main() -> int:
     import torch
     from torch import nn
 
-    from controlmat.eval.baselines import trivial
+    from controlmat.baselines import trivial
     from controlmat.eval.metrics import map_rmse, rerender_rmse
     from controlmat.eval.report import eval_lights, load_target
     from controlmat.models.bundle import load_bundle
@@ -46,7 +46,7 @@ def main() -> int:
     from controlmat.pipeline import SamplingOptions, _encode, capture, predicted_levels, recommended
     from controlmat.render.shading import render
     from controlmat.render.tonemap import to_display
-    from controlmat.train.loop import val_batch
+    from controlmat.train.batches import val_batch
     from controlmat.train.runs import normalizes_height
 
     ap = argparse.ArgumentParser()

@@ -77,8 +77,8 @@ def tinted(photos):
 def main() -> int:
     import torch
 
+    from controlmat.baselines import heuristic, trivial
     from controlmat.errors import InputError
-    from controlmat.eval.baselines import heuristic, trivial
     from controlmat.eval.metrics import chroma_kept, map_rmse, rerender_rmse
     from controlmat.eval.report import eval_lights
     from controlmat.material.maps import MaterialMaps
@@ -86,7 +86,7 @@ def main() -> int:
     from controlmat.models.estimator import estimate_maps
     from controlmat.models.shipped import default_model_dir
     from controlmat.pipeline import SamplingOptions, capture
-    from controlmat.train.loop import val_batch
+    from controlmat.train.batches import val_batch
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--model", default=None)

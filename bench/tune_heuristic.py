@@ -12,8 +12,8 @@ from dataclasses import replace
 
 import torch
 
+from controlmat.baselines import HeuristicParams, heuristic
 from controlmat.data.shards import make_sample
-from controlmat.eval.baselines import HeuristicParams, heuristic
 from controlmat.eval.metrics import map_rmse
 
 

@@ -409,7 +409,7 @@ def test_the_start_latent_carries_the_models_latent_mean(tiny):
 
 
 def test_a_photo_init_starts_from_the_encoded_first_guess(tiny):
-    from controlmat.eval.baselines import heuristic, trivial
+    from controlmat.baselines import heuristic, trivial
     from controlmat.pipeline import _decode, _encode, guess_latent
 
     p = photo(64, 64)

@@ -55,7 +55,7 @@ UPSAMPLE_MODES = ("latent", "decode")
 #: - mean: q(x_t) around the latents' channel means (see initial_latent);
 #: - noise: N(0, I) at t = T (the textbook start; start must be 1);
 #: - photo, heuristic (capture only): q(x_t) around the latent of a first guess made from
-#:   the photo alone (eval.baselines: the photo as basecolor with flat constant maps, or
+#:   the photo alone (controlmat.baselines: the photo as basecolor with flat constant maps, or
 #:   the classical heuristic), as SDEdit starts from a guide image. The guess keeps the
 #:   photo's layout and colour at every pixel, which an undertrained model loses from noise;
 #:   the diffusion then only has to correct it, from t = start x T down;
@@ -346,7 +346,7 @@ def guess_latent(bundle: Bundle, photo: torch.Tensor, w: int, h: int, options: S
     from the photo at (w, h). For a tileable capture the border band, which the model
     inpaints, is set to the latents' channel means (or 0) so that the photo's own borders,
     which do not tile, are not planted there."""
-    from controlmat.eval.baselines import heuristic, trivial
+    from controlmat.baselines import heuristic, trivial
 
     device = next(bundle.unet.parameters()).device
     small = resize_image(photo, w, h).float().cpu()

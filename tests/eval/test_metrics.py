@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from controlmat.eval.baselines import heuristic, trivial
+from controlmat.baselines import heuristic, trivial
 from controlmat.eval.metrics import (
     chroma_kept,
     correlation,

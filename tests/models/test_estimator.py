@@ -40,7 +40,7 @@ def test_any_photo_size_gives_maps_of_that_size():
 def test_an_untrained_estimator_gives_the_trivial_baseline():
     """Its last layer starts at zero and the photo is added to the basecolor: training
     starts from the trivial baseline's maps and learns corrections to them."""
-    from controlmat.eval.baselines import trivial
+    from controlmat.baselines import trivial
 
     photo = torch.rand(3, 40, 36)
     for cfg in (TINY, EstimatorConfig()):

@@ -851,7 +851,7 @@ def test_runs_start_from_an_exported_model(chain, shards, tmp_path):
     m2 = json.loads((mg2 / "run.json").read_text())
     assert m2["vae_scaling_factor"] == mdoc["vae_scaling_factor"] and m2["data_info"]["mix"] == 2
     from controlmat.models.presets import get_preset
-    from controlmat.train.loop import latent_mean, val_batch
+    from controlmat.train.batches import latent_mean, val_batch
 
     vae, size = load_bundle(model).vae, get_preset("tiny").patch_pixels
     assert m2["latent_mean"] == pytest.approx(latent_mean(vae, val_batch(str(new), size, 64)["material"],

@@ -125,7 +125,7 @@ def method_fn(method: str, steps: int, seed: int, guidance: float | None = None)
     (material.colour; default: the model's recommended). The variants of one model share
     its captures: the anchoring is applied to one capture per photo; or ``estimator:MODEL``,
     the model's direct estimate alone (:func:`estimator_fn`)."""
-    from controlmat.eval.baselines import heuristic, trivial
+    from controlmat.baselines import heuristic, trivial
 
     if method == "trivial":
         return trivial

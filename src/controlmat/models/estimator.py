@@ -88,7 +88,7 @@ class MapEstimator(nn.Module):
         self.merge = nn.ModuleList(nn.Sequential(nn.Conv2d(2 * a, a, 1), _Block(a)) for a in w[:-1])
         self.out = nn.Sequential(_norm(w[0]), nn.SiLU(), nn.Conv2d(w[0], MATERIAL_CHANNELS, 3, padding=1))
         # The last layer starts at zero and the photo is added to the basecolor, so that an
-        # untrained estimator gives the trivial baseline (eval.baselines.trivial) and training
+        # untrained estimator gives the trivial baseline (baselines.trivial) and training
         # learns the corrections to it: fresh, a network that must also learn to copy the
         # photo collapsed to constant maps within 40 steps on varied batches.
         nn.init.zeros_(self.out[2].weight)

@@ -11,6 +11,9 @@ from pathlib import Path
 from controlmat.choices import PREDICTIONS, SCHEDULES, STAGES
 from controlmat.errors import InputError
 
+#: The components each stage trains (the rest it takes from its parent, frozen).
+TRAINS = {"vae": ("vae",), "matgen": ("unet", "encoder"), "controlnet": ("controlnet",), "prior": ("prior",),
+          "levels": ("levels",), "estimator": ("estimator",)}
 #: Where run folders go when --out is a bare name.
 RUNS_DIR = Path(os.environ.get("CONTROLMAT_RUNS", Path.home() / ".cache" / "controlmat" / "runs"))
 

@@ -20,6 +20,7 @@ from torch import nn
 from controlmat.errors import InputError
 from controlmat.models.presets import get_preset
 from controlmat.train import state as st
+from controlmat.train.batches import latent_mean, val_batch  # noqa: F401 (re-exported)
 from controlmat.train.config import TrainConfig, run_dir
 from controlmat.train.runs import (
     RUN_JSON,
@@ -162,30 +163,6 @@ def weights_digest(modules: dict[str, nn.Module]) -> str:
 
 def _warmup(warmup: int):
     return lambda s: min(1.0, (s + 1) / max(1, warmup))
-
-
-def val_batch(root: str, size: int, n: int, normalize_height: bool = False) -> dict:
-    """The first ``n`` samples of the first shard, centre-cropped: the same every time
-    (``normalize_height``: each crop's height stretched to [0, 1], as training saw them)."""
-    from controlmat.data.shards import decode_sample, iter_shard
-
-    shards = sorted(Path(root).glob("shard-*.tar"))
-    if not shards:
-        raise InputError(f"{root}: no shard-*.tar files for validation")
-    mats, photos, caps = [], [], []
-    for path in shards:
-        for files in iter_shard(path):
-            m, photo, meta = decode_sample(files)
-            h, w = m.shape
-            s = min(size, h, w)
-            top, left = (h - s) // 2, (w - s) // 2
-            m = m.crop(top, left, s, s, wrap=False)
-            mats.append((m.normalized_height() if normalize_height else m).to_tensor())
-            photos.append(photo[:, top : top + s, left : left + s])
-            caps.append(meta.get("caption", ""))
-            if len(mats) >= n:
-                return {"material": torch.stack(mats), "photo": torch.stack(photos), "caption": caps}
-    return {"material": torch.stack(mats), "photo": torch.stack(photos), "caption": caps}
 
 
 class CSVLog:
@@ -542,14 +519,6 @@ def _data_info(root: str) -> dict:
 
             info["mix"] = recorded_mix(doc)
     return info
-
-
-@torch.no_grad()
-def latent_mean(vae, materials: torch.Tensor, scaling_factor: float) -> list[float]:
-    """Per-channel mean of the scaled latents (the sampler's starting point, see
-    pipeline.initial_latent)."""
-    z = vae.encode(materials.to(next(vae.parameters()).dtype)).latent_dist.mean.float() * scaling_factor
-    return [round(float(v), 5) for v in z.mean(dim=(0, 2, 3))]
 
 
 def _scaling_factor(vae, materials: torch.Tensor) -> float:

@@ -238,7 +238,7 @@ def load_components(run: str | os.PathLike, *, ema: bool = True) -> tuple[dict[s
     started from an exported model begins with that model's networks and training records."""
     from safetensors.torch import load_file
 
-    from controlmat.train.stages import TRAINS
+    from controlmat.train.config import TRAINS
 
     comps: dict[str, nn.Module] = {}
     docs: list[dict] = []
@@ -395,7 +395,7 @@ def _latent_mean(runs: list[str], vae: nn.Module) -> list[float] | None:
     for runs made before it was recorded, measured now on that run's validation data."""
     import warnings
 
-    from controlmat.train.loop import latent_mean, val_batch
+    from controlmat.train.batches import latent_mean, val_batch
 
     for r in runs:
         for path, doc in run_chain(r):
@@ -444,6 +444,6 @@ def _stage_label(doc: dict) -> str:
 
 
 def _trains(stage: str) -> tuple[str, ...]:
-    from controlmat.train.stages import TRAINS
+    from controlmat.train.config import TRAINS
 
     return TRAINS[stage]

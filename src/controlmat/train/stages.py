@@ -29,11 +29,8 @@ from torch import nn
 from controlmat.diffusion.schedule import NoiseSchedule
 from controlmat.material.maps import CHANNELS, MAP_NAMES, MaterialMaps, unit_normal_from_xy
 from controlmat.models.presets import Preset
-from controlmat.train.config import TrainConfig
+from controlmat.train.config import TRAINS, TrainConfig  # noqa: F401 (TRAINS re-exported)
 
-#: Which components each stage trains (and exports).
-TRAINS = {"vae": ("vae",), "matgen": ("unet", "encoder"), "controlnet": ("controlnet",), "prior": ("prior",),
-          "levels": ("levels",), "estimator": ("estimator",)}
 #: The map groups of the per-map discriminators (opacity is left out: it is 1 almost everywhere).
 GAN_MAPS = ("basecolor", "normal", "height", "roughness", "metallic")
 
