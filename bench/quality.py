@@ -66,7 +66,7 @@ def main() -> int:
     label = method_label(variants[0])
     print(f"{len(rs[label]['materials'])} materials at {a.size} px, {a.steps} DDIM steps, seed 0; lights: "
           + ", ".join(rs[label]["lights"]) + "; input photos under the first, rotated 45 degrees, the relief "
-          "shadowing itself (since session 26).\n")
+          "shadowing itself (since 2026-12-20).\n")
     print("| method | " + " | ".join(KEYS) + " |")
     print("|---" * (len(KEYS) + 1) + "|")
     who = "shipped" if a.model is None else method_label(model)

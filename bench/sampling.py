@@ -52,7 +52,7 @@ DEFAULT_VARIANTS = {  # explicit: a field left out takes the model's recommended
                                                        "average": 4},
 }
 BASELINES = ("trivial", "heuristic")
-#: The held-out set of configs/README.md (session 26 on: self-occluded photos, mix 4).
+#: The held-out set of configs/README.md (self-occluded photos, mix 4).
 DEFAULT_VAL = Path.home() / ".cache" / "controlmat" / "data" / "val256-s1-m4o"
 VAL_COMMAND = (f"controlmat dataset synth --out {DEFAULT_VAL} --count 64 --size 256 --seed 1 --mix 4 "
                "--envmaps ../shared/data/envmaps --jobs 2")
@@ -108,7 +108,7 @@ def main() -> int:
     ap.add_argument("--estimator", action="store_true", help="score the model's direct map estimator alone too")
     ap.add_argument("--no-self-occlusion", action="store_true",
                     help="with --eval-light and the relief options: photos without the relief's own shadows "
-                         "(as before session 26)")
+                         "(as held-out sets made before 2026-12-20)")
     a = ap.parse_args()
     relit = a.eval_light or a.relief_swap or a.relief_flip or a.relief_flatten is not None
     if a.relief_flatten is not None and not 0 <= a.relief_flatten <= 1:

@@ -797,7 +797,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--guidance", type=float, default=None, help="guidance scale of model methods (default: the model's)")
     p.add_argument("--photos", default=None, help="real photos named <material>.* (default: rendered)")
     p.add_argument("--no-self-occlusion", action="store_true",
-                   help="render the input photos without the relief's own shadows (the photos of sessions 1-25)")
+                   help="render the input photos without the relief's own shadows (as the evaluation photos were before 2026-12-20)")
     p.add_argument("--input-fov", type=float, default=None, metavar="DEG",
                    help="render the input photos with a perspective camera of this horizontal field of view, as a "
                    "phone's photo (default: orthographic, straight down, where a flat material's roughness cannot "

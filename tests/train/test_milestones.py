@@ -42,7 +42,7 @@ def test_a_vae_milestone_loads_as_recorded_and_keeps_colour(milestone):
     comps, _ = load_components(milestone)
     assert set(comps) == {"vae"} and read_run(milestone)["preset_config"]["vae"]["norm_num_groups"] == 2
     assert not (milestone / "state" / "model.safetensors").exists()  # weights only, no training state
-    assert _kept(comps["vae"], _blotches()) > 0.4  # measured: 0.54 (session 4); the session-3 VAE: 0.04
+    assert _kept(comps["vae"], _blotches()) > 0.4  # measured: 0.54; the first VAE (8 groups): 0.04
 
 
 @pytest.mark.skipif(not MILESTONES, reason="no VAE milestone in this checkout")

@@ -66,7 +66,7 @@ def input_photo(target: MaterialMaps, input_light: list, *, self_occlusion: bool
     """The evaluation's photo of ``target`` (3, H, W), sRGB: rendered under the input light
     with the relief shadowing itself (render/occlusion.py), as in a photograph and in the
     training photos. Without it, shading alone cannot tell a raised relief from a sunk one
-    (render/occlusion.py); ``self_occlusion=False`` gives the photos of sessions 1-25.
+    (render/occlusion.py); ``self_occlusion=False`` gives photos without them (the evaluation's before 2026-12-20).
 
     ``fov``: None, the orthographic camera straight down (the evaluation's default), or a
     perspective camera of that horizontal field of view (degrees) whose image the sample
@@ -210,7 +210,7 @@ def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int =
     model captures each photo at seeds ``seed .. seed + seeds - 1`` and each material is
     scored by the mean over them (``per_seed`` keeps each draw's; the figures show the
     first); one seed for all twelve shares one draw of the noise, whose overall levels the
-    bootstrap over materials does not see (docs/benchmarks.md, "Quality", session 33)."""
+    bootstrap over materials does not see (docs/benchmarks.md, "Quality")."""
     from controlmat.material.images import write_image
     from controlmat.material.io import atomic_folder, load_photo
 
@@ -387,7 +387,7 @@ def _photo_line(results: dict) -> list[str]:
     if occluded is None:
         return []
     how = ("the relief shadowing itself" if occluded
-           else "without the relief's own shadows (`--no-self-occlusion`, the photos of sessions 1-25)")
+           else "without the relief's own shadows (`--no-self-occlusion`, the evaluation's photos before 2026-12-20)")
     fov = results.get("input_fov")
     camera = ("seen straight down by an orthographic camera" if fov is None
               else f"seen by a perspective camera of {fov:g} degrees (`--input-fov`)")

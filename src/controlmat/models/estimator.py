@@ -7,7 +7,7 @@ posterior mean. :class:`MapEstimator` is trained on the same photos with a direc
 the maps (cosine distance on the normal, squared error on the rest), so it learns the
 posterior mean, which should draw the relief where the photo shows it and stay flat where
 it does not (whether it does on real photos is measured in docs/benchmarks.md, "Quality",
-session 27). The sampler can start from its estimate (``--init estimator``), as it starts
+2026-12-21). The sampler can start from its estimate (``--init estimator``), as it starts
 from the trivial or heuristic guesses, and the ControlNet adds the detail. An untrained
 estimator gives the trivial baseline exactly (see MapEstimator).
 

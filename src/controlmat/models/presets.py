@@ -154,12 +154,12 @@ PRESETS: dict[str, Preset] = {
         # Measured (docs/benchmarks.md, "Training cost"): a VAE step at 128 px costs 2.4 s with
         # 32 full-resolution channels and 0.95 s with 16; the U-Net and ControlNet cost less
         # per pixel at 128 px than at 256, so the CPU model trains on 128-px crops (p = 16).
-        # Two normalisation groups since session 4 (8 before): with 16 channels at full
+        # Two normalisation groups (8 in the first VAE): with 16 channels at full
         # resolution, 8 groups are pairs of channels, which GroupNorm reduces to one sign per
         # group on a flat feature map. Fresh VAEs trained 250 steps on flat colours
         # (bench/vae_norm.py): mean colour error 0.56 with 8 groups (no colour at all), 0.43
-        # with 2, 0.30 with 1; the session-3 VAE turned flat reds and blues grey. (From the
-        # session-3 weights, which found ways round it, 2 and 8 learnt alike: 0.31, 0.32.)
+        # with 2, 0.30 with 1; the first VAE, with 8, turned flat reds and blues grey. (From the
+        # first VAE's weights, which found ways round it, 2 and 8 learnt alike: 0.31, 0.32.)
         # The shipped bundle carries its own configs, so this changes only new training.
         vae=VAEConfig(block_out_channels=(16, 32, 64, 128), layers_per_block=1, norm_num_groups=2),
         unet=UNetConfig(block_out_channels=(48, 96, 192), layers_per_block=1, cross_attention_dim=192,

@@ -197,7 +197,7 @@ def model_components(model: str | os.PathLike) -> tuple[dict[str, nn.Module], li
 
 def run_preset(doc: dict) -> Preset:
     """The architecture a run was trained with: the preset recorded in its run.json (runs
-    made since session 4), else the named preset as the code defines it now."""
+    made since the record was added), else the named preset as the code defines it now."""
     return Preset.from_dict(doc["preset_config"]) if doc.get("preset_config") else get_preset(doc["preset"])
 
 

@@ -30,7 +30,7 @@ relief is large and irregular (folds, flaking facets, layered ledges), as the re
 of the evaluation set is. Mix 3's stronger relief was all the recipes' own shapes scaled
 (bricks, paving, leather grain); the small VAE learnt from it to keep edges and kept
 flattening the rock's irregular relief to a tenth of its slope, while the same VAE trained
-on such relief keeps it (docs/benchmarks.md, "VAE reconstruction", session 21). The
+on such relief keeps it (docs/benchmarks.md, "VAE reconstruction"). The
 category is drawn uniformly from all 14, then the relief is widened as in mix 3.
 
 The layouts, patterns and captions are the recipes' own. A mix is recorded in dataset.json;
