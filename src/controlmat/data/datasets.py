@@ -139,6 +139,27 @@ def recorded_photo_config(root: str | Path) -> tuple[PhotoConfig, str | None]:
     return PhotoConfig(self_occlusion=occluded), recorded
 
 
+def _reader_slot() -> tuple[int, int, int]:
+    """(this reader's index, the readers' count, its DataLoader worker id): rank x workers."""
+    rank, world = _rank()
+    info = get_worker_info()
+    wid, nworkers = (info.id, info.num_workers) if info else (0, 1)
+    return rank * nworkers + wid, world * nworkers, wid
+
+
+def _items_to_skip(start_batches: tuple[int, int] | None, start: int) -> int:
+    """The items this reader skips to resume: ``start`` without a batch position; with
+    (batches consumed, batch size), this DataLoader worker's share, the batches coming
+    from the workers in turn."""
+    if start_batches is None:
+        return start
+    n, bs = start_batches
+    info = get_worker_info()
+    if info is None:
+        return n * bs
+    return -(-(n - info.id) // info.num_workers) * bs if n > info.id else 0
+
+
 def _hit(share: float, g: torch.Generator) -> bool:
     """Whether this sample is among the ``share`` that an augmentation changes; a share of 0
     draws nothing from ``g``, so the streams made before an augmentation existed stay as they were."""
@@ -201,10 +222,7 @@ class ShardDataset(IterableDataset):
         self.start_batches = start_batches
 
     def _slot(self) -> tuple[int, int, int]:
-        rank, world = _rank()
-        info = get_worker_info()
-        wid, nworkers = (info.id, info.num_workers) if info else (0, 1)
-        return rank * nworkers + wid, world * nworkers, wid
+        return _reader_slot()
 
     def my_shards(self, epoch: int | None = None) -> list[Path]:
         slot, slots, _ = self._slot()
@@ -234,13 +252,7 @@ class ShardDataset(IterableDataset):
             epoch += 1
 
     def _skip(self) -> int:
-        if self.start_batches is None:
-            return self.start
-        n, bs = self.start_batches
-        info = get_worker_info()
-        if info is None:
-            return n * bs
-        return -(-(n - info.id) // info.num_workers) * bs if n > info.id else 0
+        return _items_to_skip(self.start_batches, self.start)
 
     def __iter__(self) -> Iterator[dict]:
         slot, _, _ = self._slot()
@@ -316,20 +328,9 @@ class MixedDataset(IterableDataset):
         u = random.Random(f"controlmat-mix:{self.seed}:{slot}:{i}").random() * self.cumulative[-1]
         return min(bisect.bisect_right(self.cumulative, u), len(self.parts) - 1)
 
-    def _skip(self) -> int:
-        if self.start_batches is None:
-            return 0
-        n, bs = self.start_batches
-        info = get_worker_info()
-        if info is None:
-            return n * bs
-        return -(-(n - info.id) // info.num_workers) * bs if n > info.id else 0
-
     def __iter__(self) -> Iterator[dict]:
-        rank, world = _rank()
-        info = get_worker_info()
-        slot = rank * (info.num_workers if info else 1) + (info.id if info else 0)
-        skip = self._skip()
+        slot = _reader_slot()[0]
+        skip = _items_to_skip(self.start_batches, 0)
         counts = [0] * len(self.parts)
         for i in range(skip):
             counts[self._pick(slot, i)] += 1
