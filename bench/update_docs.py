@@ -26,20 +26,10 @@ SECTIONS = {  # name: (title for a new section, command)
     "vae_recon": ("VAE reconstruction (`bench/vae_recon.py`)", ["bench/vae_recon.py"]),
     "quality": ("Quality on the real materials (`bench/quality.py`)", ["bench/quality.py", "--colours", "off,detail,photo,local"]),
     "ablations": ("Ablations of Sec. 6.4 (`bench/ablations.py`)", ["bench/ablations.py"]),
-    "relief_direction": ("Can the photo tell raised from sunk? (`bench/relief_direction.py`)", ["bench/relief_direction.py"]),
-    "relief_signal": ("Is a method's relief signal or noise? (`bench/relief_signal.py`)",
-                      ["bench/relief_signal.py", "--method", "heuristic,default"]),
-    "roughness_signal": ("Can the photo tell the roughness? (`bench/roughness_signal.py`)", ["bench/roughness_signal.py"]),
     "tileability": ("Tileability of the outputs (`bench/tileability.py`)", ["bench/tileability.py"]),
     "tileable_photos": ("Tileable captures of the real photos (`bench/tileable_photos.py`)",
                         ["bench/tileable_photos.py"]),
     "inputs": ("Bad input and huge photos (`bench/inputs.py`)", ["bench/inputs.py"]),
-    "categories": ("Contact sheet of the training data (`bench/categories.py`)", ["bench/categories.py"]),
-    "vae_norm": ("Can the small VAE learn a flat colour? (`bench/vae_norm.py`)", ["bench/vae_norm.py"]),
-    "conditioning": ("Does the model use the photo? (`bench/conditioning.py`)", ["bench/conditioning.py"]),
-    "sampling": ("Sampling settings on held-out procedural samples (`bench/sampling.py`)", ["bench/sampling.py"]),
-    "levels": ("How much the overall levels matter (`bench/levels.py`)", ["bench/levels.py"]),
-    "attribution": ("Which map's error costs the renderings (`bench/attribution.py`)", ["bench/attribution.py"]),
     "plots": ("Plots (`bench/plots.py`)", ["bench/plots.py"]),  # last: it reads the tables above
 }
 

@@ -4,7 +4,7 @@
 - :func:`heuristic`: the classical image-to-material recipe of Materialize-style tools:
   delight by dividing out a large blur, height from luminance by multi-scale high-pass,
   normals from the height, roughness from local contrast, no metal. Its parameters were
-  chosen by a grid search on procedural data only (bench/tune_heuristic.py).
+  chosen by a grid search on procedural data only (bench/studies/tune_heuristic.py).
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ def _blur(x: torch.Tensor, sigma: float) -> torch.Tensor:
 
 @dataclass(frozen=True)
 class HeuristicParams:
-    # defaults from bench/tune_heuristic.py (procedural data only)
+    # defaults from bench/studies/tune_heuristic.py (procedural data only)
     delight_sigma: float = 0.16  # fraction of the image size
     height_sigmas: tuple[float, ...] = (0.004, 0.012, 0.04)  # high-pass scales (fractions)
     height_weights: tuple[float, ...] = (0.5, 0.3, 0.2)

@@ -730,15 +730,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--card", default=None, help="model card (markdown) to ship as README.md")
     p.add_argument("--guidance", type=float, default=None, help="the guidance scale to recommend in bundle.json")
     p.add_argument("--start", type=float, default=None,
-                   help="the start (fraction of T) to recommend in bundle.json (bench/sampling.py measures it)")
+                   help="the start (fraction of T) to recommend in bundle.json (bench/studies/sampling.py measures it)")
     p.add_argument("--init", choices=list(INIT_MODES), default=None,
-                   help="the capture init to recommend in bundle.json (bench/sampling.py measures it)")
+                   help="the capture init to recommend in bundle.json (bench/studies/sampling.py measures it)")
     p.add_argument("--control-scale", type=float, default=None,
-                   help="the ControlNet scale to recommend in bundle.json (bench/sampling.py measures it)")
+                   help="the ControlNet scale to recommend in bundle.json (bench/studies/sampling.py measures it)")
     p.add_argument("--colour", choices=COLOUR_CHOICES, default=None,
-                   help="the capture colour anchoring to recommend in bundle.json (bench/sampling.py measures it)")
+                   help="the capture colour anchoring to recommend in bundle.json (bench/studies/sampling.py measures it)")
     p.add_argument("--base", type=int, default=None, metavar="PX",
-                   help="the multiscale ladder's base size to recommend in bundle.json (bench/sampling.py measures it)")
+                   help="the multiscale ladder's base size to recommend in bundle.json (bench/studies/sampling.py measures it)")
     p.add_argument("--vae", default=None, help="a decoder fine-tuning run whose decoder replaces the runs' own")
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--quiet", action="store_true")
@@ -801,7 +801,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--input-fov", type=float, default=None, metavar="DEG",
                    help="render the input photos with a perspective camera of this horizontal field of view, as a "
                    "phone's photo (default: orthographic, straight down, where a flat material's roughness cannot "
-                   "be seen; bench/roughness_signal.py)")
+                   "be seen; bench/studies/roughness_signal.py)")
     p.add_argument("--size", type=int, default=512)
     p.add_argument("--steps", type=int, default=50)
     p.add_argument("--seed", type=int, default=0)

@@ -301,7 +301,7 @@ def initial_latent(bundle: Bundle, noise: torch.Tensor, schedule: NoiseSchedule,
 
     With ``start`` s < 1 the base scale starts at t = s T from the same q(x_t | mean): the
     steps above it, where an undertrained network predicts the noise worse than the channel
-    means alone do (bench/conditioning.py), are skipped; s = 1 is the paper's sampling."""
+    means alone do (bench/studies/conditioning.py), are skipped; s = 1 is the paper's sampling."""
     mean = recommended(bundle).get("latent_mean")
     if not mean:
         return noise

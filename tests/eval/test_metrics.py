@@ -186,7 +186,7 @@ def test_the_evaluation_photo_shows_the_reliefs_own_shadows():
 
 def test_the_perspective_evaluation_photo_shows_a_flat_materials_roughness():
     # orthographically a flat material's roughness recolours the photo uniformly; in
-    # perspective the environment's reflection moves across it (bench/roughness_signal.py)
+    # perspective the environment's reflection moves across it (bench/studies/roughness_signal.py)
     from controlmat.eval.report import eval_lights, input_photo
 
     light = eval_lights()[0]

@@ -1,4 +1,4 @@
-"""bench/relief_signal.py's measurement: the normal error at scaled slopes and the height
+"""bench/studies/relief_signal.py's measurement: the normal error at scaled slopes and the height
 correlations, on a procedural material against itself, its half-depth and its inside-out
 relief."""
 
@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
-spec = importlib.util.spec_from_file_location("relief_signal", Path(__file__).parents[2] / "bench" / "relief_signal.py")
+spec = importlib.util.spec_from_file_location("relief_signal", Path(__file__).parents[2] / "bench" / "studies" / "relief_signal.py")
 relief_signal = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(relief_signal)
 

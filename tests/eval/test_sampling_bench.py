@@ -1,4 +1,4 @@
-"""bench/sampling.py, the place where the sampling defaults are chosen: without its held-out
+"""bench/studies/sampling.py, the place where the sampling defaults are chosen: without its held-out
 shards it says which folder is missing and the command that makes it, and exits 2 before it
 loads a model (so `make bench` leaves the table in docs/benchmarks.md as it was)."""
 
@@ -6,7 +6,7 @@ import importlib.util
 import sys
 from pathlib import Path
 
-spec = importlib.util.spec_from_file_location("sampling_bench", Path(__file__).parents[2] / "bench" / "sampling.py")
+spec = importlib.util.spec_from_file_location("sampling_bench", Path(__file__).parents[2] / "bench" / "studies" / "sampling.py")
 sampling_bench = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(sampling_bench)
 

@@ -1,4 +1,4 @@
-"""A physics identity of the renderer, and bench/roughness_signal.py's measurement: seen
+"""A physics identity of the renderer, and bench/studies/roughness_signal.py's measurement: seen
 straight down by an orthographic camera under an environment light, a flat material's
 roughness adds a constant to each channel of the linear photo, so a uniform recolouring
 makes the same photo; a perspective camera or a relief breaks it."""
@@ -15,7 +15,7 @@ from controlmat.render.shading import Camera
 from tests.render.test_shading import material
 
 spec = importlib.util.spec_from_file_location("roughness_signal",
-                                              Path(__file__).parents[2] / "bench" / "roughness_signal.py")
+                                              Path(__file__).parents[2] / "bench" / "studies" / "roughness_signal.py")
 roughness_signal = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(roughness_signal)
 

@@ -1,4 +1,4 @@
-"""The conditioning gain logged at validation and measured by bench/conditioning.py: it must
+"""The conditioning gain logged at validation and measured by bench/studies/conditioning.py: it must
 read zero for a network that cannot see its condition and not for one that can."""
 
 from __future__ import annotations

@@ -71,7 +71,7 @@ def input_photo(target: MaterialMaps, input_light: list, *, self_occlusion: bool
     ``fov``: None, the orthographic camera straight down (the evaluation's default), or a
     perspective camera of that horizontal field of view (degrees) whose image the sample
     fills, as a phone's photo. Orthographically a flat material's roughness only recolours
-    the photo uniformly, so no method can read it (bench/roughness_signal.py); in
+    the photo uniformly, so no method can read it (bench/studies/roughness_signal.py); in
     perspective the environment's reflection moves across the image and shows it."""
     with torch.no_grad():
         return to_display(render(target, input_light, input_camera(fov), self_occlusion=self_occlusion))

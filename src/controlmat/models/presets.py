@@ -157,7 +157,7 @@ PRESETS: dict[str, Preset] = {
         # Two normalisation groups (8 in the first VAE): with 16 channels at full
         # resolution, 8 groups are pairs of channels, which GroupNorm reduces to one sign per
         # group on a flat feature map. Fresh VAEs trained 250 steps on flat colours
-        # (bench/vae_norm.py): mean colour error 0.56 with 8 groups (no colour at all), 0.43
+        # (bench/studies/vae_norm.py): mean colour error 0.56 with 8 groups (no colour at all), 0.43
         # with 2, 0.30 with 1; the first VAE, with 8, turned flat reds and blues grey. (From the
         # first VAE's weights, which found ways round it, 2 and 8 learnt alike: 0.31, 0.32.)
         # The shipped bundle carries its own configs, so this changes only new training.

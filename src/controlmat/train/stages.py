@@ -248,7 +248,7 @@ def swap_levels(zt: torch.Tensor, t: torch.Tensor, noise: torch.Tensor, z0: torc
     noise that makes the x_0 estimate the sample's own z0, channel means and all:
     eps + sqrt(a / (1 - a)) (mean - z0's channel means). Others are returned unchanged.
 
-    Why (bench/conditioning.py, fourth table): with the sample's own levels in x_t, even at
+    Why (bench/studies/conditioning.py, fourth table): with the sample's own levels in x_t, even at
     t = T where they are 7% of it, the networks read a material's overall colour, roughness
     and metalness from x_t and not from the photo; a capture starts around the training
     means and so gets the training levels back."""

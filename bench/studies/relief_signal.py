@@ -9,9 +9,9 @@ metric stretches every height to [0, 1], so a faint relief cannot hedge).
 Why: for small slopes the cosine distance is about half the squared slope error, so scaling
 a relief whose slopes correlate with the truth's by a small enough a always beats the flat
 normal; if no a > 0 does on the mean, the relief's errors outweigh what it gets right (false
-relief on flat materials, or relief in the wrong places), not merely its strength. Sessions
-20, 24, 25 and 28 measured this with one-off scripts; this is that measurement.
-Run: .venv/bin/python bench/relief_signal.py --method estimator:DIR[,DIR@off,...] [--size 256] [--steps 50]
+relief on flat materials, or relief in the wrong places), not merely its strength. Earlier
+measurements (docs/experiments.md) used one-off scripts; this is that measurement.
+Run: .venv/bin/python bench/studies/relief_signal.py --method estimator:DIR[,DIR@off,...] [--size 256] [--steps 50]
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from pathlib import Path
 
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 MATERIALS = ROOT.parent / "shared" / "data" / "materials"
 SCALES = (0.0, 0.25, 0.5, 1.0, 2.0)
 

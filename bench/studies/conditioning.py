@@ -32,7 +32,7 @@ whose last step is not pure noise), and not from the photo; sampling then has no
 read them from.
 Under the zero_snr schedule (docs/training.md) a_T = 0 and the rows of the fourth table are
 alike by construction: all a network knows at t = T comes from the photo and the tokens.
-Run: .venv/bin/python bench/conditioning.py [--model DIR] [--val DIR] [--count 32]
+Run: .venv/bin/python bench/studies/conditioning.py [--model DIR] [--val DIR] [--count 32]
      [--tables errors,reference,levels,leak]
 """
 
@@ -198,7 +198,7 @@ def reference_table(bundle, size: int = 256, steps: int = 10) -> None:
 
     from controlmat.pipeline import SamplingOptions, generate
 
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from tileability import nontileable_photo
 
     cats = ("brick", "metal", "fabric", "marble")

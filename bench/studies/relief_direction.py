@@ -6,7 +6,7 @@ normal; RMS differences of the displayed photos, with and without the relief's o
 (render/occlusion.py). Shaded by its normals alone, the inside-out relief under the turned
 light is the same photo: with training's lights drawn at any azimuth, the direction is then
 not in the photos at all.
-Run: .venv/bin/python bench/relief_direction.py [--size 256]
+Run: .venv/bin/python bench/studies/relief_direction.py [--size 256]
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import argparse
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 MATERIALS = ROOT.parent / "shared" / "data" / "materials"
 
 

@@ -17,7 +17,7 @@ test tests/render/test_roughness_identity.py). There, no method can read the rou
 the photo: the least-squares guess is the prior's mean. A perspective camera sees the
 environment's reflection move across the image, sharp on a smooth material and blurred on
 a rough one, as a phone's or a DSLR's photo does.
-Run: .venv/bin/python bench/roughness_signal.py [--size 256] [--fovs 25,40,60]
+Run: .venv/bin/python bench/studies/roughness_signal.py [--size 256] [--fovs 25,40,60]
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from pathlib import Path
 
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 MATERIALS = ROOT.parent / "shared" / "data" / "materials"
 LEVELS = (0.2, 0.8)
 

@@ -15,7 +15,7 @@ replaced:
 
 One table per capture colour anchoring (--colours; all from the same captures), then the
 mean roughness and metalness of the captures and the truths.
-Run: .venv/bin/python bench/attribution.py [--model DIR] [--size 512] [--steps 50] [--colours off,mean]
+Run: .venv/bin/python bench/studies/attribution.py [--model DIR] [--size 512] [--steps 50] [--colours off,mean]
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from pathlib import Path
 
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 MATERIALS = ROOT.parent / "shared" / "data" / "materials"
 SWAPPED = ("basecolor", "normal", "roughness", "metallic")
 

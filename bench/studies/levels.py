@@ -19,7 +19,7 @@ predicts from the photo). Four tables:
    metallic and basecolor (sRGB) of the truth and of each capture but the oracle's. It
    shows whether a start reads a material's levels from the photo or returns its own.
 
-Run: .venv/bin/python bench/levels.py [--model DIR] [--size 256] [--steps 50] [--count 64]
+Run: .venv/bin/python bench/studies/levels.py [--model DIR] [--size 256] [--steps 50] [--count 64]
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 MATERIALS = ROOT.parent / "shared" / "data" / "materials"
 KEYS = ("renderings", "basecolor", "normal", "height", "roughness", "metallic")
 

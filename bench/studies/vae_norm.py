@@ -4,7 +4,7 @@ and 1 GroupNorm groups, each trained for --steps on uniform materials of random 
 basecolor on 6 saturated hues, in the network's [-1, 1] units (0.56 = one constant colour
 for all; 0 = exact). With 16 channels at full resolution, 8 groups are pairs of channels,
 which GroupNorm reduces to one sign per group on a flat feature map.
-Run: .venv/bin/python bench/vae_norm.py [--steps 250] [--groups 8,2,1]
+Run: .venv/bin/python bench/studies/vae_norm.py [--steps 250] [--groups 8,2,1]
 """
 
 from __future__ import annotations

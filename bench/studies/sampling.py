@@ -23,7 +23,7 @@ flatten_relief; F = 0.05: nearly flat) and photographed the same way: whether a 
 relief where the colours change but the shading does not.
 With --estimator the model's direct map estimator (models.estimator) is scored alone, beside
 the variants (--variants '{}': the estimator and the baselines only, no captures).
-Run: .venv/bin/python bench/sampling.py [--model DIR] [--count 24] [--size 128] [--steps 25]
+Run: .venv/bin/python bench/studies/sampling.py [--model DIR] [--count 24] [--size 128] [--steps 25]
      [--variants '{"name": {"start": 0.7}, ...}'] [--tints | --eval-light] [--relief-swap] [--relief-flip]
      [--relief-flatten F] [--estimator]
 """

@@ -2,7 +2,7 @@
 materials it is evaluated on): a small grid search minimising the sum of the basecolor,
 height and roughness RMSE and the normal cosine distance over procedural samples and their
 synthetic photos. Prints the table and the best parameters.
-Run: .venv/bin/python bench/tune_heuristic.py
+Run: .venv/bin/python bench/studies/tune_heuristic.py
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 (photo under a sky | basecolor | normal | roughness), 128 px tiles, written to
 docs/img/categories.png (the category order is printed; the last, the rock, is mix 4's
 alone). Look at it before trusting the data.
-Run: .venv/bin/python bench/categories.py [--size 128] [--out docs/img/categories.png]
+Run: .venv/bin/python bench/studies/categories.py [--size 128] [--out docs/img/categories.png]
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def main() -> None:
