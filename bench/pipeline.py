@@ -1,13 +1,15 @@
-"""Capture time and peak memory against resolution (a table), `small` preset.
+"""Capture time and peak memory against resolution (tables), `small` preset.
 
-The weights are random (the trained model is the training issue's), which changes nothing
-about time or memory. Each row runs in its own process; peak memory is that process's
+`--shipped` (what the README quotes): the shipped model with its own defaults (its
+recommended sampler, start and steps), a real photo-sized input, 512 to 4096 px, and the
+steps each scale ran. Without it: random weights (which change nothing about time or
+memory) and reduced steps, for the memory table. Each row runs in its own process; peak memory is that process's
 maximum RSS. Rows above 512 use fewer DDIM steps (given in the table); per-step time is
 also shown so that a 50-step run can be estimated. Rows marked `full` decode the whole
 latent at once instead of by mean-matched patches. "working" is the peak less the input
 photo and the returned maps (float32, which on a CPU must live in the same memory): the
 memory the capture itself needs, the quantity the paper reports flat (14 GB at 2K and 4K).
-Run: .venv/bin/python bench/pipeline.py [--quick] [SIZE ...]
+Run: .venv/bin/python bench/pipeline.py [--shipped] [--quick] [SIZE ...]
 """
 
 from __future__ import annotations
@@ -53,7 +55,55 @@ def one(size: int, steps: int, decode_mode: str) -> dict:
             "working_gb": (peak - result - held) / 1e9}
 
 
+def shipped(size: int) -> dict:
+    """One capture with the shipped model's defaults: only the size and the seed are given."""
+    import resource
+
+    import torch
+
+    from controlmat.models.bundle import load_bundle
+    from controlmat.models.shipped import default_model_dir
+    from controlmat.pipeline import SamplingOptions, capture, model_defaults, schedule_of
+
+    torch.set_grad_enabled(False)
+    bundle = load_bundle(default_model_dir()).channels_last()
+    photo = torch.rand(3, size, size, generator=torch.Generator().manual_seed(0))
+    options = SamplingOptions(size=(size, size), seed=0)
+    o = model_defaults(options, bundle)
+    sched = schedule_of(bundle)
+    t = time.perf_counter()
+    r = capture(photo, bundle, options)[0]
+    dt = time.perf_counter() - t
+    scales = r.meta["scales"]
+    steps = [len(sched.timesteps(o.steps, o.start))] + [len(sched.timesteps(o.refine_steps or o.steps, o.strength))] * (
+        len(scales) - 1)
+    return {"size": size, "seconds": dt, "sampler": o.sampler, "steps": steps, "patches": r.meta["patches_denoised"],
+            "peak_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e9}
+
+
+def main_shipped(sizes: list[int]) -> None:
+    print("shipped model, its default sampling; "
+          f"{os.cpu_count()} cores, torch threads {os.environ.get('OMP_NUM_THREADS', 'default')}\n")
+    print("| size | sampler | steps per scale | patches denoised | time (s) | peak RSS (GB) |")
+    print("|---|---|---|---|---|---|")
+    for size in sizes:
+        proc = subprocess.run([sys.executable, __file__, "--shipped-row", str(size)], capture_output=True, text=True,
+                              env={**os.environ, "PYTHONWARNINGS": "ignore"})
+        if proc.returncode != 0:
+            print(f"| {size} | failed: {(proc.stderr.strip().splitlines() or ['?'])[-1][:80]} | | | | |", flush=True)
+            continue
+        r = json.loads(proc.stdout.strip().splitlines()[-1])
+        print(f"| {size} | {r['sampler']} | {' + '.join(map(str, r['steps']))} | {r['patches']} | {r['seconds']:.1f} "
+              f"| {r['peak_gb']:.2f} |", flush=True)
+
+
 def main() -> None:
+    if sys.argv[1:2] == ["--shipped-row"]:
+        print(json.dumps(shipped(int(sys.argv[2]))))
+        return
+    if "--shipped" in sys.argv:
+        main_shipped([int(a) for a in sys.argv[1:] if a.isdigit()] or [512, 1024, 2048, 4096])
+        return
     if sys.argv[1:2] == ["--row"]:
         print(json.dumps(one(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4])))
         return

@@ -20,6 +20,8 @@ SECTIONS = {  # name: (title for a new section, command)
     "render": ("Renderer speed and memory (`bench/render.py`)", ["bench/render.py"]),
     "render_accuracy": ("Split-sum accuracy (`bench/render_accuracy.py`)", ["bench/render_accuracy.py"]),
     "models": ("Networks (`bench/models.py`)", ["bench/models.py"]),
+    "pipeline_shipped": ("The shipped model's capture time (`bench/pipeline.py --shipped`)",
+                         ["bench/pipeline.py", "--shipped"]),
     "pipeline": ("Capture time and memory (`bench/pipeline.py`)", ["bench/pipeline.py"]),
     "data": ("Training data (`bench/data.py`)", ["bench/data.py"]),
     "training": ("Training cost (`bench/training.py`)", ["bench/training.py"]),

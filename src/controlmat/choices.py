@@ -6,6 +6,8 @@ from controlmat.errors import InputError
 
 #: Capture colour anchoring (material.colour).
 COLOUR_MODES = ("off", "mean", "local", "detail", "photo")
+#: Samplers (diffusion.sampler): DDIM (the paper's), DPM-Solver++ 2M, UniPC.
+SAMPLERS = ("ddim", "dpm", "unipc")
 #: What the denoising starts from (pipeline).
 INIT_MODES = ("mean", "noise", "photo", "heuristic", "levels", "estimate", "estimator")
 #: Patched diffusion (diffusion.patching).

@@ -142,7 +142,7 @@ def test_the_eval_method_estimator_gives_the_estimate_alone(tmp_path):
 
 
 def test_the_cli_offers_every_init_mode():
-    from controlmat.cli import INIT_MODES as CLI_MODES
+    from controlmat.cli.capture import INIT_MODES as CLI_MODES
     from controlmat.pipeline import INIT_MODES
 
     assert CLI_MODES == INIT_MODES  # spelt out in the CLI so that --help needs no torch

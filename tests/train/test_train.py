@@ -1083,7 +1083,7 @@ def test_a_controlnet_run_with_a_relief_augmentation_records_it(chain, shards, t
 
 def test_the_cli_augmentation_flags_are_the_configs_sample_shares():
     # two lists of one set of names: the CLI imports the config lazily, so neither derives the other
-    from controlmat.cli import AUGMENTATION_FLAGS
+    from controlmat.cli.training import AUGMENTATION_FLAGS
     from controlmat.train.config import SAMPLE_SHARES
 
     assert [flag.replace("-", "_") for flag in AUGMENTATION_FLAGS] == list(SAMPLE_SHARES)

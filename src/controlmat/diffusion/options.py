@@ -1,0 +1,119 @@
+"""The sampling's options (:class:`SamplingOptions`, every switch of capture() and generate(),
+checked with messages for people) and what a sampling returns (:class:`Result`)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from controlmat.choices import INIT_MODES, MAX_SIZE, MIN_SIZE, SAMPLERS
+from controlmat.diffusion.decode import DECODE_MODES
+from controlmat.diffusion.patching import PATCH_MODES
+from controlmat.errors import InputError
+from controlmat.material.colour import COLOUR_MODES, check_tileable
+from controlmat.material.maps import MaterialMaps
+
+MAX_AVERAGE = 64
+UPSAMPLE_MODES = ("latent", "decode")
+#: Where the base scale starts, at t = start x T (INIT_MODES):
+#: - mean: q(x_t) around the latents' channel means (see initial_latent);
+#: - noise: N(0, I) at t = T (the textbook start; start must be 1);
+#: - photo, heuristic (capture only): q(x_t) around the latent of a first guess made from
+#:   the photo alone (controlmat.baselines: the photo as basecolor with flat constant maps, or
+#:   the classical heuristic), as SDEdit starts from a guide image. The guess keeps the
+#:   photo's layout and colour at every pixel, which an undertrained model loses from noise;
+#:   the diffusion then only has to correct it, from t = start x T down;
+#: - levels: q(x_t) around the channel means that the model's levels head predicts from the
+#:   photo (capture) or the reference image (generate --image; the training means without
+#:   one). Only the overall levels come from the photo, not its layout (see LevelsHead);
+#: - estimate: q(x_t) around the networks' own one-step x_0 estimate at t = T (see
+#:   estimate_start; for a zero_snr model, made from the photo and condition alone);
+#: - estimator (capture only): q(x_t) around the latent of the maps that the model's direct
+#:   estimator (models.estimator, not in the paper) reads from the photo, a guess like photo
+#:   and heuristic but learnt.
+GUESS_INITS = ("photo", "heuristic", "estimator")
+
+
+@dataclass(frozen=True)
+class SamplingOptions:
+    """Every switch of the sampling; defaults follow the paper where it says."""
+
+    size: tuple[int, int] | None = None  # (width, height); None: 512 on the longer side
+    steps: int = 50  # sampler steps at the base scale (Sec. 6.2: 50 DDIM steps)
+    sampler: str | None = None  # ddim | dpm | unipc (SAMPLERS); None: the model's recommended (ddim if none)
+    guidance: float | None = None  # classifier-free guidance; None: the model's recommended (3.0 if none)
+    eta: float = 0.0
+    seed: int | None = None
+    samples: int = 1
+    average: int = 1  # each result is the per-pixel mean of this many draws (controlmat's, not the paper's): see mean_of_draws
+    tileable: bool = False  # border inpainting (Sec. 5.2), with rolling
+    border: float = 1 / 16
+    patch: int | None = None  # latent patch size p; None: the model's training size
+    patch_mode: str = "grid"  # grid | overlap | full
+    rolling: bool = True  # noise rolling (Alg. 1)
+    max_batch: int = 8  # patches per model call
+    multiscale: bool = True  # Sec. 5.3; False: denoise at the target size directly
+    base: int | None = None  # px: the ladder starts at the first halving of the target whose longer side is at most this; None: the model's recommended for a capture, else its training size
+    upsample: str = "latent"  # latent | decode (decode, upsample the maps, re-encode)
+    strength: float = 0.5  # re-noising strength of each doubling (fraction of T)
+    refine_steps: int | None = None  # DDIM steps of a doubling at strength 1 (default: steps)
+    start: float | None = None  # the base scale starts at t = start x T; None: the model's recommended (1.0 if none)
+    init: str | None = None  # the base scale's start: mean | noise | photo | heuristic | levels | estimate (INIT_MODES); None: the model's recommended (mean if none)
+    decode_mode: str = "mean-match"  # full | naive | overlap | mean-match
+    control_scale: float | None = None  # ControlNet residual scale; None: the model's recommended (1.0 if none)
+    square: bool = False  # centre-crop non-square photos instead of keeping the aspect
+    colour: str | None = None  # capture: anchor the basecolor to the photo, off | mean | local | detail | photo (material.colour); None: the model's recommended (off if none; local for a tileable capture when it is detail or photo)
+
+    def check(self) -> SamplingOptions:
+        if self.guidance is not None and not 0 <= self.guidance <= 50:
+            raise InputError(f"--guidance must be between 0 and 50, got {self.guidance}")
+        if self.patch_mode not in PATCH_MODES:
+            raise InputError(f"patch mode must be one of {', '.join(PATCH_MODES)}")
+        if self.decode_mode not in DECODE_MODES:
+            raise InputError(f"decode mode must be one of {', '.join(DECODE_MODES)}")
+        if self.upsample not in UPSAMPLE_MODES:
+            raise InputError(f"upsample must be one of {', '.join(UPSAMPLE_MODES)}")
+        if not 1 <= self.steps <= 1000:
+            raise InputError(f"--steps must be between 1 and 1000, got {self.steps}")
+        if self.samples < 1:
+            raise InputError(f"--samples must be at least 1, got {self.samples}")
+        if not 1 <= self.average <= MAX_AVERAGE:
+            raise InputError(f"--average must be between 1 and {MAX_AVERAGE}, got {self.average}")
+        if self.max_batch < 1:
+            raise InputError("max_batch must be at least 1")
+        if self.base is not None and not MIN_SIZE <= self.base <= MAX_SIZE:
+            raise InputError(f"--base must be between {MIN_SIZE} and {MAX_SIZE} pixels, got {self.base}")
+        if not 0 < self.strength <= 1:
+            raise InputError(f"strength must be in (0, 1], got {self.strength}")
+        if self.start is not None and not 0 < self.start <= 1:
+            raise InputError(f"--start must be in (0, 1], got {self.start}")
+        if self.control_scale is not None and not 0 <= self.control_scale <= 10:
+            raise InputError(f"--control-scale must be between 0 and 10, got {self.control_scale}")
+        if self.sampler is not None and self.sampler not in SAMPLERS:
+            raise InputError(f"--sampler must be one of {', '.join(SAMPLERS)}, got {self.sampler!r}")
+        if self.eta and self.sampler not in (None, "ddim"):
+            raise InputError(f"eta is DDIM's: the {self.sampler} solver is deterministic")
+        if self.init is not None and self.init not in INIT_MODES:
+            raise InputError(f"--init must be one of {', '.join(INIT_MODES)}, got {self.init!r}")
+        if self.colour is not None and self.colour not in COLOUR_MODES:
+            raise InputError(f"--colour must be one of {', '.join(COLOUR_MODES)}, got {self.colour!r}")
+        check_tileable(self.colour, self.tileable)
+        if self.init == "noise" and self.start not in (None, 1.0):
+            raise InputError("--init noise starts at t = T: it takes no --start below 1")
+        if self.size is not None:
+            for s in self.size:
+                if not MIN_SIZE <= s <= MAX_SIZE:
+                    raise InputError(f"--size must be between {MIN_SIZE} and {MAX_SIZE} pixels per side, "
+                                     f"got {self.size[0]}x{self.size[1]}")
+        return self
+
+
+@dataclass
+class Result:
+    """One material and how it was made."""
+
+    maps: MaterialMaps
+    meta: dict = field(default_factory=dict)
+
+
+Progress = Callable[[int], None]  # called with the number of units done since the last call
