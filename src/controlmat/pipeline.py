@@ -43,6 +43,7 @@ from controlmat.diffusion.patching import (
     patched,
     rolled,
 )
+from controlmat.diffusion.regions import check_region, region_at
 from controlmat.diffusion.sampler import sample
 from controlmat.diffusion.schedule import NoiseSchedule
 from controlmat.errors import ControlmatError, InputError
@@ -116,10 +117,13 @@ def _model_fn(bundle: Bundle, control_scale: float, use_control: bool):
 SPATIAL_DTYPE = torch.float16
 
 
-def spatial_condition(photo: torch.Tensor, w: int, h: int, tileable: bool, border: float) -> PhotoCondition:
+def spatial_condition(photo: torch.Tensor, w: int, h: int, tileable: bool, border: float,
+                      region: torch.Tensor | None = None) -> PhotoCondition:
     """The spatial condition at (w, h) (Sec. 5.2): the photo resized (no copy when it has
-    that size already), cut into patches on demand."""
-    return PhotoCondition(resize_image(photo, w, h), tileable, border, dtype=SPATIAL_DTYPE)
+    that size already), cut into patches on demand; ``region``, a user's inpainting mask
+    ((H, W) bool at any size), masked as well."""
+    return PhotoCondition(resize_image(photo, w, h), tileable, border, dtype=SPATIAL_DTYPE,
+                          region=None if region is None else region_at(region, w, h))
 
 
 def _spatial(photo: torch.Tensor, w: int, h: int, tileable: bool, border: float) -> torch.Tensor:
@@ -248,11 +252,13 @@ def _encode(bundle: Bundle, x: torch.Tensor, options: SamplingOptions) -> torch.
                               patch_px=(options.patch or bundle.preset.unet.sample_size) * DOWNSAMPLE)
 
 
-def guess_latent(bundle: Bundle, photo: torch.Tensor, w: int, h: int, options: SamplingOptions) -> torch.Tensor:
+def guess_latent(bundle: Bundle, photo: torch.Tensor, w: int, h: int, options: SamplingOptions,
+                 region: torch.Tensor | None = None) -> torch.Tensor:
     """(1, C, h/8, w/8): the latent of the first guess that ``options.init`` names, made
-    from the photo at (w, h). For a tileable capture the border band, which the model
-    inpaints, is set to the latents' channel means (or 0) so that the photo's own borders,
-    which do not tile, are not planted there."""
+    from the photo at (w, h). What the model inpaints is set to the latents' channel means
+    (or 0): for a tileable capture the border band, so that the photo's own borders, which
+    do not tile, are not planted there; and the user's ``region`` (an inpainting mask), so
+    that what it covers (a highlight, a stain) is not planted either."""
     from controlmat.baselines import heuristic, trivial
 
     device = next(bundle.unet.parameters()).device
@@ -264,10 +270,14 @@ def guess_latent(bundle: Bundle, photo: torch.Tensor, w: int, h: int, options: S
     else:
         maps = trivial(small) if options.init == "photo" else heuristic(small)
     z = _encode(bundle, maps.to_tensor()[None].to(device), options)
+    keep = torch.ones_like(z[:, :1])
     if options.tileable:
+        keep = keep * (1 - border_mask(*z.shape[-2:], options.border, dtype=z.dtype).to(z.device))
+    if region is not None:
+        keep = keep * ~region_at(region, z.shape[-1], z.shape[-2]).to(z.device)
+    if options.tileable or region is not None:
         mean = recommended(bundle).get("latent_mean")
         fill = mean_latent(mean, z) if mean else torch.zeros_like(z[:, :, :1, :1])
-        keep = 1 - border_mask(*z.shape[-2:], options.border, dtype=z.dtype).to(z.device)
         z = z * keep + fill * (1 - keep)
     return z
 
@@ -403,8 +413,14 @@ def levels_guess(levels: torch.Tensor) -> Callable[[int, int], torch.Tensor]:
 
 
 def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None = None, *,
-            progress: Progress | None = None) -> list[Result]:
-    """Estimate the material in a photo: (3, H, W) sRGB in [0, 1] -> ``samples`` Results."""
+            mask: torch.Tensor | None = None, progress: Progress | None = None) -> list[Result]:
+    """Estimate the material in a photo: (3, H, W) sRGB in [0, 1] -> ``samples`` Results.
+
+    ``mask`` ((H, W) in [0, 1] at any size of the photo's aspect ratio; white = regenerate):
+    the paper's inpainting. What it covers is hidden from the ControlNet (masked in the
+    spatial condition, as the tile border is), from the global condition (filled with the
+    photo's mean colour elsewhere), from the first guess and from the colour anchoring, so
+    that the model makes it from the surrounding material."""
     options = model_defaults((options or SamplingOptions()).check(), bundle)
     if bundle.controlnet is None:
         raise InputError("this model has no ControlNet: it can generate but not capture")
@@ -413,12 +429,15 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
         raise InputError(f"a photo must be (3, H, W), got {tuple(photo.shape)}")
     if not torch.isfinite(photo).all():
         raise InputError("the photo holds NaN or infinite values")
+    region = check_region(mask, photo) if mask is not None else None
     if options.square:
         photo = centre_square(photo)
+        region = centre_square(region[None])[0] if region is not None else None
     device = next(bundle.unet.parameters()).device
     photo = photo.to(device=device, dtype=torch.float32)
     if photo.min() < 0 or photo.max() > 1:  # a copy only when needed: at 4K a photo is 200 MB
         photo = photo.clamp(0, 1)
+    region = region.to(device) if region is not None else None
     # 2. sizes: the target rounded to the patch grid, and the multiscale ladder
     target = target_size((photo.shape[-1], photo.shape[-2]), options)
     if photo.shape[-1] < target[0] or photo.shape[-2] < target[1]:
@@ -426,18 +445,19 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
                       f"({target[0]}x{target[1]}): it is upscaled, so fine detail is invented", stacklevel=2)
     sizes = plan_sizes(target, options.base, options.multiscale)
     # 3. condition: global tokens from the whole photo; spatial condition per scale
+    seen = photo if region is None else torch.where(region, photo[:, ~region].mean(1)[:, None, None], photo)
     with torch.no_grad():
-        emb = bundle.encoder.embed(photo[None])
+        emb = bundle.encoder.embed(seen[None])
         tokens, null = bundle.encoder.tokens(emb), bundle.encoder.null_tokens(1)
 
     def cond_at(w: int, h: int) -> Condition:
-        return Condition(tokens, null, spatial_condition(photo, w, h, options.tileable, options.border))
+        return Condition(tokens, null, spatial_condition(photo, w, h, options.tileable, options.border, region))
 
     guesses: dict[tuple[int, int], torch.Tensor] = {}  # one guess for all samples
 
     def guess_at(w: int, h: int) -> torch.Tensor:
         if (w, h) not in guesses:
-            guesses[(w, h)] = guess_latent(bundle, photo, w, h, options)
+            guesses[(w, h)] = guess_latent(bundle, photo, w, h, options, region)
         return guesses[(w, h)]
 
     if options.init == "levels":
@@ -446,7 +466,12 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
     results = [mean_of_draws(bundle, sizes, cond_at, options, k, True, progress, {"task": "capture"}, guess_at)
                for k in range(options.samples)]
     for r in results:  # the optional colour anchoring (off by default; recorded in the options)
-        r.maps = replace(r.maps, basecolor=match_photo_colour(r.maps.basecolor, photo.cpu(), options.colour,
+        ref = photo.cpu()
+        if region is not None:  # inside the mask the capture is its own reference: the photo's pixels are not kept
+            ref = resize_image(ref, *r.maps.shape[::-1])
+            ref = torch.where(region_at(region.cpu(), *r.maps.shape[::-1]), r.maps.basecolor.to(ref.dtype), ref)
+            r.meta["mask"] = {"share": round(float(region.float().mean()), 4)}
+        r.maps = replace(r.maps, basecolor=match_photo_colour(r.maps.basecolor, ref, options.colour,
                                                               tileable=options.tileable))
         if options.tileable:
             r.meta["tiling"] = tiling_scores(r.maps)

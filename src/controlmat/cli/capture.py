@@ -11,9 +11,11 @@ from controlmat.choices import DECODE_MODES, INIT_MODES, PATCH_MODES, SAMPLERS
 from controlmat.cli.common import (
     EXIT_INPUT,
     EXIT_OK,
+    check_mask,
     check_output,
     check_photo,
     load_model,
+    mask_pixels,
     planned_size,
     sampling_options,
     tiling_note,
@@ -30,12 +32,20 @@ def cmd_capture(args: argparse.Namespace) -> int:
     parse_size(args.size)
     out = Path(args.output)
     check_output(out)
+    if args.mask and len(args.photos) != 1:
+        raise InputError(f"--mask {args.mask}: a mask is drawn over one photo; give one photo with it, not "
+                         f"{len(args.photos)}")
     failures: list[str] = []
     planned: list[tuple[Path, tuple[int, int]]] = []
     for path in map(Path, args.photos):
         try:
-            planned.append((path, planned_size(args, check_photo(path), path.name)))
+            wh = check_photo(path)
+            if args.mask:
+                check_mask(Path(args.mask), wh)
+            planned.append((path, planned_size(args, wh, path.name)))
         except InputError as e:
+            if args.mask and str(args.mask) in str(e):
+                raise
             failures.append(str(e))
             print(f"controlmat: error: {e}", file=sys.stderr)
     if planned:
@@ -52,7 +62,10 @@ def _capture_all(args: argparse.Namespace, planned: list, out: Path, exports: li
     """2. the captures, one photo after another; the failures, each naming its photo."""
     from dataclasses import replace
 
+    import torch
+
     from controlmat.material.io import load_photo
+    from controlmat.models.bundle import sha256
     from controlmat.outputs import output_name, write_result
     from controlmat.pipeline import capture, scales, total_units
 
@@ -67,14 +80,18 @@ def _capture_all(args: argparse.Namespace, planned: list, out: Path, exports: li
                 if (out / name).exists() and not args.overwrite:
                     raise InputError(f"{out / name}: already exists; pass --overwrite to replace it")
             photo = load_photo(path, reduce_to=max(size))
+            mask = torch.from_numpy(mask_pixels(Path(args.mask), reduce_to=max(size))) if args.mask else None
             sizes = scales(bundle, size, options)
             bar = ProgressBar(total_units(bundle, sizes, options) * options.samples, path.name, args.quiet)
             try:
-                results = capture(photo, bundle, options, progress=bar)
+                results = capture(photo, bundle, options, mask=mask, progress=bar)
             finally:
                 bar.close()
             for name, result in zip(names, results, strict=True):
                 result.meta["photo"] = str(path)
+                if args.mask:
+                    result.meta["mask"] = {**result.meta.get("mask", {}), "file": str(args.mask),
+                                           "sha256": sha256(Path(args.mask))}
                 write_result(result.maps, out / name, meta=result.meta, exports=exports,
                              previews=args.preview, overwrite=args.overwrite)
                 if not args.quiet:
@@ -204,6 +221,9 @@ def register(sub) -> None:
     _sampling_args(p)
     p.add_argument("--tileable", action="store_true", help="border inpainting + rolling: a material that tiles")
     p.add_argument("--square", action="store_true", help="centre-crop non-square photos")
+    p.add_argument("--mask", default=None, metavar="MASK.png",
+                   help="inpainting (the paper's): white marks a region to regenerate from the surrounding material "
+                        "(a highlight, a stain, a cable); any size of the photo's shape; one photo")
     p.add_argument("--colour", choices=COLOUR_CHOICES, default=None,
                    help="anchor the basecolor to the photo (a post-process, not in the paper): its colour, by "
                         "one gain per channel (mean) or a smooth gain field (local); or its pixels, at the "

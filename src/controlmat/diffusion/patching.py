@@ -63,17 +63,21 @@ ModelFn = Callable[[torch.Tensor, int, Condition], torch.Tensor]
 
 class PhotoCondition:
     """The spatial condition (1, 4, H, W) of a photo, made on demand: photo RGB in [-1, 1]
-    times (1 - mask), and the mask, 1 on a border band of ``border`` of each side when
-    ``tileable`` (Sec. 5.2). ``shift`` is a circular roll (dy, dx) applied lazily.
+    times (1 - mask), and the mask: 1 on a border band of ``border`` of each side when
+    ``tileable`` (Sec. 5.2), and 1 where ``region`` (an optional (H, W) bool tensor, the
+    user's inpainting mask) is set. ``shift`` is a circular roll (dy, dx) applied lazily.
 
     ``crop`` gives exactly the values of the materialised tensor (same operations, same
     order), in ``dtype``.
     """
 
     def __init__(self, photo: torch.Tensor, tileable: bool, border: float, *, dtype=torch.float16,
-                 shift: tuple[int, int] = (0, 0)):
+                 shift: tuple[int, int] = (0, 0), region: torch.Tensor | None = None):
         self.photo, self.tileable, self.border, self.dtype, self.shift = photo, tileable, border, dtype, shift
         H, W = photo.shape[-2:]
+        if region is not None and tuple(region.shape) != (H, W):
+            raise ValueError(f"the region mask is {tuple(region.shape)}, the photo {H}x{W}")
+        self.region = region
         self.band = border_band(H, W, border) if tileable else (0, 0)
 
     @property
@@ -82,7 +86,8 @@ class PhotoCondition:
 
     def rolled(self, dy: int, dx: int) -> PhotoCondition:
         sy, sx = self.shift
-        return PhotoCondition(self.photo, self.tileable, self.border, dtype=self.dtype, shift=(sy + dy, sx + dx))
+        return PhotoCondition(self.photo, self.tileable, self.border, dtype=self.dtype, shift=(sy + dy, sx + dx),
+                              region=self.region)
 
     def crop(self, top: int, left: int, h: int, w: int) -> torch.Tensor:
         """(1, 4, h, w) of the (rolled) condition from (top, left), wrapping around."""
@@ -95,9 +100,12 @@ class PhotoCondition:
         if self.tileable:
             inside_r = (rows >= by) & (rows < H - by)
             inside_c = (cols >= bx) & (cols < W - bx)
-            mask = (~(inside_r[:, None] & inside_c[None, :])).to(rgb.dtype)[None]
+            masked = ~(inside_r[:, None] & inside_c[None, :])
         else:
-            mask = torch.zeros(1, h, w, dtype=rgb.dtype, device=dev)
+            masked = torch.zeros(h, w, dtype=torch.bool, device=dev)
+        if self.region is not None:
+            masked = masked | self.region.to(dev).index_select(0, rows).index_select(1, cols)
+        mask = masked.to(rgb.dtype)[None]
         return torch.cat([rgb * (1 - mask), mask])[None].to(self.dtype)
 
     def materialize(self) -> torch.Tensor:

@@ -1,0 +1,138 @@
+"""Mask-guided capture (the paper's inpainting): a region the user marks is hidden from the
+ControlNet, the global condition, the first guess and the colour anchoring, and made from
+the surrounding material; outside it the capture stays the capture without a mask; bad
+masks are refused up front with exit code 2."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from controlmat.cli import main
+from controlmat.diffusion.patching import PhotoCondition
+from controlmat.diffusion.regions import check_region, region_at
+from controlmat.errors import InputError
+from controlmat.pipeline import SamplingOptions, capture
+from tests.test_pipeline import FAST, model_dir, photo, tiny, write_photo  # noqa: F401 (fixtures)
+
+
+def disc(h: int, w: int, cy: float, cx: float, r: float) -> torch.Tensor:
+    yy, xx = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
+    return ((yy - cy) ** 2 + (xx - cx) ** 2 <= r**2).float()
+
+
+def test_the_region_is_masked_in_the_condition_and_cuts_equal_the_whole():
+    img = torch.rand(3, 48, 40, generator=torch.Generator().manual_seed(1))
+    region = disc(48, 40, 20, 12, 6) > 0
+    for tileable in (False, True):
+        lazy = PhotoCondition(img, tileable, 1 / 16, dtype=torch.float32, region=region)
+        whole = lazy.materialize()
+        assert torch.all(whole[0, 3][region] == 1) and torch.all(whole[0, :3][:, region] == 0)
+        assert torch.equal(whole[0, 3] > 0, region | (PhotoCondition(img, tileable, 1 / 16).materialize()[0, 3] > 0))
+        for dy, dx, top, left in [(8, 16, 40, 32), (-5, 3, 17, 2)]:
+            rows, cols = torch.arange(top, top + 16) % 48, torch.arange(left, left + 16) % 40
+            expected = torch.roll(whole, (dy, dx), dims=(-2, -1))[..., rows, :][..., cols]
+            assert torch.equal(lazy.rolled(dy, dx).crop(top, left, 16, 16), expected)
+
+
+def test_a_thin_mark_survives_the_small_scales():
+    line = torch.zeros(512, 512, dtype=torch.bool)
+    line[200, :] = True  # one pixel high
+    small = region_at(line, 128, 128)
+    assert small.shape == (128, 128) and small[50].all() and small.sum() == 128
+
+
+def test_bad_masks_are_refused():
+    img = torch.rand(3, 64, 96)
+    with pytest.raises(InputError, match="empty"):
+        check_region(torch.zeros(64, 96), img)
+    with pytest.raises(InputError, match="white everywhere"):
+        check_region(torch.ones(32, 48), img)
+    with pytest.raises(InputError, match="aspect ratio"):
+        check_region(torch.ones(64, 64), img)
+    region = check_region(disc(32, 48, 16, 24, 5), img)  # half the size: resized to the photo's
+    assert region.shape == (64, 96) and region[32, 48] and not region[0, 0]
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    from controlmat.models.bundle import load_bundle
+    from controlmat.models.shipped import SHIPPED
+
+    if not (SHIPPED / "bundle.json").is_file():
+        pytest.skip("no shipped model in this checkout")
+    return load_bundle(SHIPPED)
+
+
+@pytest.fixture(scope="module")
+def highlight():
+    """A brown texture with a white highlight painted in, the highlight's mask, and the
+    shipped model's captures of it at 128 px (same seed) without and with the mask."""
+    g = torch.Generator().manual_seed(0)
+    base = torch.tensor([0.45, 0.30, 0.18])[:, None, None] * (0.85 + 0.3 * torch.rand(1, 128, 128, generator=g))
+    spot = disc(128, 128, 60, 70, 14)
+    return torch.where(spot > 0, torch.ones(3, 1, 1), base), spot
+
+
+def test_outside_the_mask_the_capture_is_the_capture_without_one(shipped, highlight):
+    """Same seed, with and without the mask: the maps differ inside the mask and hardly
+    beyond it dilated by 24 px (3 latent pixels). Measured: outside 0.009 / 0.007 / 0.015
+    against inside 0.31 / 0.042 / 0.043 (basecolor / normal / roughness); the height is
+    stretched to [0, 1] per material, so a highlight's removal moves it everywhere."""
+    img, spot = highlight
+    opts = SamplingOptions(size=(128, 128), seed=0, steps=10)
+    plain = capture(img, shipped, opts)[0].maps
+    masked = capture(img, shipped, opts, mask=spot)[0]
+    assert masked.meta["mask"]["share"] == pytest.approx(float(spot.mean()), abs=1e-3)
+    outside, inside = disc(128, 128, 60, 70, 38) == 0, spot > 0
+    for name in ("basecolor", "normal", "roughness"):
+        d = (getattr(masked.maps, name) - getattr(plain, name)).pow(2).mean(0)
+        rmse_out, rmse_in = float(d[outside].mean().sqrt()), float(d[inside].mean().sqrt())
+        assert rmse_out < 0.03 and rmse_out < 0.5 * rmse_in, (name, rmse_out, rmse_in)
+
+
+def test_a_highlight_under_the_mask_is_gone_from_the_basecolor(shipped, highlight):
+    """With the highlight masked, the basecolor there is the surrounding material's, not
+    white. Measured: luminance inside 0.44 masked, 0.73 without the mask; around it 0.37."""
+    img, spot = highlight
+    opts = SamplingOptions(size=(128, 128), seed=0, steps=10)
+    plain = capture(img, shipped, opts)[0].maps.basecolor.mean(0)
+    masked = capture(img, shipped, opts, mask=spot)[0].maps.basecolor.mean(0)
+    inside, ring = spot > 0, (disc(128, 128, 60, 70, 30) > 0) & (spot == 0)
+    assert float(plain[inside].mean()) > float(masked[ring].mean()) + 0.25  # the default colour mode keeps the photo's
+    assert float(masked[inside].mean()) < float(masked[ring].mean()) + 0.12
+
+
+def test_a_masked_tileable_capture_at_1024_px(shipped, highlight):
+    """The mask works with --tileable and through the multiscale ladder's patches."""
+    img, spot = highlight
+    big = torch.nn.functional.interpolate(img[None], size=(1024, 1024), mode="bilinear", align_corners=False)[0]
+    r = capture(big, shipped, SamplingOptions(size=(1024, 1024), seed=0, steps=2, tileable=True), mask=spot)[0]
+    assert r.maps.shape == (1024, 1024) and r.meta["tiling"] and r.meta["mask"]["share"] > 0.03
+
+
+def test_cli_mask_is_checked_up_front_and_recorded(tmp_path, model_dir, capsys):  # noqa: F811
+    good = write_photo(tmp_path / "photo.png")
+    w, h = Image.open(good).size
+    arr = np.zeros((h, w), np.uint8)
+    arr[h // 3 : h // 2, w // 3 : w // 2] = 255
+    Image.fromarray(arr).save(tmp_path / "mask.png")
+    Image.fromarray(np.zeros((h, w), np.uint8)).save(tmp_path / "empty.png")
+    Image.fromarray(np.full((h, w), 255, np.uint8)).save(tmp_path / "white.png")
+    Image.fromarray(np.zeros((h, 2 * w), np.uint8)).save(tmp_path / "wide.png")
+    common = ["--model", str(model_dir), "--size", "64", "--steps", "2"]
+    for mask, message in [("empty.png", "empty"), ("white.png", "white everywhere"), ("wide.png", "aspect ratio"),
+                          ("missing.png", "missing.png")]:
+        out = tmp_path / f"o-{mask}"
+        assert main(["capture", str(good), "-o", str(out), "--mask", str(tmp_path / mask), *common]) == 2
+        assert message in capsys.readouterr().err and not out.exists()
+    assert main(["capture", str(good), str(good), "-o", str(tmp_path / "two"), "--mask",
+                 str(tmp_path / "mask.png"), *common]) == 2
+    assert "one photo" in capsys.readouterr().err
+    out = tmp_path / "ok"
+    assert main(["capture", str(good), "-o", str(out), "--mask", str(tmp_path / "mask.png"), "--quiet", *common]) == 0
+    meta = json.loads((out / "photo" / "material.json").read_text())
+    record = meta["generation"]["mask"]
+    assert record["file"] == str(tmp_path / "mask.png") and len(record["sha256"]) == 64 and 0 < record["share"] < 0.2
