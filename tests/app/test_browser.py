@@ -155,5 +155,30 @@ def test_upload_capture_preview_switch_and_download(chromium, server, tmp_path):
         assert any("basecolor" in n for n in names) and any("roughness" in n for n in names), names
         # the history lists the job
         assert page.locator("#history li").count() >= 1
+        # paint a mask over the photo, regenerate that region, see both results side by side
+        page.select_option("#shape", "sphere")
+        assert page.locator("#mask-box").is_visible() and page.locator("#regenerate").is_disabled()
+        page.locator("#mask-canvas").scroll_into_view_if_needed()
+        box = page.locator("#mask-canvas").bounding_box()
+        page.mouse.move(box["x"] + box["width"] * 0.3, box["y"] + box["height"] * 0.3)
+        page.mouse.down()
+        page.mouse.move(box["x"] + box["width"] * 0.6, box["y"] + box["height"] * 0.5, steps=8)
+        page.mouse.up()
+        assert page.locator("#regenerate").is_enabled()
+        page.locator("#mask-box").screenshot(path=str(ARTIFACTS / "mask-brush.png"))
+        first = page.evaluate("document.getElementById('photo-view').src")
+        page.click("#regenerate")
+        page.wait_for_selector("#compare:not([hidden])", timeout=300_000)
+        page.wait_for_function("['compare-before', 'compare-after'].every((id) => document.getElementById(id).complete "
+                               "&& document.getElementById(id).naturalWidth > 0)", timeout=30_000)
+        page.screenshot(path=str(ARTIFACTS / "regenerated.png"), full_page=True)
+        assert page.evaluate("document.getElementById('photo-view').src") != first  # the new job's own copy
         browser.close()
     assert not errors, errors
+    jobs = sorted((_root / "data" / "jobs").glob("*/job.json"), key=lambda p: p.stat().st_mtime)
+    import json
+
+    regen = json.loads(jobs[-1].read_text())
+    assert regen["mask"] == "mask.png" and regen["source"] and regen["state"] == "done", regen
+    meta = json.loads((jobs[-1].parent / "material_0" / "material.json").read_text())
+    assert meta["generation"]["mask"]["file"] == "mask.png" and 0 < meta["generation"]["mask"]["share"] < 0.5

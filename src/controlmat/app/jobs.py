@@ -43,6 +43,8 @@ class Job:
     message: str = ""
     error: str | None = None
     photo: str | None = None  # file name inside the job folder
+    mask: str | None = None  # capture: an inpainting mask's file name inside the job folder (white = regenerate)
+    source: str | None = None  # the job whose photo this one took ("Regenerate region")
     prompt: str | None = None
     results: list[dict] = field(default_factory=list)
     seconds: float | None = None
@@ -101,15 +103,16 @@ class JobStore:
 
     # ----------------------------------------------------------------- API
     def submit(self, task: str, options: dict, *, photo: tuple[str, bytes] | None = None,
-               prompt: str | None = None) -> Job:
+               prompt: str | None = None, mask: tuple[str, bytes] | None = None, source: str | None = None) -> Job:
         job_id = secrets.token_hex(8)
         folder = self.folder(job_id)
         folder.mkdir()
-        job = Job(id=job_id, task=task, options=options, created=time.time(), prompt=prompt)
-        if photo is not None:
-            name, data = photo
-            job.photo = name
-            (folder / name).write_bytes(data)
+        job = Job(id=job_id, task=task, options=options, created=time.time(), prompt=prompt, source=source)
+        for upload, attr in ((photo, "photo"), (mask, "mask")):
+            if upload is not None:
+                name, data = upload
+                setattr(job, attr, name)
+                (folder / name).write_bytes(data)
         with self.lock:
             self.jobs[job_id] = job
             self.order.append(job_id)

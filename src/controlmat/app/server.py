@@ -6,7 +6,10 @@ Endpoints (JSON unless said; errors are ``{"error": message}`` with a 4xx/5xx st
 - ``POST /api/jobs``: multipart form: ``task`` (capture | generate), ``photo`` (file, for
   capture or as generate's reference image), ``prompt``, ``size``, ``tileable``, ``seed``,
   ``samples``, ``average`` (draws averaged into each result, 1-8), ``steps``, ``guidance``,
-  ``colour`` (capture colour anchoring: off | mean | local | detail | photo, empty for the model's choice). Returns the job with its queue position.
+  ``colour`` (capture colour anchoring: off | mean | local | detail | photo, empty for the model's choice),
+  ``mask`` (capture: an image of the photo's shape, white = regenerate, the paper's inpainting) and
+  ``source`` (a job id: take that job's photo instead of an upload; "Regenerate region"). Returns the job
+  with its queue position.
 - ``GET /api/jobs``: every job, newest first (the history, finished ones kept on disk).
 - ``GET /api/jobs/{id}``, ``POST /api/jobs/{id}/cancel``, ``DELETE /api/jobs/{id}``.
 - ``GET /api/jobs/{id}/events``: server-sent events, one JSON job per change, until done.
@@ -90,6 +93,27 @@ def parse_options(form: dict) -> dict:
     }
 
 
+def check_mask_upload(data: bytes, filename: str, photo: bytes, photo_name: str) -> str:
+    """Validate an uploaded mask against its photo (the CLI's checks); the name to store it under."""
+    import tempfile
+
+    from controlmat.material.images import check_mask, oriented_size
+
+    if not data:
+        raise InputError("the uploaded mask is empty")
+    if len(data) > MAX_UPLOAD:
+        raise InputError(f"the mask is larger than {MAX_UPLOAD // (1024 * 1024)} MB")
+    ext = Path(filename or "").suffix.lower()
+    if ext not in (".png", ".jpg", ".jpeg", ".webp", ".bmp", ".tif", ".tiff"):
+        raise InputError(f"{filename or 'the mask'}: not a supported image type for a mask (PNG, JPEG, WebP, BMP, TIFF)")
+    with tempfile.TemporaryDirectory() as d:
+        m, ph = Path(d) / f"mask{ext}", Path(d) / photo_name
+        m.write_bytes(data)
+        ph.write_bytes(photo)
+        check_mask(m, oriented_size(ph), name=filename or "the mask")
+    return f"mask{ext}"
+
+
 def check_photo(data: bytes, filename: str) -> str:
     """Validate an upload with the foundation's loader; return the name to store it under."""
     import tempfile
@@ -147,6 +171,14 @@ class Runner:
                                colour=o.get("colour")).check()
         bundle = self.bundle
         photo = load_photo(folder / job.photo) if job.photo else None
+        mask = None
+        if job.mask:
+            import torch
+
+            from controlmat.material.images import read_mask
+            from controlmat.models.bundle import sha256
+
+            mask = torch.from_numpy(read_mask(folder / job.mask))
         is_capture = job.task == "capture"
         if is_capture:
             target = target_size((photo.shape[-1], photo.shape[-2]), opts)
@@ -162,7 +194,7 @@ class Runner:
 
         progress(0.0, "loading" if self._bundle is None else "starting")
         if job.task == "capture":
-            results = capture(photo, bundle, opts, progress=units)
+            results = capture(photo, bundle, opts, mask=mask, progress=units)
         else:
             results = generate(bundle, opts, prompt=job.prompt, image=photo, progress=units)
         out = []
@@ -170,6 +202,8 @@ class Runner:
             name = f"material_{k}"
             progress(0.95 + 0.05 * k / len(results), f"writing {name}")
             r.meta["photo"] = job.photo
+            if job.mask:
+                r.meta["mask"] = {**r.meta.get("mask", {}), "file": job.mask, "sha256": sha256(folder / job.mask)}
             write_result(r.maps, folder / name, meta=r.meta, exports=["glb", "mtlx", "zip"], overwrite=True)
             doc = json.loads((folder / name / "material.json").read_text())
             out.append({
@@ -248,7 +282,8 @@ def create_app(data_dir: str | os.PathLike, *, model_dir: str | os.PathLike | No
                      prompt: str | None = Form(None), size: str | None = Form(None), tileable: str | None = Form(None),
                      seed: str | None = Form(None), samples: str | None = Form(None), steps: str | None = Form(None),
                      guidance: str | None = Form(None), colour: str | None = Form(None),
-                     average: str | None = Form(None)):
+                     average: str | None = Form(None), mask: UploadFile | None = File(None),  # noqa: B008
+                     source: str | None = Form(None)):
         length = request.headers.get("content-length")
         if length and length.isdigit() and int(length) > MAX_UPLOAD + 1024 * 1024:
             return JSONResponse({"error": f"the upload is larger than {MAX_UPLOAD // (1024 * 1024)} MB"}, status_code=413)
@@ -257,18 +292,30 @@ def create_app(data_dir: str | os.PathLike, *, model_dir: str | os.PathLike | No
         options = parse_options({"size": size, "tileable": tileable, "seed": seed, "samples": samples,
                                  "average": average, "steps": steps, "guidance": guidance, "colour": colour})
         upload = None
-        if photo is not None and photo.filename:
+        if source:  # "Regenerate region": the photo of a finished job
+            src = store.get(valid_id(source))
+            if not src.photo:
+                raise InputError("that job has no photo to take")
+            upload = (src.photo, (store.folder(src.id) / src.photo).read_bytes())
+        elif photo is not None and photo.filename:
             data = await photo.read(MAX_UPLOAD + 1)
             name = await asyncio.to_thread(check_photo, data, photo.filename)
             upload = (name, data)
         if task == "capture" and upload is None:
             raise InputError("a capture needs a photo")
+        mask_upload = None
+        if mask is not None and mask.filename:
+            if task != "capture":
+                raise InputError("a mask is for a capture: it marks a region of the photo to regenerate")
+            data = await mask.read(MAX_UPLOAD + 1)
+            mask_upload = (await asyncio.to_thread(check_mask_upload, data, mask.filename, upload[1], upload[0]), data)
         prompt = (prompt or "").strip() or None
         if prompt is not None and len(prompt) > 500:
             raise InputError("the prompt is longer than 500 characters")
         if task == "generate" and prompt and upload:
             raise InputError("give a prompt or a reference image, not both")
-        job = store.submit(task, options, photo=upload, prompt=prompt if task == "generate" else None)
+        job = store.submit(task, options, photo=upload, prompt=prompt if task == "generate" else None,
+                           mask=mask_upload, source=source or None)
         return JSONResponse(job.public(store.position(job.id)), status_code=201)
 
     @app.get("/api/jobs")

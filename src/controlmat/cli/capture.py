@@ -11,11 +11,9 @@ from controlmat.choices import DECODE_MODES, INIT_MODES, PATCH_MODES, SAMPLERS
 from controlmat.cli.common import (
     EXIT_INPUT,
     EXIT_OK,
-    check_mask,
     check_output,
     check_photo,
     load_model,
-    mask_pixels,
     planned_size,
     sampling_options,
     tiling_note,
@@ -41,6 +39,8 @@ def cmd_capture(args: argparse.Namespace) -> int:
         try:
             wh = check_photo(path)
             if args.mask:
+                from controlmat.material.images import check_mask
+
                 check_mask(Path(args.mask), wh)
             planned.append((path, planned_size(args, wh, path.name)))
         except InputError as e:
@@ -64,6 +64,7 @@ def _capture_all(args: argparse.Namespace, planned: list, out: Path, exports: li
 
     import torch
 
+    from controlmat.material.images import read_mask
     from controlmat.material.io import load_photo
     from controlmat.models.bundle import sha256
     from controlmat.outputs import output_name, write_result
@@ -80,7 +81,7 @@ def _capture_all(args: argparse.Namespace, planned: list, out: Path, exports: li
                 if (out / name).exists() and not args.overwrite:
                     raise InputError(f"{out / name}: already exists; pass --overwrite to replace it")
             photo = load_photo(path, reduce_to=max(size))
-            mask = torch.from_numpy(mask_pixels(Path(args.mask), reduce_to=max(size))) if args.mask else None
+            mask = torch.from_numpy(read_mask(args.mask, reduce_to=max(size))) if args.mask else None
             sizes = scales(bundle, size, options)
             bar = ProgressBar(total_units(bundle, sizes, options) * options.samples, path.name, args.quiet)
             try:

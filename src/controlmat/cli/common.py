@@ -41,34 +41,6 @@ def check_photo(path: Path) -> tuple[int, int]:
 
 
 
-def mask_pixels(path: Path, reduce_to: int | None = None):
-    """A mask image as (H, W) float32 numpy in [0, 1] (the mean of its colour channels;
-    EXIF orientation applied), decoded at a reduced size when ``reduce_to`` is given."""
-    from controlmat.material.images import read_image
-
-    img = read_image(path, exif_transpose=True, reduce_to=reduce_to)
-    px = img.pixels
-    return px[..., : min(3, px.shape[-1])].mean(-1)
-
-
-def check_mask(path: Path, photo_wh: tuple[int, int]) -> None:
-    """Refuse a mask that is missing, not an image, of another aspect ratio than the photo,
-    empty or white everywhere, from its header and a small decode (no torch)."""
-    from controlmat.material.images import oriented_size
-
-    w, h = oriented_size(path)
-    pw, ph = photo_wh
-    if abs(w / h - pw / ph) > 0.01 * pw / ph:
-        raise InputError(f"{path}: the mask is {w}x{h} and the photo {pw}x{ph}, another aspect ratio; draw the "
-                         "mask over the photo itself (any size of the same shape is resized)")
-    px = mask_pixels(path, reduce_to=256)
-    if not (px > 0.5).any():
-        raise InputError(f"{path}: the mask is empty (no white pixel); white marks the region to regenerate")
-    if (px > 0.5).all():
-        raise InputError(f"{path}: the mask is white everywhere, so nothing of the photo would be kept; mark only "
-                         "the region to regenerate")
-
-
 def planned_size(args: argparse.Namespace, photo_wh: tuple[int, int] | None, label: str) -> tuple[int, int]:
     """The output size for one photo (or none: generate), saying so when --size (or the
     default 512 on the longer side) had to be rounded to the model's multiples."""

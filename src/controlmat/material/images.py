@@ -308,3 +308,30 @@ def write_image(path: str | os.PathLike, pixels: np.ndarray, bits: int = 8) -> N
     if not ok:
         raise OSError(f"{path}: OpenCV could not encode a 16-bit PNG")
     buf.tofile(path)
+
+
+def read_mask(path: str | os.PathLike, reduce_to: int | None = None) -> np.ndarray:
+    """An inpainting mask image as (H, W) float32 in [0, 1] (white = regenerate: the mean
+    of its colour channels; EXIF orientation applied), decoded at a reduced size when
+    ``reduce_to`` is given."""
+    px = read_image(path, exif_transpose=True, reduce_to=reduce_to).pixels
+    return px[..., : min(3, px.shape[-1])].mean(-1)
+
+
+def check_mask(path: str | os.PathLike, photo_wh: tuple[int, int], name: str | None = None) -> None:
+    """Refuse a mask that is missing, not an image, of another aspect ratio than the photo
+    (``photo_wh``), empty or white everywhere, from its header and a small decode; the
+    messages name ``name`` (default: the path)."""
+    name = name or str(path)
+    w, h = oriented_size(path)
+    pw, ph = photo_wh
+    if abs(w / h - pw / ph) > 0.01 * pw / ph:
+        raise InputError(f"{name}: the mask is {w}x{h} and the photo {pw}x{ph}, another aspect ratio; draw the "
+                         "mask over the photo itself (any size of the same shape is resized)")
+    marked = read_mask(path, reduce_to=256) > 0.5
+    if not marked.any():
+        raise InputError(f"{name}: the mask is empty (no white pixel); white marks the region to regenerate")
+    if marked.all():
+        raise InputError(f"{name}: the mask is white everywhere, so nothing of the photo would be kept; mark only "
+                         "the region to regenerate")
+

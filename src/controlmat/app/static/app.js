@@ -1,6 +1,7 @@
-// controlmat web app: upload, progress (server-sent events), maps, three.js preview, history.
+// controlmat web app: upload, mask brush, progress (server-sent events), maps, three.js preview, history.
 const $ = (id) => document.getElementById(id);
-const state = { task: "capture", job: null, result: 0, source: null, map: "render" };
+const state = { task: "capture", job: null, result: 0, source: null, map: "render", maskKey: null, painted: false,
+                before: null, adopt: null };
 
 // ------------------------------------------------------------------ form
 function setTask(task) {
@@ -11,6 +12,7 @@ function setTask(task) {
   $("drop-text").textContent = task === "capture"
     ? "Drop a photo of a flat material here, or click to pick one"
     : "Optional: drop a reference image (or write a prompt below)";
+  $("mask-box").hidden = task !== "capture" || !state.maskKey;
 }
 for (const b of document.querySelectorAll(".tab")) b.addEventListener("click", () => setTask(b.dataset.task));
 
@@ -28,7 +30,89 @@ function showPick() {
   if (!f) { img.hidden = true; return; }
   img.src = URL.createObjectURL(f); img.hidden = false;
   $("drop-text").textContent = f.name;
+  setMaskPhoto(img.src, "upload");
 }
+
+// ------------------------------------------------------------------ mask brush
+const maskCanvas = $("mask-canvas");
+const maskCtx = maskCanvas.getContext("2d");
+function setMaskPhoto(src, key) {
+  if (state.maskKey === key) return;
+  state.maskKey = key;
+  const img = $("mask-photo");
+  img.onload = () => {
+    const scale = Math.min(1, 1024 / Math.max(img.naturalWidth, img.naturalHeight));
+    maskCanvas.width = Math.round(img.naturalWidth * scale);
+    maskCanvas.height = Math.round(img.naturalHeight * scale);
+    clearMask();
+  };
+  img.src = src;
+  $("mask-box").hidden = state.task !== "capture";
+}
+function clearMask() { maskCtx.clearRect(0, 0, maskCanvas.width, maskCanvas.height); state.painted = false; updateRegenerate(); }
+function updateRegenerate() {
+  const job = state.job;
+  $("regenerate").disabled = !(state.painted && job && job.task === "capture" && job.photo && state.maskKey !== "upload");
+}
+let last = null;
+function brushAt(e) {
+  const r = maskCanvas.getBoundingClientRect();
+  return [(e.clientX - r.left) * maskCanvas.width / r.width, (e.clientY - r.top) * maskCanvas.height / r.height,
+          +$("brush-size").value * maskCanvas.width / r.width];
+}
+function paint(e) {
+  const [x, y, size] = brushAt(e);
+  maskCtx.globalCompositeOperation = $("erase").checked ? "destination-out" : "source-over";
+  maskCtx.strokeStyle = maskCtx.fillStyle = "#fff";
+  maskCtx.lineWidth = size; maskCtx.lineCap = "round";
+  maskCtx.beginPath();
+  if (last) { maskCtx.moveTo(last[0], last[1]); maskCtx.lineTo(x, y); maskCtx.stroke(); }
+  else { maskCtx.arc(x, y, size / 2, 0, 2 * Math.PI); maskCtx.fill(); }
+  last = [x, y];
+  if (!$("erase").checked) state.painted = true;
+  updateRegenerate();
+}
+maskCanvas.addEventListener("pointerdown", (e) => { maskCanvas.setPointerCapture(e.pointerId); last = null; paint(e); });
+maskCanvas.addEventListener("pointermove", (e) => { if (e.buttons & 1) paint(e); });
+maskCanvas.addEventListener("pointerup", () => { last = null; });
+$("clear-mask").addEventListener("click", clearMask);
+function maskBlob() {  // white on black, the photo's shape
+  const c = document.createElement("canvas");
+  c.width = maskCanvas.width; c.height = maskCanvas.height;
+  const ctx = c.getContext("2d");
+  ctx.fillStyle = "#000"; ctx.fillRect(0, 0, c.width, c.height);
+  ctx.drawImage(maskCanvas, 0, 0);
+  return new Promise((resolve) => c.toBlob(resolve, "image/png"));
+}
+function formOptions(fd) {
+  for (const k of ["size", "steps", "samples", "average", "seed", "colour"]) if ($(k).value !== "") fd.append(k, $(k).value);
+  fd.append("tileable", $("tileable").checked ? "true" : "false");
+}
+async function post(fd) {
+  const r = await fetch("/api/jobs", { method: "POST", body: fd });
+  const doc = await r.json();
+  if (!r.ok) throw new Error(doc.error || r.statusText);
+  return doc;
+}
+$("regenerate").addEventListener("click", async () => {
+  const job = state.job, res = job.results[state.result];
+  showError("");
+  const fd = new FormData();
+  fd.append("task", "capture");
+  fd.append("source", job.id);
+  formOptions(fd);
+  fd.set("seed", String(res.seed));
+  fd.set("samples", "1");
+  fd.append("mask", await maskBlob(), "mask.png");
+  $("regenerate").disabled = true;
+  try {
+    const doc = await post(fd);
+    state.before = { job, res };
+    state.adopt = doc.id;
+    follow(doc.id);
+    refreshHistory();
+  } catch (err) { showError(err.message); updateRegenerate(); }
+});
 
 function showError(msg) { $("error").textContent = msg || ""; $("error").hidden = !msg; }
 
@@ -39,14 +123,14 @@ $("form").addEventListener("submit", async (e) => {
   const f = $("photo").files[0];
   if (f) fd.append("photo", f);
   if (state.task === "capture" && !f) return showError("Pick a photo first.");
-  for (const k of ["size", "steps", "samples", "average", "seed", "colour"]) if ($(k).value !== "") fd.append(k, $(k).value);
-  fd.append("tileable", $("tileable").checked ? "true" : "false");
+  formOptions(fd);
   if (state.task === "generate" && $("prompt").value.trim()) fd.append("prompt", $("prompt").value.trim());
+  if (state.task === "capture" && state.painted && state.maskKey === "upload") fd.append("mask", await maskBlob(), "mask.png");
   $("submit").disabled = true;
   try {
-    const r = await fetch("/api/jobs", { method: "POST", body: fd });
-    const doc = await r.json();
-    if (!r.ok) throw new Error(doc.error || r.statusText);
+    const doc = await post(fd);
+    state.before = null;
+    if (state.task === "capture") state.adopt = doc.id;
     follow(doc.id);
     refreshHistory();
   } catch (err) { showError(err.message); }
@@ -91,6 +175,18 @@ function showJob(job) {
   sel.hidden = job.results.length < 2;
   sel.onchange = () => { state.result = +sel.value; showResult(); };
   if (job.photo) { $("photo-view").src = `/api/jobs/${job.id}/photo`; } else { $("photo-view").removeAttribute("src"); }
+  if (job.task === "capture" && job.photo) {  // the mask is painted over this job's photo (kept for its own reruns)
+    const key = job.source || job.id;
+    if (state.adopt === job.id && (state.maskKey === "upload" || state.maskKey === key)) state.maskKey = key;
+    else setMaskPhoto(`/api/jobs/${job.id}/photo`, key);
+  }
+  const before = state.before;
+  $("compare").hidden = !(before && job.source === before.job.id);
+  if (!$("compare").hidden) {
+    $("compare-before").src = fileUrl(before.job, before.res, before.res.previews.render);
+    $("compare-after").src = fileUrl(job, job.results[0], job.results[0].previews.render);
+  }
+  updateRegenerate();
   for (const li of document.querySelectorAll("#history li")) li.classList.toggle("active", li.dataset.id === job.id);
   showResult();
 }
