@@ -168,3 +168,33 @@ def test_queue_positions_and_cancel(tmp_path):
     assert wait(client, ids[1])["state"] == "done"
     assert client.delete(f"/api/jobs/{ids[1]}").status_code == 204
     assert client.get(f"/api/jobs/{ids[1]}").status_code == 404
+
+
+def mask_png(size=(64, 64), box=(16, 16, 40, 40), value=255) -> bytes:
+    a = np.zeros(size, np.uint8)
+    a[box[1] : box[3], box[0] : box[2]] = value
+    buf = io.BytesIO()
+    Image.fromarray(a).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def test_masks_and_regenerating_a_region(tiny_model, tmp_path):
+    client = TestClient(create_app(tmp_path / "data", model_dir=tiny_model))
+    photo = ("wall.png", png(), "image/png")
+    bad = [(mask_png(box=(0, 0, 0, 0)), "empty"), (mask_png(box=(0, 0, 64, 64)), "white everywhere"),
+           (mask_png(size=(32, 64)), "aspect ratio")]
+    for data, message in bad:
+        r = client.post("/api/jobs", data=FORM, files={"photo": photo, "mask": ("m.png", data, "image/png")})
+        assert r.status_code == 400 and message in r.json()["error"], r.text
+    r = client.post("/api/jobs", data={**FORM, "task": "generate"}, files={"mask": ("m.png", mask_png(), "image/png")})
+    assert r.status_code == 400 and "for a capture" in r.json()["error"]
+    first = wait(client, client.post("/api/jobs", data=FORM, files={"photo": photo}).json()["id"])
+    r = client.post("/api/jobs", data={**FORM, "source": first["id"]},
+                    files={"mask": ("m.png", mask_png(size=(32, 32), box=(8, 8, 20, 20)), "image/png")})
+    assert r.status_code == 201, r.text
+    again = wait(client, r.json()["id"])
+    assert again["state"] == "done" and again["source"] == first["id"] and again["mask"] == "mask.png", again
+    doc = json.loads((tmp_path / "data" / "jobs" / again["id"] / "material_0" / "material.json").read_text())
+    assert doc["generation"]["mask"]["file"] == "mask.png" and doc["generation"]["mask"]["share"] > 0.05
+    r = client.post("/api/jobs", data={**FORM, "source": "0123456789abcdef"})
+    assert r.status_code == 404, r.text
