@@ -9,7 +9,7 @@ PYTEST_ARGS ?=
 # (PyTorch's CPU-only wheels: a much smaller environment than PyPI's CUDA build).
 TORCH_INDEX ?=
 
-.PHONY: demo test bench lint setup clean
+.PHONY: demo test bench lint setup clean blender-addon
 
 setup: $(STAMP) $(NODE_STAMP)
 
@@ -44,8 +44,12 @@ test: setup
 bench: setup
 	$(PY) bench/update_docs.py
 
+# The Blender add-on as the zip Blender installs (Preferences > Add-ons > Install).
+blender-addon:
+	$(PYTHON) blender/build.py dist/controlmat_blender.zip
+
 lint: setup
 	$(VENV)/bin/ruff check src tests
 
 clean:
-	rm -rf $(VENV) node_modules demo_out .pytest_cache $(VENDOR)
+	rm -rf $(VENV) node_modules demo_out .pytest_cache $(VENDOR) dist
