@@ -2,7 +2,9 @@
 builds installs, loads a material folder made by the project onto a sphere with the right
 nodes, links, colour spaces and displacement scale, and renders non-degenerate pixels with
 Cycles on the CPU (tests/blender/check_addon.py). Skips, saying so, where Blender is not
-installed, except under CI (CI=1), where .ci/run installs it and its absence fails."""
+installed, except under CI (CI=1), where .ci/run installs it and its absence fails. The
+panel's capture runs too (its command line with the tiny model, then the material), without
+the modal loop, which background mode has not."""
 
 from __future__ import annotations
 
@@ -46,9 +48,15 @@ def test_addon_builds_installs_and_renders_a_material(blender, tmp_path):
     write_material(maps, folder)
     scale = json.loads((folder / "material.json").read_text())["height"]["displacement_scale"]
     out = tmp_path / "render.png"
+    from controlmat.models.bundle import build_bundle, save_bundle
+    from tests.test_pipeline import write_photo
+
+    model = save_bundle(build_bundle("tiny", seed=0), tmp_path / "tiny")
+    photo = write_photo(tmp_path / "wall.png")
+    exe = Path(sys.executable).with_name("controlmat")
     r = subprocess.run([blender, "-b", "--factory-startup", "--python-exit-code", "1", "--python",
                         str(ROOT / "tests" / "blender" / "check_addon.py"), "--", str(addon), str(folder), str(out),
-                        str(scale)], capture_output=True, text=True, timeout=600)
+                        str(scale), "64", str(exe), str(model), str(photo)], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, (r.stdout[-3000:], r.stderr[-3000:])
     assert "add-on check passed" in r.stdout and out.is_file()
     art = ROOT / "test-artifacts" / "blender"

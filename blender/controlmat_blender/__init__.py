@@ -152,6 +152,19 @@ def _executable(context) -> str:
     return exe
 
 
+def capture_command(context, exe: str, photo: Path, out: Path) -> list[str]:
+    """The `controlmat capture` command line for the panel's settings."""
+    s = context.scene.controlmat
+    cmd = [exe, "capture", str(photo), "-o", str(out), "--size", s.size, "--seed", str(s.seed), "--overwrite",
+           "--no-preview"]
+    model = context.preferences.addons[__name__].preferences.model
+    if model:
+        cmd += ["--model", bpy.path.abspath(model)]
+    if s.tileable:
+        cmd.append("--tileable")
+    return cmd
+
+
 # --------------------------------------------------------------------------- operators
 class CONTROLMAT_OT_capture(bpy.types.Operator):
     """Capture a material from the photo with controlmat and put it on the active object"""
@@ -175,13 +188,7 @@ class CONTROLMAT_OT_capture(bpy.types.Operator):
             return {"CANCELLED"}
         self.out = Path(bpy.path.abspath(s.output)) if s.output else Path(tempfile.mkdtemp(prefix="controlmat-"))
         self.result = self.out / photo.stem
-        cmd = [exe, "capture", str(photo), "-o", str(self.out), "--size", s.size, "--seed", str(s.seed),
-               "--overwrite", "--no-preview"]
-        model = context.preferences.addons[__name__].preferences.model
-        if model:
-            cmd += ["--model", bpy.path.abspath(model)]
-        if s.tileable:
-            cmd.append("--tileable")
+        cmd = capture_command(context, exe, photo, self.out)
         self._proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         self._lines: queue.Queue = queue.Queue()
         self._err = b""

@@ -1,9 +1,11 @@
 """Run inside Blender (tests/test_blender.py starts it headless): install the add-on zip,
 load a controlmat material folder onto a sphere, check the node tree (nodes, links, colour
 spaces, displacement scale), render 64x64 with Cycles on the CPU, and check the pixels.
-Arguments after ``--``: ZIP MATERIAL_DIR OUT.png EXPECTED_SCALE [SIZE] (SIZE: the render's
-side, 64 by default; docs/img/blender-sphere.png is this script at 320 over a capture made by
-`controlmat demo`)."""
+With CONTROLMAT and MODEL given, the panel's capture command (the add-on's own
+capture_command, with the preferences set) runs once with that model and the material it
+makes is built as well. Arguments after ``--``: ZIP MATERIAL_DIR OUT.png EXPECTED_SCALE
+[SIZE [CONTROLMAT MODEL PHOTO]] (SIZE: the render's side, 64 by default;
+docs/img/blender-sphere.png is this script at 320 over a capture made by `controlmat demo`)."""
 
 import sys
 
@@ -12,6 +14,7 @@ import bpy
 args = sys.argv[sys.argv.index("--") + 1:]
 zip_path, folder, out_png, scale = args[:4]
 size = int(args[4]) if len(args) > 4 else 64
+capture_args = args[5:8]
 bpy.ops.preferences.addon_install(filepath=zip_path, overwrite=True)
 bpy.ops.preferences.addon_enable(module="controlmat_blender")
 assert "controlmat_blender" in bpy.context.preferences.addons, "the add-on did not enable"
@@ -77,4 +80,23 @@ mean = sum(rgb) / len(rgb)
 var = sum((v - mean) ** 2 for v in rgb) / len(rgb)
 assert all(v == v for v in rgb), "NaN pixels"
 assert 0.02 < mean < 0.98 and var > 1e-4, (mean, var)
+if capture_args:  # the panel's capture, run to the end without the modal loop (none in background mode)
+    import subprocess
+    import tempfile
+    from pathlib import Path
+
+    import controlmat_blender
+
+    exe, model, photo = capture_args
+    prefs = bpy.context.preferences.addons["controlmat_blender"].preferences
+    prefs.executable, prefs.model = exe, model
+    s = bpy.context.scene.controlmat
+    s.photo, s.size, s.tileable, s.seed = photo, "256", True, 3
+    out = Path(tempfile.mkdtemp())
+    cmd = controlmat_blender.capture_command(bpy.context, exe, Path(photo), out)
+    assert cmd[-1] == "--tileable" and "--model" in cmd and "256" in cmd, cmd
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    captured = controlmat_blender.build_material(out / Path(photo).stem, sphere)
+    assert sphere.active_material == captured and len(captured.node_tree.nodes) > 8
 print(f"controlmat add-on check passed: mean {mean:.3f}, variance {var:.4f}")
