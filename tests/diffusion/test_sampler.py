@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from controlmat.choices import SAMPLERS
+from controlmat.diffusion.options import SamplingOptions
 from controlmat.diffusion.patching import bind, patched, rolled
 from controlmat.diffusion.sampler import ddim_sample, sample, solver
 from controlmat.diffusion.schedule import NoiseSchedule
@@ -107,7 +108,6 @@ def test_rolled_patches_sample_as_the_whole_latent_for_every_sampler(name):
 
 
 def test_bad_sampler_requests_are_refused():
-    from controlmat.diffusion.options import SamplingOptions
     from controlmat.errors import InputError
 
     sched = SCHEDULES["epsilon"]
@@ -119,3 +119,21 @@ def test_bad_sampler_requests_are_refused():
         SamplingOptions(sampler="euler").check()
     with pytest.raises(InputError, match="eta is DDIM's"):
         SamplingOptions(sampler="unipc", eta=1.0).check()
+
+
+def test_a_model_recommends_its_sampler_with_its_steps():
+    """bundle.json "sampling" may name a sampler and its steps; they fill what the caller
+    leaves open, and steps recommended for one sampler are not given to another."""
+    from controlmat.models.bundle import build_bundle
+    from controlmat.pipeline import model_defaults
+
+    bundle = build_bundle("tiny", seed=0)
+    assert model_defaults(SamplingOptions(), bundle).sampler == "ddim"
+    assert model_defaults(SamplingOptions(), bundle).steps == 50
+    bundle.info = {**bundle.info, "sampling": {"sampler": "dpm", "steps": 12, "refine_steps": 6}}
+    o = model_defaults(SamplingOptions(), bundle)
+    assert (o.sampler, o.steps, o.refine_steps) == ("dpm", 12, 6)
+    o = model_defaults(SamplingOptions(sampler="ddim"), bundle)
+    assert (o.sampler, o.steps, o.refine_steps) == ("ddim", 50, None)
+    o = model_defaults(SamplingOptions(steps=20), bundle)
+    assert (o.sampler, o.steps) == ("dpm", 20)

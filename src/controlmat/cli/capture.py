@@ -170,7 +170,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
 def _sampling_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--output", required=True, help="output folder (one subfolder per material)")
     p.add_argument("--size", default=None, help="output size: N or WxH (default: 512 on the longer side)")
-    p.add_argument("--steps", type=int, default=50, help="sampler steps (default 50, as in the paper)")
+    p.add_argument("--steps", type=int, default=None,
+                   help="sampler steps at the base scale (default: the model's recommended, else 50 as in the paper)")
     p.add_argument("--sampler", choices=list(SAMPLERS), default=None,
                    help="ddim (the paper's), dpm (DPM-Solver++ 2M) or unipc: the multistep solvers reach DDIM's "
                         "result in fewer --steps (default: the model's recommended, else ddim)")

@@ -183,7 +183,7 @@ def register(sub) -> None:
                    "phone's photo (default: orthographic, straight down, where a flat material's roughness cannot "
                    "be seen; bench/studies/roughness_signal.py)")
     p.add_argument("--size", type=int, default=512)
-    p.add_argument("--steps", type=int, default=50)
+    p.add_argument("--steps", type=int, default=None, help="sampler steps of model methods (default: each model's)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--seeds", type=int, default=1, metavar="N",
                    help="capture each photo N times, at seeds --seed to --seed + N - 1, and score each material by the "

@@ -81,6 +81,7 @@ def cmd_export_model(args: argparse.Namespace) -> int:
     dtype = {"fp16": torch.float16, "fp32": None}[args.dtype]
     sampling = {k: v for k, v in (("guidance", args.guidance), ("start", args.start), ("init", args.init),
                                   ("control_scale", args.control_scale), ("colour", args.colour), ("sampler", args.sampler),
+                                  ("steps", args.steps), ("refine_steps", args.refine_steps),
                                   ("base", args.base))
                 if v is not None} or None
     if args.start is not None and not 0 < args.start <= 1:
@@ -185,6 +186,9 @@ def register(sub) -> None:
     p.add_argument("--base", type=int, default=None, metavar="PX",
                    help="the multiscale ladder's base size to recommend in bundle.json (bench/studies/sampling.py measures it)")
     p.add_argument("--sampler", choices=list(SAMPLERS), default=None, help="the sampler to recommend in bundle.json")
+    p.add_argument("--steps", type=int, default=None, help="the sampler's steps at the base scale to recommend")
+    p.add_argument("--refine-steps", type=int, default=None,
+                   help="the sampler's steps per multiscale doubling (at strength 1) to recommend")
     p.add_argument("--vae", default=None, help="a decoder fine-tuning run whose decoder replaces the runs' own")
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--quiet", action="store_true")

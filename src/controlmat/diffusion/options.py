@@ -39,7 +39,7 @@ class SamplingOptions:
     """Every switch of the sampling; defaults follow the paper where it says."""
 
     size: tuple[int, int] | None = None  # (width, height); None: 512 on the longer side
-    steps: int = 50  # sampler steps at the base scale (Sec. 6.2: 50 DDIM steps)
+    steps: int | None = None  # sampler steps at the base scale; None: the model's recommended (50, the paper's, if none)
     sampler: str | None = None  # ddim | dpm | unipc (SAMPLERS); None: the model's recommended (ddim if none)
     guidance: float | None = None  # classifier-free guidance; None: the model's recommended (3.0 if none)
     eta: float = 0.0
@@ -56,7 +56,7 @@ class SamplingOptions:
     base: int | None = None  # px: the ladder starts at the first halving of the target whose longer side is at most this; None: the model's recommended for a capture, else its training size
     upsample: str = "latent"  # latent | decode (decode, upsample the maps, re-encode)
     strength: float = 0.5  # re-noising strength of each doubling (fraction of T)
-    refine_steps: int | None = None  # DDIM steps of a doubling at strength 1 (default: steps)
+    refine_steps: int | None = None  # steps of a doubling at strength 1; None: the model's recommended (else steps)
     start: float | None = None  # the base scale starts at t = start x T; None: the model's recommended (1.0 if none)
     init: str | None = None  # the base scale's start: mean | noise | photo | heuristic | levels | estimate (INIT_MODES); None: the model's recommended (mean if none)
     decode_mode: str = "mean-match"  # full | naive | overlap | mean-match
@@ -73,8 +73,9 @@ class SamplingOptions:
             raise InputError(f"decode mode must be one of {', '.join(DECODE_MODES)}")
         if self.upsample not in UPSAMPLE_MODES:
             raise InputError(f"upsample must be one of {', '.join(UPSAMPLE_MODES)}")
-        if not 1 <= self.steps <= 1000:
-            raise InputError(f"--steps must be between 1 and 1000, got {self.steps}")
+        for name, n in (("--steps", self.steps), ("refine steps", self.refine_steps)):
+            if n is not None and not 1 <= n <= 1000:
+                raise InputError(f"{name} must be between 1 and 1000, got {n}")
         if self.samples < 1:
             raise InputError(f"--samples must be at least 1, got {self.samples}")
         if not 1 <= self.average <= MAX_AVERAGE:

@@ -119,7 +119,7 @@ def load_target(folder: Path, size: int) -> MaterialMaps:
 _CAPTURES: dict[tuple, MaterialMaps] = {}  # (model, steps, seed, guidance, photo digest) -> capture, colour off
 
 
-def method_fn(method: str, steps: int, seed: int, guidance: float | None = None) -> Callable[[torch.Tensor], MaterialMaps]:
+def method_fn(method: str, steps: int | None, seed: int, guidance: float | None = None) -> Callable[[torch.Tensor], MaterialMaps]:
     """``trivial``, ``heuristic``, ``default`` (the shipped model), a model folder, each
     model optionally with ``@off``, ``@mean`` or ``@local``: the capture colour anchoring
     (material.colour; default: the model's recommended). The variants of one model share
@@ -199,7 +199,7 @@ def figure_row(photo: torch.Tensor, m: MaterialMaps, renders: list[torch.Tensor]
 
 
 def evaluate(materials: str | Path, method: str, out: str | Path, *, size: int = 512, photos: str | Path | None = None,
-             steps: int = 50, seed: int = 0, seeds: int = 1, overwrite: bool = False, progress=None,
+             steps: int | None = None, seed: int = 0, seeds: int = 1, overwrite: bool = False, progress=None,
              lpips: str | None = None, envmaps: str | Path | None = None, guidance: float | None = None,
              self_occlusion: bool = True, input_fov: float | None = None, only: str | Path | None = None) -> dict:
     """Evaluate ``method`` on every material folder under ``materials`` (those named in the
