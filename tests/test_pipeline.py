@@ -16,11 +16,11 @@ from controlmat.models.bundle import build_bundle, save_bundle
 from controlmat.pipeline import (
     Result,
     SamplingOptions,
-    _spatial,
     _with_oom_retry,
     capture,
     generate,
     plan_sizes,
+    spatial_condition,
     target_size,
 )
 
@@ -114,7 +114,7 @@ def test_small_photos_are_upscaled_with_a_warning(tiny):
 
 def test_tileable_masks_exactly_the_border(tiny):
     p = photo(64, 64)
-    s = _spatial(p, 64, 64, True, 1 / 16)
+    s = spatial_condition(p, 64, 64, True, 1 / 16).materialize()
     mask = border_mask(64, 64)
     assert torch.equal(s[0, 3:4].float(), mask)
     assert torch.equal(s[0, :3].float() * mask, torch.zeros(3, 64, 64))

@@ -19,6 +19,7 @@ from dataclasses import asdict, replace
 import torch
 
 from controlmat.choices import INIT_MODES, MAX_SIZE, MIN_SIZE, SIZE_UNIT, round_size  # noqa: F401 (re-exported)
+from controlmat.diffusion.blend import blend_estimate
 from controlmat.diffusion.decode import (
     border_mask,
     patched_decode,
@@ -49,12 +50,14 @@ from controlmat.diffusion.schedule import NoiseSchedule
 from controlmat.errors import ControlmatError, InputError
 from controlmat.material.colour import PHOTO_MODES, match_photo_colour
 from controlmat.material.maps import MaterialMaps, MaterialMean, resize_image, snap_opacity
+from controlmat.material.seams import tiling_scores
 from controlmat.models.bundle import Bundle
 from controlmat.models.controlnet import predict_noise
 from controlmat.models.presets import DOWNSAMPLE, LATENT_CHANNELS
 from controlmat.models.vae import decode as vae_decode
 from controlmat.models.vae import decode_periodic
 from controlmat.models.vae import encode as vae_encode
+from controlmat.progress import stepping
 
 
 # --------------------------------------------------------------------------- sizes
@@ -126,11 +129,6 @@ def spatial_condition(photo: torch.Tensor, w: int, h: int, tileable: bool, borde
                           region=None if region is None else region_at(region, w, h))
 
 
-def _spatial(photo: torch.Tensor, w: int, h: int, tileable: bool, border: float) -> torch.Tensor:
-    """(1, 4, h, w): photo in [-1, 1] times (1 - mask), and the mask, as one tensor."""
-    return spatial_condition(photo, w, h, tileable, border).materialize()
-
-
 # --------------------------------------------------------------------------- core
 def _denoise_scales(
     bundle: Bundle,
@@ -150,7 +148,7 @@ def _denoise_scales(
     p = options.patch or bundle.preset.unet.sample_size
     model = guided(_model_fn(bundle, options.control_scale, use_control), options.guidance)
     z = None
-    for w, h in sizes:
+    for i, (w, h) in enumerate(sizes):
         lh, lw = h // DOWNSAMPLE, w // DOWNSAMPLE
         cond = cond_at(w, h)
         fits = lh <= p and lw <= p
@@ -174,8 +172,8 @@ def _denoise_scales(
             up = _upsample(bundle, z, options, (lh, lw))
             timesteps = schedule.timesteps(options.refine_steps or options.steps, options.strength)
             x = schedule.add_noise(up, noise, timesteps[0])
-        z = sample(options.sampler or "ddim", bind(fn, cond), x, schedule, timesteps, eta=options.eta,
-                   generator=generator)
+        denoise = stepping(bind(fn, cond), progress, f"scale {i + 1}/{len(sizes)} {w}x{h}", len(timesteps))
+        z = sample(options.sampler or "ddim", denoise, x, schedule, timesteps, eta=options.eta, generator=generator)
     return z
 
 
@@ -397,9 +395,12 @@ def model_defaults(options: SamplingOptions, bundle: Bundle, *, photo: bool = Tr
     if options.init == "levels" and bundle.levels is None:
         raise InputError("--init levels needs a model with a levels head (levels/), and this one has none: "
                          "use --init mean, or export the model with a levels run")
-    if options.init == "estimator" and bundle.estimator is None:
-        raise InputError("--init estimator needs a model with a map estimator (estimator/), and this one has none: "
-                         "use --init mean, or export the model with an estimator run")
+    if options.estimate_blend is None:
+        options = replace(options, estimate_blend=float(rec.get("estimate_blend", 0.0)) if photo else 0.0)
+    for need, flag in ((options.init == "estimator", "--init estimator"), (options.estimate_blend > 0, "--estimate-blend")):
+        if need and bundle.estimator is None:
+            raise InputError(f"{flag} needs a model with a map estimator (estimator/), and this one has none: "
+                             "use the model's defaults, or export the model with an estimator run")
     return options
 
 
@@ -469,7 +470,9 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
 
     results = [mean_of_draws(bundle, sizes, cond_at, options, k, True, progress, {"task": "capture"}, guess_at)
                for k in range(options.samples)]
-    for r in results:  # the optional colour anchoring (off by default; recorded in the options)
+    for r in results:  # the estimate blended in and the colour anchoring (each as the options say)
+        r.maps = blend_estimate(r.maps, bundle.estimator, photo, options.estimate_blend, tileable=options.tileable,
+                                border=options.border, region=region)
         ref = photo.cpu()
         if region is not None:  # inside the mask the capture is its own reference: the photo's pixels are not kept
             ref = resize_image(ref, *r.maps.shape[::-1])
@@ -528,17 +531,6 @@ def generate(bundle: Bundle, options: SamplingOptions | None = None, *, prompt: 
     return results
 
 
-def tiling_scores(maps: MaterialMaps) -> dict[str, dict[str, float]]:
-    """How a tileable result tiles, per map that tiling shows (basecolor, normal, height):
-    the 2x2 tiling's seam score (1.0 = none) and the border band's sharpness (1.0 = as much
-    detail as inside; material.seams); material.json and the capture line report them."""
-    from controlmat.material.seams import band_sharpness, seam_score
-
-    chosen = {"basecolor": maps.basecolor, "normal": maps.normal, "height": maps.height}
-    return {"seam": {k: round(seam_score(v), 3) for k, v in chosen.items()},
-            "band": {k: round(band_sharpness(v), 3) for k, v in chosen.items()}}
-
-
 def mean_of_draws(bundle, sizes, cond_at, options, k, use_control, progress, meta, guess_at=None) -> Result:
     """Result ``k``: one draw, or with ``options.average`` = n > 1 the per-pixel mean of n
     draws (MaterialMean). Draw j is the draw that ``samples`` would number k + j x samples,
@@ -577,6 +569,7 @@ def _sample(bundle, sizes, cond_at, options, k, use_control, progress, meta, gue
         t0 = time.perf_counter()
         z = _denoise_scales(bundle, sizes, cond_at, opts, generator, use_control, progress, stats, guess_at)
         # 6. decode by patches, mean-matched to a low-resolution decode
+        getattr(progress, "describe", lambda _: None)("decoding")
         x = _decode(bundle, z, opts, progress)
         # 7. maps and metadata
         maps = MaterialMaps.from_tensor(x[0].cpu(), inplace=True)

@@ -93,19 +93,32 @@ def parse_options(form: dict) -> dict:
     }
 
 
+def _check_upload(data: bytes, filename: str, what: str, types: dict[str, str]) -> str:
+    """The checks every upload passes: not empty, not too large, of a supported type
+    (``types``: extension -> format name); returns its extension."""
+    if not data:
+        raise InputError(f"the uploaded {what} is empty")
+    if len(data) > MAX_UPLOAD:
+        raise InputError(f"the {what} is larger than {MAX_UPLOAD // (1024 * 1024)} MB")
+    ext = Path(filename or "").suffix.lower()
+    if ext not in types:
+        names = ", ".join(dict.fromkeys(types.values()))
+        raise InputError(f"{filename or 'the ' + what}: not a supported image type for a {what} ({names})")
+    return ext
+
+
+_MASK_TYPES = {".png": "PNG", ".jpg": "JPEG", ".jpeg": "JPEG", ".webp": "WebP", ".bmp": "BMP", ".tif": "TIFF",
+               ".tiff": "TIFF"}
+_PHOTO_TYPES = {**_MASK_TYPES, ".exr": "EXR"}
+
+
 def check_mask_upload(data: bytes, filename: str, photo: bytes, photo_name: str) -> str:
     """Validate an uploaded mask against its photo (the CLI's checks); the name to store it under."""
     import tempfile
 
     from controlmat.material.images import check_mask, oriented_size
 
-    if not data:
-        raise InputError("the uploaded mask is empty")
-    if len(data) > MAX_UPLOAD:
-        raise InputError(f"the mask is larger than {MAX_UPLOAD // (1024 * 1024)} MB")
-    ext = Path(filename or "").suffix.lower()
-    if ext not in (".png", ".jpg", ".jpeg", ".webp", ".bmp", ".tif", ".tiff"):
-        raise InputError(f"{filename or 'the mask'}: not a supported image type for a mask (PNG, JPEG, WebP, BMP, TIFF)")
+    ext = _check_upload(data, filename, "mask", _MASK_TYPES)
     with tempfile.TemporaryDirectory() as d:
         m, ph = Path(d) / f"mask{ext}", Path(d) / photo_name
         m.write_bytes(data)
@@ -120,13 +133,7 @@ def check_photo(data: bytes, filename: str) -> str:
 
     from controlmat.material.io import load_photo
 
-    if not data:
-        raise InputError("the uploaded file is empty")
-    if len(data) > MAX_UPLOAD:
-        raise InputError(f"the upload is larger than {MAX_UPLOAD // (1024 * 1024)} MB")
-    ext = Path(filename or "").suffix.lower()
-    if ext not in (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".webp", ".bmp"):
-        raise InputError(f"{filename or 'the upload'}: not a supported image type (PNG, JPEG, TIFF, EXR, WebP, BMP)")
+    ext = _check_upload(data, filename, "photo", _PHOTO_TYPES)
     with tempfile.TemporaryDirectory() as d:
         p = Path(d) / f"upload{ext}"
         p.write_bytes(data)

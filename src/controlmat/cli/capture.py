@@ -38,14 +38,17 @@ def cmd_capture(args: argparse.Namespace) -> int:
     for path in map(Path, args.photos):
         try:
             wh = check_photo(path)
-            if args.mask:
-                from controlmat.material.images import check_mask
+        except InputError as e:
+            failures.append(str(e))
+            print(f"controlmat: error: {e}", file=sys.stderr)
+            continue
+        if args.mask:  # a bad mask is an error of the command, not of one photo: it stops here
+            from controlmat.material.images import check_mask
 
-                check_mask(Path(args.mask), wh)
+            check_mask(Path(args.mask), wh)
+        try:
             planned.append((path, planned_size(args, wh, path.name)))
         except InputError as e:
-            if args.mask and str(args.mask) in str(e):
-                raise
             failures.append(str(e))
             print(f"controlmat: error: {e}", file=sys.stderr)
     if planned:
@@ -190,6 +193,10 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--control-scale", type=float, default=None,
                    help="capture: scale of the ControlNet's residuals, how strongly the photo steers "
                         "(default: the model's recommended, else 1)")
+    p.add_argument("--estimate-blend", type=float, default=None, metavar="W",
+                   help="capture: blend the model's direct estimate into the final maps at W (0-1): lower "
+                        "error, less detail; never in the tile border or the --mask region (default: the "
+                        "model's recommended, else 0)")
     p.add_argument("--seed", type=int, default=None, help="random seed (same seed, same result)")
     p.add_argument("--samples", type=int, default=1, help="number of variations")
     p.add_argument("--average", type=int, default=1, metavar="N",

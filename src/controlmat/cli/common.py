@@ -81,7 +81,7 @@ def sampling_options(args: argparse.Namespace):
         rolling=not args.no_rolling, max_batch=args.max_batch, multiscale=not args.no_multiscale, base=args.base,
         upsample=args.upsample, decode_mode=args.decode_mode, square=getattr(args, "square", False),
         start=args.start, init=args.init, control_scale=getattr(args, "control_scale", None),
-        colour=getattr(args, "colour", None),
+        colour=getattr(args, "colour", None), estimate_blend=getattr(args, "estimate_blend", None),
     ).check()
 
 

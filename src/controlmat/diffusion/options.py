@@ -62,6 +62,7 @@ class SamplingOptions:
     decode_mode: str = "mean-match"  # full | naive | overlap | mean-match
     control_scale: float | None = None  # ControlNet residual scale; None: the model's recommended (1.0 if none)
     square: bool = False  # centre-crop non-square photos instead of keeping the aspect
+    estimate_blend: float | None = None  # capture: the direct estimate's share in the final maps (diffusion/blend.py; controlmat's); None: the model's recommended (0 if none)
     colour: str | None = None  # capture: anchor the basecolor to the photo, off | mean | local | detail | photo (material.colour); None: the model's recommended (off if none; local for a tileable capture when it is detail or photo)
 
     def check(self) -> SamplingOptions:
@@ -88,6 +89,8 @@ class SamplingOptions:
             raise InputError(f"strength must be in (0, 1], got {self.strength}")
         if self.start is not None and not 0 < self.start <= 1:
             raise InputError(f"--start must be in (0, 1], got {self.start}")
+        if self.estimate_blend is not None and not 0 <= self.estimate_blend <= 1:
+            raise InputError(f"--estimate-blend must be between 0 and 1, got {self.estimate_blend}")
         if self.control_scale is not None and not 0 <= self.control_scale <= 10:
             raise InputError(f"--control-scale must be between 0 and 10, got {self.control_scale}")
         if self.sampler is not None and self.sampler not in SAMPLERS:

@@ -83,3 +83,12 @@ def band_sharpness(image: torch.Tensor, fraction: float = BAND_FRACTION) -> floa
     if inside < 1e-12:
         return 1.0 if border < 1e-12 else float("inf")
     return border / inside
+
+
+def tiling_scores(maps) -> dict[str, dict[str, float]]:
+    """How a tileable result tiles, per map that tiling shows (basecolor, normal, height):
+    the 2x2 tiling's seam score (1.0 = none) and the border band's sharpness (1.0 = as much
+    detail as inside; material.seams); material.json and the capture line report them."""
+    chosen = {"basecolor": maps.basecolor, "normal": maps.normal, "height": maps.height}
+    return {"seam": {k: round(seam_score(v), 3) for k, v in chosen.items()},
+            "band": {k: round(band_sharpness(v), 3) for k, v in chosen.items()}}

@@ -1,0 +1,103 @@
+"""The direct estimate blended into the diffusion's capture (diffusion/blend.py), on the
+validation materials: one diffusion capture per material and configuration, blended at
+several weights, with the model's recommended colour anchoring and without it, each scored with `controlmat eval`'s photos, lights and metrics. Each
+variant is written as OUT/NAME/metrics.json, so that bench/ratios.py compares them with
+the trivial baseline (written beside them as OUT/trivial).
+
+Run: .venv/bin/python bench/studies/blend.py MODEL OUT [--weights 0,0.25,0.5,0.75,1]
+     [--config start=0.2,base=512] [--config ...] [--size 512] [--seed 0]
+Only the validation materials (../shared/data/train_materials/val.txt): a choice made
+here becomes a default, and defaults are never chosen on the evaluation set.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+
+from controlmat.baselines import trivial
+from controlmat.diffusion.blend import blend_estimate
+from controlmat.eval.metrics import map_rmse, rerender_rmse
+from controlmat.eval.report import eval_lights, input_photo, load_target, only_listed
+from controlmat.models.bundle import load_bundle
+from controlmat.models.estimator import estimate_maps
+from controlmat.material.colour import match_photo_colour
+from controlmat.pipeline import SamplingOptions, capture, model_defaults
+
+SHARED = Path(__file__).resolve().parents[3] / "shared" / "data"
+
+
+def parse_config(text: str) -> dict:
+    out = {}
+    for part in filter(None, text.split(",")):
+        key, _, value = part.partition("=")
+        out[key] = value if key in ("init", "sampler") else (int(value) if key in ("base", "steps") else float(value))
+    return out
+
+
+def scores(pred, target, setups) -> dict:
+    s = map_rmse(pred, target)
+    s["renderings"] = rerender_rmse(pred, target, setups)["mean"]
+    return s
+
+
+def main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("model")
+    ap.add_argument("out")
+    ap.add_argument("--weights", default="0,0.25,0.5,0.75")
+    ap.add_argument("--config", action="append", default=None, help="sampling options, key=value,...")
+    ap.add_argument("--size", type=int, default=512)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--materials", default=str(SHARED / "train_materials"))
+    ap.add_argument("--limit", type=int, default=None, help="only the first N materials (a smoke test)")
+    args = ap.parse_args(argv)
+    materials = Path(args.materials)
+    if not (materials / "val.txt").is_file():
+        print(f"{materials}: no val.txt; this study needs ../shared/data/train_materials", file=sys.stderr)
+        return 2
+    bundle = load_bundle(Path(args.model)).channels_last()
+    weights = [float(w) for w in args.weights.split(",")]
+    colours = list(dict.fromkeys([model_defaults(SamplingOptions(), bundle).colour, "off"]))
+    configs = [parse_config(c) for c in (args.config or ["init=estimator,start=0.2,base=512"])]
+    input_light, setups, names = eval_lights()
+    folders = only_listed(sorted(p for p in materials.iterdir() if p.is_dir()), "val.txt")[: args.limit]
+    runs: dict[str, dict] = {}
+
+    def record(name: str, material: str, s: dict) -> None:
+        runs.setdefault(name, {"method": name, "size": args.size, "lights": names, "self_occlusion": True,
+                               "input_fov": None, "materials": {}})["materials"][material] = s
+
+    for folder in folders:
+        t0 = time.perf_counter()
+        target = load_target(folder, args.size)
+        photo = input_photo(target, input_light)
+        record("trivial", folder.name, scores(trivial(photo), target, setups))
+        record("estimator", folder.name, scores(estimate_maps(bundle.estimator, photo), target, setups))
+        for cfg in configs:
+            label = ",".join(f"{k}={v}" for k, v in cfg.items())
+            opts = replace(SamplingOptions(size=(args.size, args.size), seed=args.seed, colour="off"), **cfg)
+            maps = capture(photo, bundle, opts)[0].maps
+            for w in weights:
+                blended = blend_estimate(maps, bundle.estimator, photo, w)
+                for colour in colours:
+                    anchored = replace(blended, basecolor=match_photo_colour(blended.basecolor, photo, colour))
+                    record(f"{label};blend={w};colour={colour}", folder.name, scores(anchored, target, setups))
+        print(f"{folder.name}: {time.perf_counter() - t0:.0f} s", flush=True)
+    out = Path(args.out)
+    for name, doc in runs.items():
+        d = out / name.replace("/", "_")
+        d.mkdir(parents=True, exist_ok=True)
+        (d / "metrics.json").write_text(json.dumps(doc, indent=2) + "\n")
+    print("\n".join(str(out / n) for n in runs))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,133 @@
+"""The direct estimate blended into a capture (diffusion/blend.py): weight 0 is the capture,
+weight 1 the estimate, the inpainted pixels (tile border, user mask) stay the diffusion's
+so that a tileable capture still tiles, and the pipeline, CLI and bundle carry the option."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import pytest
+import torch
+
+from controlmat.diffusion.blend import MAX_ESTIMATE_PX, blend_estimate, blend_weight, estimate_at, hidden_pixels
+from controlmat.errors import InputError
+from controlmat.material.maps import MaterialMaps
+from controlmat.models.bundle import build_bundle, save_bundle
+from controlmat.models.estimator import EstimatorConfig, estimate_maps
+from controlmat.models.presets import PRESETS
+from controlmat.pipeline import SamplingOptions, capture
+
+TINY = EstimatorConfig.for_preset(PRESETS["tiny"])
+
+
+@pytest.fixture(scope="module")
+def bundle():
+    b = build_bundle("tiny", seed=0, estimator=TINY).eval()
+    with torch.no_grad():  # an estimate that differs from the trivial one everywhere
+        for p in b.estimator.parameters():
+            p.add_(0.05 * torch.randn(p.shape, generator=torch.Generator().manual_seed(p.numel())))
+    return b
+
+
+def _maps(seed: int, s: int = 64) -> MaterialMaps:
+    g = torch.Generator().manual_seed(seed)
+    return MaterialMaps.from_tensor(torch.rand(9, s, s, generator=g) * 2 - 1)
+
+
+def test_weight_zero_is_the_capture_and_one_the_estimate(bundle):
+    photo, maps = torch.rand(3, 64, 64), _maps(0)
+    assert blend_estimate(maps, bundle.estimator, photo, 0.0) is maps
+    est = estimate_maps(bundle.estimator, photo)
+    one = blend_estimate(maps, bundle.estimator, photo, 1.0)
+    for name in ("basecolor", "height", "roughness", "metallic", "opacity", "normal"):
+        torch.testing.assert_close(getattr(one, name), getattr(est, name), atol=1e-5, rtol=1e-5)
+    half = blend_estimate(maps, bundle.estimator, photo, 0.5)
+    torch.testing.assert_close(half.roughness, (maps.roughness + est.roughness) / 2)
+    torch.testing.assert_close(half.normal.norm(dim=0), torch.ones(64, 64), atol=1e-5, rtol=0)
+    assert half.meta["estimate_blend"] == 0.5
+
+
+def test_the_inpainted_pixels_stay_the_diffusions_with_a_ramp_around_them():
+    hidden = hidden_pixels(64, 64, True, 1 / 16, None)
+    assert hidden[:4].all() and hidden[:, -4:].all() and not hidden[4:-4, 4:-4].any()
+    w = blend_weight(64, 64, 0.8, hidden, ramp=4)[0]
+    assert (w[hidden] == 0).all()
+    assert w[32, 32] == pytest.approx(0.8) and w[32, 4] == pytest.approx(0.2) and w[32, 7] == pytest.approx(0.8)
+    region = torch.zeros(32, 32, dtype=torch.bool)
+    region[10:14, 10:14] = True  # half the size: resampled to the maps
+    both = hidden_pixels(64, 64, True, 1 / 16, region)
+    assert both[20:28, 20:28].all() and both[:4].all() and not both[32:40, 32:40].any()
+
+
+def test_a_tileable_capture_blended_keeps_its_border_and_tiles_as_well(bundle):
+    photo = torch.rand(3, 64, 64, generator=torch.Generator().manual_seed(1))
+    opts = SamplingOptions(size=(64, 64), steps=2, seed=0, tileable=True, guidance=1.0, colour="off")
+    plain = capture(photo, bundle, replace(opts, estimate_blend=0.0))[0]
+    mixed = capture(photo, bundle, replace(opts, estimate_blend=0.7))[0]
+    band = hidden_pixels(64, 64, True, 1 / 16, None)
+    for name in ("basecolor", "roughness", "height", "normal"):
+        a, b = getattr(plain.maps, name), getattr(mixed.maps, name)
+        torch.testing.assert_close(b[:, band], a[:, band])  # what tiles is the diffusion's, to the pixel
+        assert (b[:, ~band] - a[:, ~band]).abs().max() > 1e-3  # and inside the estimate is mixed in
+    assert mixed.meta["options"]["estimate_blend"] == 0.7
+    # no seam added (the score is the border's step over the interior's, and the blend
+    # changes the interior's, so it may also fall)
+    assert max(mixed.meta["tiling"]["seam"].values()) <= max(plain.meta["tiling"]["seam"].values()) + 0.05
+
+
+def test_inside_a_mask_the_capture_is_the_diffusions(bundle):
+    photo = torch.rand(3, 64, 64, generator=torch.Generator().manual_seed(2))
+    mask = torch.zeros(64, 64)
+    mask[16:40, 20:44] = 1
+    opts = SamplingOptions(size=(64, 64), steps=2, seed=0, guidance=1.0, colour="off")
+    plain = capture(photo, bundle, opts, mask=mask)[0].maps
+    mixed = capture(photo, bundle, replace(opts, estimate_blend=1.0), mask=mask)[0].maps
+    inside = mask > 0
+    torch.testing.assert_close(mixed.basecolor[:, inside], plain.basecolor[:, inside])
+    est = estimate_maps(bundle.estimator, photo)
+    far = torch.zeros(64, 64, dtype=torch.bool)
+    far[50:, 50:] = True
+    torch.testing.assert_close(mixed.basecolor[:, far], est.basecolor[:, far], atol=1e-5, rtol=1e-5)
+
+
+def test_the_estimate_of_a_large_output_is_read_smaller_and_upsampled(bundle):
+    photo = torch.rand(3, 40, 80)
+    est = estimate_at(bundle.estimator, photo, 2 * MAX_ESTIMATE_PX, MAX_ESTIMATE_PX)
+    assert est.shape == (MAX_ESTIMATE_PX, 2 * MAX_ESTIMATE_PX)
+
+
+def test_the_option_is_checked_and_needs_an_estimator(bundle, tmp_path):
+    with pytest.raises(InputError, match="--estimate-blend must be between 0 and 1"):
+        SamplingOptions(estimate_blend=1.5).check()
+    with pytest.raises(InputError, match="--estimate-blend needs a model with a map estimator"):
+        capture(torch.rand(3, 64, 64), build_bundle("tiny", seed=0).eval(),
+                SamplingOptions(size=(64, 64), steps=1, estimate_blend=0.5))
+    # a bundle's recommendation is the default, and a flag overrides it
+    save_bundle(bundle, tmp_path / "m")
+    doc = json.loads((tmp_path / "m" / "bundle.json").read_text())
+    doc.setdefault("sampling", {})["estimate_blend"] = 0.4
+    (tmp_path / "m" / "bundle.json").write_text(json.dumps(doc))
+    from controlmat.models.bundle import load_bundle
+    from controlmat.pipeline import model_defaults
+
+    b = load_bundle(tmp_path / "m")
+    assert model_defaults(SamplingOptions(), b).estimate_blend == 0.4
+    assert model_defaults(SamplingOptions(estimate_blend=0.0), b).estimate_blend == 0.0
+    assert model_defaults(SamplingOptions(), b, photo=False).estimate_blend == 0.0
+
+
+def test_the_cli_takes_the_flag(tmp_path, bundle):
+    from controlmat.cli import main
+    import numpy as np
+    from PIL import Image
+
+    save_bundle(bundle, tmp_path / "m")
+    Image.fromarray(np.random.default_rng(0).integers(0, 256, (64, 64, 3), dtype=np.uint8)).save(tmp_path / "p.png")
+    rc = main(["capture", str(tmp_path / "p.png"), "-o", str(tmp_path / "out"), "--model", str(tmp_path / "m"),
+               "--size", "64", "--steps", "1", "--estimate-blend", "0.5", "--seed", "0"])
+    assert rc == 0
+    doc = json.loads(next((tmp_path / "out").glob("*/material.json")).read_text())
+    assert json.dumps(doc).count('"estimate_blend": 0.5') >= 1
+    assert main(["capture", str(tmp_path / "p.png"), "-o", str(tmp_path / "out2"), "--model", str(tmp_path / "m"),
+                 "--estimate-blend", "2"]) == 2
