@@ -120,7 +120,7 @@ def test_tileable_masks_exactly_the_border(tiny):
     assert torch.equal(s[0, :3].float() * mask, torch.zeros(3, 64, 64))
     assert s.dtype == torch.float16  # held in half precision: 8-bit photos lose nothing
     torch.testing.assert_close(s[0, :3].float() * (1 - mask), (p * 2 - 1) * (1 - mask), atol=5e-4, rtol=0)
-    plain = _spatial(p, 64, 64, False, 1 / 16)
+    plain = spatial_condition(p, 64, 64, False, 1 / 16).materialize()
     assert plain[0, 3].abs().sum() == 0
     r = capture(p, tiny, SamplingOptions(size=(64, 64), tileable=True, seed=0, **FAST))[0]
     assert r.maps.meta["tileable"] is True
