@@ -10,13 +10,13 @@ from PIL import Image
 
 from controlmat.cli import main
 from controlmat.diffusion.decode import border_mask
+from controlmat.diffusion.options import with_oom_retry as _with_oom_retry
 from controlmat.errors import ControlmatError, InputError
 from controlmat.material.maps import MaterialMaps
 from controlmat.models.bundle import build_bundle, save_bundle
 from controlmat.pipeline import (
     Result,
     SamplingOptions,
-    _with_oom_retry,
     capture,
     generate,
     plan_sizes,

@@ -19,15 +19,13 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import torch
-
 from controlmat.baselines import trivial
 from controlmat.diffusion.blend import blend_estimate
 from controlmat.eval.metrics import map_rmse, rerender_rmse
 from controlmat.eval.report import eval_lights, input_photo, load_target, only_listed
+from controlmat.material.colour import match_photo_colour
 from controlmat.models.bundle import load_bundle
 from controlmat.models.estimator import estimate_maps
-from controlmat.material.colour import match_photo_colour
 from controlmat.pipeline import SamplingOptions, capture, model_defaults
 
 SHARED = Path(__file__).resolve().parents[3] / "shared" / "data"

@@ -19,7 +19,7 @@ from dataclasses import asdict, replace
 import torch
 
 from controlmat.choices import INIT_MODES, MAX_SIZE, MIN_SIZE, SIZE_UNIT, round_size  # noqa: F401 (re-exported)
-from controlmat.diffusion.blend import blend_estimate
+from controlmat.diffusion.blend import blend_estimate, hidden_latent, two_pass
 from controlmat.diffusion.decode import (
     border_mask,
     patched_decode,
@@ -33,6 +33,7 @@ from controlmat.diffusion.options import (  # noqa: F401 (re-exported: the pipel
     Progress,
     Result,
     SamplingOptions,
+    with_oom_retry,
 )
 from controlmat.diffusion.patching import (
     Condition,
@@ -47,7 +48,7 @@ from controlmat.diffusion.patching import (
 from controlmat.diffusion.regions import check_region, region_at
 from controlmat.diffusion.sampler import sample
 from controlmat.diffusion.schedule import NoiseSchedule
-from controlmat.errors import ControlmatError, InputError
+from controlmat.errors import InputError
 from controlmat.material.colour import PHOTO_MODES, match_photo_colour
 from controlmat.material.maps import MaterialMaps, MaterialMean, resize_image, snap_opacity
 from controlmat.material.seams import tiling_scores
@@ -161,7 +162,15 @@ def _denoise_scales(
         if z is None:  # 4. the base scale, from noise
             timesteps = schedule.timesteps(options.steps, options.start or 1.0)
             if options.init in (*GUESS_INITS, "levels"):  # photo inits: capture only; levels: a photo or image
-                x = schedule.add_noise(guess_at(w, h).to(noise.dtype), noise, timesteps[0])
+                guess = guess_at(w, h).to(noise.dtype)
+                if two_pass(options, cond.spatial):  # what the guess hides is drawn first, from higher up
+                    hidden = hidden_latent(options, cond.spatial, lh, lw).to(device)
+                    first = schedule.timesteps(options.steps, options.inpaint_start)
+                    drawn = sample(options.sampler or "ddim", stepping(bind(fn, cond), progress, f"scale 1/{len(sizes)} "
+                                   f"{w}x{h} inpainting", len(first)), schedule.add_noise(guess, noise, first[0]),
+                                   schedule, first, eta=options.eta, generator=generator)
+                    guess = torch.where(hidden, drawn, guess)
+                x = schedule.add_noise(guess, noise, timesteps[0])
             elif options.init == "estimate":
                 x = estimate_start(bind(fn, cond), bundle, noise, schedule, timesteps[0])
             elif options.init == "mean":
@@ -310,9 +319,9 @@ def _decode(bundle: Bundle, z: torch.Tensor, options: SamplingOptions, progress:
 
 
 def total_units(bundle: Bundle, sizes: list[tuple[int, int]], options: SamplingOptions, *,
-                photo: bool = True) -> int:
+                photo: bool = True, masked: bool = False) -> int:
     """Progress units of one result (its ``average`` draws): model calls over scales x
-    steps, and decode batches. What ``options`` leave to the model is filled as
+    steps (``masked``: a capture with an inpainting mask), and decode batches. What ``options`` leave to the model is filled as
     :func:`capture` (``photo``) or :func:`generate` fills it, so that a progress bar made
     before the call counts the steps the call will run."""
     options = model_defaults(options, bundle, photo=photo)
@@ -324,6 +333,8 @@ def total_units(bundle: Bundle, sizes: list[tuple[int, int]], options: SamplingO
         mode = "full" if (lh <= p and lw <= p) else options.patch_mode
         steps = len(schedule.timesteps(options.steps, options.start or 1.0)) + (options.init == "estimate") if k == 0 \
             else len(schedule.timesteps(options.refine_steps or options.steps, options.strength))
+        if k == 0 and two_pass(options, masked):
+            steps += len(schedule.timesteps(options.steps, options.inpaint_start))
         units += steps * count_batches(lh, lw, p, mode, options.max_batch)
     w, h = sizes[-1]
     lh, lw = h // DOWNSAMPLE, w // DOWNSAMPLE
@@ -338,23 +349,6 @@ def total_units(bundle: Bundle, sizes: list[tuple[int, int]], options: SamplingO
 def _generator(seed: int | None, k: int) -> tuple[torch.Generator, int]:
     seed = int(torch.randint(0, 2**31 - 1, (1,)).item()) if seed is None else int(seed)
     return torch.Generator().manual_seed(seed + k), seed
-
-
-def _with_oom_retry(run: Callable[[SamplingOptions], Result], options: SamplingOptions) -> Result:
-    """Run; on running out of memory, halve the patch batch and retry, then explain."""
-    while True:
-        try:
-            return run(options)
-        except (torch.OutOfMemoryError, RuntimeError) as e:
-            if "out of memory" not in str(e).lower() and not isinstance(e, torch.OutOfMemoryError):
-                raise
-            if options.max_batch <= 1:
-                raise ControlmatError(
-                    "ran out of memory even with one patch per batch; use a smaller --size, a smaller "
-                    "--patch, or another --device") from None
-            warnings.warn(f"out of memory with {options.max_batch} patches per batch; retrying with "
-                          f"{options.max_batch // 2}", stacklevel=2)
-            options = replace(options, max_batch=options.max_batch // 2)
 
 
 # --------------------------------------------------------------------------- public
@@ -395,6 +389,8 @@ def model_defaults(options: SamplingOptions, bundle: Bundle, *, photo: bool = Tr
     if options.init == "levels" and bundle.levels is None:
         raise InputError("--init levels needs a model with a levels head (levels/), and this one has none: "
                          "use --init mean, or export the model with a levels run")
+    if options.inpaint_start is None and photo and rec.get("inpaint_start") is not None:
+        options = replace(options, inpaint_start=float(rec["inpaint_start"]))
     if options.estimate_blend is None:
         options = replace(options, estimate_blend=float(rec.get("estimate_blend", 0.0)) if photo else 0.0)
     for need, flag in ((options.init == "estimator", "--init estimator"), (options.estimate_blend > 0, "--estimate-blend")):
@@ -589,4 +585,4 @@ def _sample(bundle, sizes, cond_at, options, k, use_control, progress, meta, gue
         maps.meta.update(tileable=bool(opts.tileable or not use_control), seed=seed, model=info["model"])
         return Result(maps, info)
 
-    return _with_oom_retry(run, options)
+    return with_oom_retry(run, options)

@@ -10,7 +10,13 @@ from dataclasses import replace
 import pytest
 import torch
 
-from controlmat.diffusion.blend import MAX_ESTIMATE_PX, blend_estimate, blend_weight, estimate_at, hidden_pixels
+from controlmat.diffusion.blend import (
+    MAX_ESTIMATE_PX,
+    blend_estimate,
+    blend_weight,
+    estimate_at,
+    hidden_pixels,
+)
 from controlmat.errors import InputError
 from controlmat.material.maps import MaterialMaps
 from controlmat.models.bundle import build_bundle, save_bundle
@@ -118,9 +124,10 @@ def test_the_option_is_checked_and_needs_an_estimator(bundle, tmp_path):
 
 
 def test_the_cli_takes_the_flag(tmp_path, bundle):
-    from controlmat.cli import main
     import numpy as np
     from PIL import Image
+
+    from controlmat.cli import main
 
     save_bundle(bundle, tmp_path / "m")
     Image.fromarray(np.random.default_rng(0).integers(0, 256, (64, 64, 3), dtype=np.uint8)).save(tmp_path / "p.png")
@@ -131,3 +138,44 @@ def test_the_cli_takes_the_flag(tmp_path, bundle):
     assert json.dumps(doc).count('"estimate_blend": 0.5') >= 1
     assert main(["capture", str(tmp_path / "p.png"), "-o", str(tmp_path / "out2"), "--model", str(tmp_path / "m"),
                  "--estimate-blend", "2"]) == 2
+
+
+def test_the_inpainting_pass_draws_the_hidden_pixels_from_higher_up(bundle, monkeypatch):
+    import controlmat.pipeline as pipeline
+    from controlmat.diffusion.blend import hidden_latent, two_pass
+    from controlmat.pipeline import guess_latent, scales, schedule_of, total_units
+
+    photo = torch.rand(3, 128, 128, generator=torch.Generator().manual_seed(3))
+    opts = SamplingOptions(size=(128, 128), steps=10, seed=0, tileable=True, guidance=1.0, colour="off",
+                           init="estimator", start=0.2, estimate_blend=0.0, base=128)
+    one = capture(photo, bundle, opts)[0].maps.to_tensor()
+    # no higher start, no second pass: the same capture to the bit
+    for same in (None, 0.2, 0.1):
+        assert torch.equal(capture(photo, bundle, replace(opts, inpaint_start=same))[0].maps.to_tensor(), one)
+    calls, real = [], pipeline.sample
+
+    def spy(name, denoise, x, schedule, timesteps, **kw):
+        out = real(name, denoise, x, schedule, timesteps, **kw)
+        calls.append((x.clone(), timesteps, out.clone()))
+        return out
+
+    monkeypatch.setattr(pipeline, "sample", spy)
+    o = replace(opts, inpaint_start=0.8)
+    units = []
+    capture(photo, bundle, o, progress=units.append)
+    (x1, t1, drawn), (x2, t2, _) = calls
+    schedule = schedule_of(bundle)
+    assert t1[0] > t2[0] and t1 == schedule.timesteps(10, 0.8) and t2 == schedule.timesteps(10, 0.2)
+    guess = guess_latent(bundle, photo, 128, 128, pipeline.model_defaults(o, bundle))
+    noise = (x1 - schedule.alpha_bar(t1[0]) ** 0.5 * guess) / (1 - schedule.alpha_bar(t1[0])) ** 0.5
+    hidden = hidden_latent(o, None, 16, 16)
+    assert hidden[0].all() and not hidden[4:12, 4:12].any()
+    start = schedule.add_noise(torch.where(hidden, drawn, guess), noise, t2[0])  # the drawn border, the guess inside
+    torch.testing.assert_close(x2, start, atol=1e-4, rtol=1e-4)
+    assert sum(units) == total_units(bundle, scales(bundle, (128, 128), o), o)
+    assert total_units(bundle, scales(bundle, (128, 128), o), o) > total_units(bundle, scales(bundle, (128, 128), opts), opts)
+    # a mask alone asks for it too; a capture that starts from noise never does
+    plain = replace(o, tileable=False)
+    assert not two_pass(plain, False) and two_pass(plain, True) and not two_pass(replace(o, init="mean"), True)
+    with pytest.raises(InputError, match="--inpaint-start"):
+        SamplingOptions(inpaint_start=0.0).check()

@@ -192,7 +192,7 @@ class Runner:
         else:
             target = target_size(opts.size, opts)
         total = max(1, total_units(bundle, scales(bundle, target, opts, photo=is_capture), opts,
-                                   photo=is_capture) * opts.samples)
+                                   photo=is_capture, masked=mask is not None) * opts.samples)
         done = [0]
 
         def units(n: int) -> None:

@@ -86,7 +86,8 @@ def _capture_all(args: argparse.Namespace, planned: list, out: Path, exports: li
             photo = load_photo(path, reduce_to=max(size))
             mask = torch.from_numpy(read_mask(args.mask, reduce_to=max(size))) if args.mask else None
             sizes = scales(bundle, size, options)
-            bar = ProgressBar(total_units(bundle, sizes, options) * options.samples, path.name, args.quiet)
+            bar = ProgressBar(total_units(bundle, sizes, options, masked=mask is not None) * options.samples, path.name,
+                              args.quiet)
             try:
                 results = capture(photo, bundle, options, mask=mask, progress=bar)
             finally:
@@ -193,6 +194,10 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--control-scale", type=float, default=None,
                    help="capture: scale of the ControlNet's residuals, how strongly the photo steers "
                         "(default: the model's recommended, else 1)")
+    p.add_argument("--inpaint-start", type=float, default=None, metavar="F",
+                   help="capture from a guess: draw what it inpaints (the tile border, the --mask region) first "
+                        "from t = F x T, then everything from --start (default: the model's recommended, else "
+                        "one pass from --start)")
     p.add_argument("--estimate-blend", type=float, default=None, metavar="W",
                    help="capture: blend the model's direct estimate into the final maps at W (0-1): lower "
                         "error, less detail; never in the tile border or the --mask region (default: the "

@@ -82,7 +82,8 @@ def cmd_export_model(args: argparse.Namespace) -> int:
     sampling = {k: v for k, v in (("guidance", args.guidance), ("start", args.start), ("init", args.init),
                                   ("control_scale", args.control_scale), ("colour", args.colour), ("sampler", args.sampler),
                                   ("steps", args.steps), ("refine_steps", args.refine_steps),
-                                  ("base", args.base), ("estimate_blend", args.estimate_blend))
+                                  ("base", args.base), ("estimate_blend", args.estimate_blend),
+                                  ("inpaint_start", args.inpaint_start))
                 if v is not None} or None
     if args.start is not None and not 0 < args.start <= 1:
         raise InputError(f"--start must be in (0, 1], got {args.start}")
@@ -189,6 +190,8 @@ def register(sub) -> None:
     p.add_argument("--steps", type=int, default=None, help="the sampler's steps at the base scale to recommend")
     p.add_argument("--refine-steps", type=int, default=None,
                    help="the sampler's steps per multiscale doubling (at strength 1) to recommend")
+    p.add_argument("--inpaint-start", type=float, default=None, metavar="F",
+                   help="the start of what a capture from a guess inpaints, to recommend (two passes; see capture)")
     p.add_argument("--estimate-blend", type=float, default=None, metavar="W",
                    help="the direct estimate's share in a capture's maps to recommend (bench/studies/blend.py measures it)")
     p.add_argument("--vae", default=None, help="a decoder fine-tuning run whose decoder replaces the runs' own")

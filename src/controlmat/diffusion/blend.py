@@ -1,4 +1,11 @@
-"""The direct estimate blended into a capture (controlmat's, not the paper's).
+"""What a capture from a first guess inpaints, and the direct estimate blended into it
+(both controlmat's, not the paper's).
+
+A capture that starts from a guess at a low start (``--init estimator --start 0.2``) keeps
+the guess's layout, but the pixels the guess hides (the tile border band, the user's mask;
+set to the latents' mean there) get too little noise to grow texture, and come out flat.
+:func:`two_pass`: those are first drawn from ``--inpaint-start`` (higher up, as a capture
+from noise draws them), the rest of the guess kept, and then the whole starts at ``--start``.
 
 A diffusion sample draws one material the photo may show; the direct estimator
 (models.estimator) gives the posterior mean, which scores lower on squared errors and has
@@ -22,6 +29,29 @@ from controlmat.material.maps import MaterialMaps, renormalize, resize_image
 #: is upsampled (the diffusion adds the detail; at 4K the estimator's activations would
 #: need gigabytes).
 MAX_ESTIMATE_PX = 1024
+
+
+def two_pass(options, masked) -> bool:
+    """Whether the base scale runs the inpainting pass first: a capture from a guess, with
+    pixels it hides (a tileable capture, or ``masked``: a region, or a PhotoCondition with
+    one), and an ``inpaint_start`` above ``start``."""
+    from controlmat.diffusion.options import GUESS_INITS
+
+    has_region = bool(masked) if isinstance(masked, bool) else getattr(masked, "region", None) is not None
+    return (options.init in GUESS_INITS and options.inpaint_start is not None
+            and options.inpaint_start > (options.start or 1.0) and (options.tileable or has_region))
+
+
+def hidden_latent(options, spatial, lh: int, lw: int) -> torch.Tensor:
+    """(lh, lw) bool: the latent pixels that a capture inpaints (border band, region)."""
+    from controlmat.diffusion.regions import region_at
+
+    hidden = hidden_pixels(lw, lh, options.tileable, options.border, None)
+    region = getattr(spatial, "region", None)
+    if region is not None:
+        r = region_at(region.cpu(), lw, lh)
+        hidden = r if hidden is None else hidden | r
+    return hidden if hidden is not None else torch.zeros(lh, lw, dtype=torch.bool)
 
 
 def blend_weight(w: int, h: int, weight: float, hidden: torch.Tensor | None, ramp: int) -> torch.Tensor:

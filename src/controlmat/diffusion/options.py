@@ -3,13 +3,14 @@ checked with messages for people) and what a sampling returns (:class:`Result`).
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from controlmat.choices import INIT_MODES, MAX_SIZE, MIN_SIZE, SAMPLERS
 from controlmat.diffusion.decode import DECODE_MODES
 from controlmat.diffusion.patching import PATCH_MODES
-from controlmat.errors import InputError
+from controlmat.errors import ControlmatError, InputError
 from controlmat.material.colour import COLOUR_MODES, check_tileable
 from controlmat.material.maps import MaterialMaps
 
@@ -62,6 +63,7 @@ class SamplingOptions:
     decode_mode: str = "mean-match"  # full | naive | overlap | mean-match
     control_scale: float | None = None  # ControlNet residual scale; None: the model's recommended (1.0 if none)
     square: bool = False  # centre-crop non-square photos instead of keeping the aspect
+    inpaint_start: float | None = None  # capture from a guess (GUESS_INITS): what it inpaints (tile border, mask) is first drawn from t = inpaint_start x T, then all goes on from start; None: the model's recommended (else one pass)
     estimate_blend: float | None = None  # capture: the direct estimate's share in the final maps (diffusion/blend.py; controlmat's); None: the model's recommended (0 if none)
     colour: str | None = None  # capture: anchor the basecolor to the photo, off | mean | local | detail | photo (material.colour); None: the model's recommended (off if none; local for a tileable capture when it is detail or photo)
 
@@ -89,6 +91,8 @@ class SamplingOptions:
             raise InputError(f"strength must be in (0, 1], got {self.strength}")
         if self.start is not None and not 0 < self.start <= 1:
             raise InputError(f"--start must be in (0, 1], got {self.start}")
+        if self.inpaint_start is not None and not 0 < self.inpaint_start <= 1:
+            raise InputError(f"--inpaint-start must be in (0, 1], got {self.inpaint_start}")
         if self.estimate_blend is not None and not 0 <= self.estimate_blend <= 1:
             raise InputError(f"--estimate-blend must be between 0 and 1, got {self.estimate_blend}")
         if self.control_scale is not None and not 0 <= self.control_scale <= 10:
@@ -121,3 +125,22 @@ class Result:
 
 
 Progress = Callable[[int], None]  # called with the number of units done since the last call
+
+
+def with_oom_retry(run: Callable[[SamplingOptions], Result], options: SamplingOptions) -> Result:
+    """Run; on running out of memory, halve the patch batch and retry, then explain."""
+    import torch
+
+    while True:
+        try:
+            return run(options)
+        except (torch.OutOfMemoryError, RuntimeError) as e:
+            if "out of memory" not in str(e).lower() and not isinstance(e, torch.OutOfMemoryError):
+                raise
+            if options.max_batch <= 1:
+                raise ControlmatError(
+                    "ran out of memory even with one patch per batch; use a smaller --size, a smaller "
+                    "--patch, or another --device") from None
+            warnings.warn(f"out of memory with {options.max_batch} patches per batch; retrying with "
+                          f"{options.max_batch // 2}", stacklevel=2)
+            options = replace(options, max_batch=options.max_batch // 2)
