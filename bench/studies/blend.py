@@ -21,8 +21,9 @@ from pathlib import Path
 
 from controlmat.baselines import trivial
 from controlmat.diffusion.blend import blend_estimate
+from controlmat.errors import InputError
 from controlmat.eval.metrics import map_rmse, rerender_rmse
-from controlmat.eval.report import eval_lights, input_photo, load_target, only_listed
+from controlmat.eval.report import eval_lights, input_photo, load_target, validation_folders
 from controlmat.material.colour import match_photo_colour
 from controlmat.models.bundle import load_bundle
 from controlmat.models.estimator import estimate_maps
@@ -56,16 +57,16 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--materials", default=str(SHARED / "train_materials"))
     ap.add_argument("--limit", type=int, default=None, help="only the first N materials (a smoke test)")
     args = ap.parse_args(argv)
-    materials = Path(args.materials)
-    if not (materials / "val.txt").is_file():
-        print(f"{materials}: no val.txt; this study needs ../shared/data/train_materials", file=sys.stderr)
+    try:
+        folders = validation_folders(args.materials, args.limit)
+    except InputError as e:
+        print(f"{e}; this study needs ../shared/data/train_materials", file=sys.stderr)
         return 2
     bundle = load_bundle(Path(args.model)).channels_last()
     weights = [float(w) for w in args.weights.split(",")]
     colours = list(dict.fromkeys([model_defaults(SamplingOptions(), bundle).colour, "off"]))
     configs = [parse_config(c) for c in (args.config or ["init=estimator,start=0.2,base=512"])]
     input_light, setups, names = eval_lights()
-    folders = only_listed(sorted(p for p in materials.iterdir() if p.is_dir()), "val.txt")[: args.limit]
     runs: dict[str, dict] = {}
 
     def record(name: str, material: str, s: dict) -> None:

@@ -105,6 +105,15 @@ def only_listed(folders: list[Path], only: str | Path) -> list[Path]:
     return [by_name[n] for n in sorted(set(names))]
 
 
+def validation_folders(materials: str | Path, limit: int | None = None) -> list[Path]:
+    """The material folders that ``materials``/val.txt names (the first ``limit``): where
+    the studies make their choices. InputError when there is no val.txt."""
+    materials = Path(materials)
+    if not (materials / "val.txt").is_file():
+        raise InputError(f"{materials}: no val.txt (the validation list of ../shared/data/train_materials)")
+    return only_listed(sorted(p for p in materials.iterdir() if p.is_dir()), "val.txt")[:limit]
+
+
 def load_target(folder: Path, size: int) -> MaterialMaps:
     from controlmat.data.real import read_training_material
 
