@@ -6,6 +6,7 @@ band, which the guess hides, too little noise to grow texture; the band's sharpn
 how much of it comes back (about 1 for a texture). Goal: seam at most 1.1, band at least
 0.85 on basecolor, normal and height.
 Run: .venv/bin/python bench/studies/inpaint_start.py MODEL [--starts none,0.6,1.0] [--limit N]
+     [--config key=value,...] (other sampling options for every start, as bench/studies/blend.py takes them)
 The validation photos (rendered as `controlmat eval` renders them), never the evaluation set's.
 """
 
@@ -22,6 +23,9 @@ from controlmat.eval.report import eval_lights, input_photo, load_target, valida
 from controlmat.models.bundle import load_bundle
 from controlmat.pipeline import SamplingOptions, capture
 
+sys.path.insert(0, str(Path(__file__).parent))
+from blend import parse_config  # noqa: E402 (the studies' one parser of sampling options)
+
 SHARED = Path(__file__).resolve().parents[3] / "shared" / "data"
 MAPS = ("basecolor", "normal", "height")
 ONE_PASS = 1e-6  # an inpaint start at or below --start: one pass
@@ -31,6 +35,7 @@ def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("model")
     ap.add_argument("--starts", default="none,0.6,1.0")
+    ap.add_argument("--config", default="", help="other sampling options, key=value,...")
     ap.add_argument("--size", type=int, default=512)
     ap.add_argument("--limit", type=int, default=None)
     ap.add_argument("--materials", default=str(SHARED / "train_materials"))
@@ -49,7 +54,7 @@ def main(argv: list[str]) -> int:
         for s in starts:
             t0 = time.perf_counter()
             opts = SamplingOptions(size=(args.size, args.size), seed=0, tileable=True,
-                                   inpaint_start=s if s is not None else ONE_PASS)
+                                   inpaint_start=s if s is not None else ONE_PASS, **parse_config(args.config))
             tiling = capture(photo, bundle, opts)[0].meta["tiling"]
             for kind in ("seam", "band"):
                 for m in MAPS:
@@ -57,7 +62,8 @@ def main(argv: list[str]) -> int:
             rows[s]["s"].append(time.perf_counter() - t0)
         print(folder.name, flush=True)
     print(f"\nModel: {args.model}; `capture --tileable` at {args.size} px, seed 0, the model's defaults but "
-          f"--inpaint-start; {len(folders)} validation materials. Means (worst).\n")
+          f"--inpaint-start{' and ' + args.config if args.config else ''}; {len(folders)} validation materials. "
+          "Means (worst).\n")
     print("| --inpaint-start | " + " | ".join(f"seam {m}" for m in MAPS) + " | "
           + " | ".join(f"band {m}" for m in MAPS) + " | s |")
     print("|---" * (2 * len(MAPS) + 2) + "|")

@@ -359,8 +359,12 @@ def model_defaults(options: SamplingOptions, bundle: Bundle, *, photo: bool = Tr
     """Fill what the caller left to the model: the guidance scale, the ControlNet scale, the
     init and the start recommended in its bundle.json ("sampling", chosen by measurement when it was exported),
     else 3.0, 1.0, "mean" and 1.0 (from noise, as the paper). A generation has no photo to start
-    from: a recommended photo init falls back to "mean" there, with its start."""
+    from: a recommended photo init falls back to "mean" there, with its start. A tileable
+    capture takes the model's "tileable" recommendations over the others (its border band
+    may need another start, or no estimate blended in: bench/studies/inpaint_start.py)."""
     rec = recommended(bundle)
+    if photo and options.tileable:
+        rec = {**rec, **(rec.get("tileable") or {})}
     if options.guidance is None:
         options = replace(options, guidance=float(rec.get("guidance", DEFAULT_GUIDANCE)))
     if options.control_scale is None:

@@ -179,3 +179,23 @@ def test_the_inpainting_pass_draws_the_hidden_pixels_from_higher_up(bundle, monk
     assert not two_pass(plain, False) and two_pass(plain, True) and not two_pass(replace(o, init="mean"), True)
     with pytest.raises(InputError, match="--inpaint-start"):
         SamplingOptions(inpaint_start=0.0).check()
+
+
+def test_a_tileable_capture_takes_the_models_tileable_recommendations(bundle, tmp_path):
+    from controlmat.cli.training import parse_sampling
+    from controlmat.models.bundle import load_bundle
+    from controlmat.pipeline import model_defaults
+
+    save_bundle(bundle, tmp_path / "m")
+    doc = json.loads((tmp_path / "m" / "bundle.json").read_text())
+    doc.setdefault("sampling", {}).update(start=0.2, estimate_blend=0.5, init="estimator",
+                                          tileable=parse_sampling("start=0.6,estimate_blend=0"))
+    (tmp_path / "m" / "bundle.json").write_text(json.dumps(doc))
+    b = load_bundle(tmp_path / "m")
+    plain, tiled = model_defaults(SamplingOptions(), b), model_defaults(SamplingOptions(tileable=True), b)
+    assert (plain.start, plain.estimate_blend) == (0.2, 0.5)
+    assert (tiled.start, tiled.estimate_blend, tiled.init) == (0.6, 0.0, "estimator")
+    assert model_defaults(SamplingOptions(tileable=True, start=0.3), b).start == 0.3  # a flag still wins
+    for bad, message in (("start", "KEY=VALUE"), ("speed=2", "KEY=VALUE"), ("start=fast", "not a float")):
+        with pytest.raises(InputError, match=message):
+            parse_sampling(bad)

@@ -71,6 +71,26 @@ def cmd_train(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+#: what --tileable-sampling may set, and how each is read
+TILEABLE_KEYS = {"start": float, "inpaint_start": float, "estimate_blend": float, "guidance": float,
+                 "control_scale": float, "init": str, "colour": str, "base": int, "steps": int}
+
+
+def parse_sampling(text: str) -> dict:
+    """``start=0.6,estimate_blend=0`` -> {"start": 0.6, "estimate_blend": 0.0}; InputError on
+    a key it does not know or a value that does not read."""
+    out = {}
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        key, eq, value = part.partition("=")
+        if not eq or key not in TILEABLE_KEYS:
+            raise InputError(f"--tileable-sampling {part!r}: give KEY=VALUE with KEY one of {', '.join(TILEABLE_KEYS)}")
+        try:
+            out[key] = TILEABLE_KEYS[key](value)
+        except ValueError:
+            raise InputError(f"--tileable-sampling {part!r}: {value!r} is not a {TILEABLE_KEYS[key].__name__}") from None
+    return out
+
+
 def cmd_export_model(args: argparse.Namespace) -> int:
     import torch
 
@@ -83,7 +103,8 @@ def cmd_export_model(args: argparse.Namespace) -> int:
                                   ("control_scale", args.control_scale), ("colour", args.colour), ("sampler", args.sampler),
                                   ("steps", args.steps), ("refine_steps", args.refine_steps),
                                   ("base", args.base), ("estimate_blend", args.estimate_blend),
-                                  ("inpaint_start", args.inpaint_start))
+                                  ("inpaint_start", args.inpaint_start),
+                                  ("tileable", parse_sampling(args.tileable_sampling) if args.tileable_sampling else None))
                 if v is not None} or None
     if args.start is not None and not 0 < args.start <= 1:
         raise InputError(f"--start must be in (0, 1], got {args.start}")
@@ -192,6 +213,8 @@ def register(sub) -> None:
                    help="the sampler's steps per multiscale doubling (at strength 1) to recommend")
     p.add_argument("--inpaint-start", type=float, default=None, metavar="F",
                    help="the start of what a capture from a guess inpaints, to recommend (two passes; see capture)")
+    p.add_argument("--tileable-sampling", default=None, metavar="KEY=VALUE,...",
+                   help="recommendations for tileable captures over the others, e.g. start=0.6,estimate_blend=0")
     p.add_argument("--estimate-blend", type=float, default=None, metavar="W",
                    help="the direct estimate's share in a capture's maps to recommend (bench/studies/blend.py measures it)")
     p.add_argument("--vae", default=None, help="a decoder fine-tuning run whose decoder replaces the runs' own")
