@@ -95,7 +95,7 @@ def cmd_export_model(args: argparse.Namespace) -> int:
     import torch
 
     from controlmat.train.config import run_dir
-    from controlmat.train.runs import export_model, replace_decoder
+    from controlmat.train.runs import export_model, replace_decoder, resave_model
 
     card = Path(args.card).read_text(encoding="utf-8") if args.card else None
     dtype = {"fp16": torch.float16, "fp32": None}[args.dtype]
@@ -108,10 +108,14 @@ def cmd_export_model(args: argparse.Namespace) -> int:
                 if v is not None} or None
     if args.start is not None and not 0 < args.start <= 1:
         raise InputError(f"--start must be in (0, 1], got {args.start}")
-    if len(args.runs) == 1 and (Path(args.runs[0]) / "bundle.json").is_file():  # an exported model
-        if not args.vae:
-            raise InputError(f"{args.runs[0]} is an exported model: export-model MODEL takes --vae RUN, a decoder "
-                             "fine-tuning run whose decoder replaces the model's (or give training runs)")
+    if len(args.runs) == 1 and (Path(args.runs[0]) / "bundle.json").is_file() and not args.vae:
+        # an exported model alone: the same networks, other recommendations or card
+        if sampling is None and card is None:
+            raise InputError(f"{args.runs[0]} is an exported model: give what changes (sampling flags such as "
+                             "--start, or --card), or --vae RUN, a decoder fine-tuning run whose decoder replaces its own")
+        dst = resave_model(args.runs[0], args.output, dtype=dtype, card=card, overwrite=args.overwrite,
+                           sampling=sampling)
+    elif len(args.runs) == 1 and (Path(args.runs[0]) / "bundle.json").is_file():  # an exported model, a new decoder
         dst = replace_decoder(args.runs[0], str(run_dir(args.vae)), args.output, dtype=dtype, card=card,
                               overwrite=args.overwrite, sampling=sampling)
     else:

@@ -376,6 +376,22 @@ def replace_decoder(model: str | os.PathLike, vae: str, dst: str | os.PathLike, 
                        sampling=recommended)
 
 
+def resave_model(model: str | os.PathLike, dst: str | os.PathLike, *, dtype: torch.dtype | None = torch.float16,
+                 card: str | None = None, overwrite: bool = False, sampling: dict | None = None) -> Path:
+    """A copy of the exported ``model`` with other recommended sampling (``sampling`` over
+    its own) and, if given, another card: the same networks and training records, so that
+    a sampling chosen on the validation materials ships without retraining."""
+    from controlmat.models.bundle import load_bundle, save_bundle
+
+    if Path(dst).resolve() == Path(model).resolve():
+        raise InputError(f"{dst}: the model itself; write the new bundle to another folder")
+    bundle = load_bundle(model)
+    recommended = {**(bundle.info.get("sampling") or {}), **(sampling or {})}
+    old_card = (Path(model) / "README.md").read_text(encoding="utf-8") if (Path(model) / "README.md").is_file() else None
+    return save_bundle(bundle, dst, dtype=dtype, training=bundle.info.get("training"), card=card or old_card,
+                       overwrite=overwrite, sampling=recommended)
+
+
 def _decoder_run_chain(vae: str) -> list[tuple[Path, dict]]:
     """The run chain of ``vae``, which must be a decoder fine-tuning run (for --vae)."""
     chain = run_chain(vae)
