@@ -20,24 +20,36 @@ from dataclasses import replace
 from pathlib import Path
 
 from controlmat.baselines import trivial
-from controlmat.diffusion.blend import blend_estimate
+from controlmat.cli.training import parse_sampling
+from controlmat.diffusion.blend import blend_estimate, estimate_at
 from controlmat.errors import InputError
 from controlmat.eval.metrics import map_rmse, rerender_rmse
 from controlmat.eval.report import eval_lights, input_photo, load_target, validation_folders
 from controlmat.material.colour import match_photo_colour
 from controlmat.models.bundle import load_bundle
-from controlmat.models.estimator import estimate_maps
 from controlmat.pipeline import SamplingOptions, capture, model_defaults
 
 SHARED = Path(__file__).resolve().parents[3] / "shared" / "data"
 
 
 def parse_config(text: str) -> dict:
-    out = {}
-    for part in filter(None, text.split(",")):
-        key, _, value = part.partition("=")
-        out[key] = value if key in ("init", "sampler") else (int(value) if key in ("base", "steps") else float(value))
-    return out
+    """``start=0.2,base=512`` -> sampling options (the parser of export-model's KEY=VALUE lists)."""
+    return parse_sampling(text, "--config")
+
+
+def validation_args(ap: argparse.ArgumentParser) -> None:
+    """The studies' --materials and --limit."""
+    ap.add_argument("--materials", default=str(SHARED / "train_materials"))
+    ap.add_argument("--limit", type=int, default=None, help="only the first N materials (a smoke test)")
+
+
+def validation_or_exit(args: argparse.Namespace) -> list[Path]:
+    """The validation folders the arguments name; exit 2, saying why, when there are none."""
+    try:
+        return validation_folders(args.materials, args.limit)
+    except InputError as e:
+        print(f"{e}; this study needs ../shared/data/train_materials", file=sys.stderr)
+        sys.exit(2)
 
 
 def scores(pred, target, setups) -> dict:
@@ -54,14 +66,9 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--config", action="append", default=None, help="sampling options, key=value,...")
     ap.add_argument("--size", type=int, default=512)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--materials", default=str(SHARED / "train_materials"))
-    ap.add_argument("--limit", type=int, default=None, help="only the first N materials (a smoke test)")
+    validation_args(ap)
     args = ap.parse_args(argv)
-    try:
-        folders = validation_folders(args.materials, args.limit)
-    except InputError as e:
-        print(f"{e}; this study needs ../shared/data/train_materials", file=sys.stderr)
-        return 2
+    folders = validation_or_exit(args)
     bundle = load_bundle(Path(args.model)).channels_last()
     weights = [float(w) for w in args.weights.split(",")]
     colours = list(dict.fromkeys([model_defaults(SamplingOptions(), bundle).colour, "off"]))
@@ -78,13 +85,14 @@ def main(argv: list[str]) -> int:
         target = load_target(folder, args.size)
         photo = input_photo(target, input_light)
         record("trivial", folder.name, scores(trivial(photo), target, setups))
-        record("estimator", folder.name, scores(estimate_maps(bundle.estimator, photo), target, setups))
+        estimate = estimate_at(bundle.estimator, photo, args.size, args.size)
+        record("estimator", folder.name, scores(estimate, target, setups))
         for cfg in configs:
             label = ",".join(f"{k}={v}" for k, v in cfg.items())
             opts = replace(SamplingOptions(size=(args.size, args.size), seed=args.seed, colour="off"), **cfg)
             maps = capture(photo, bundle, opts)[0].maps
             for w in weights:
-                blended = blend_estimate(maps, bundle.estimator, photo, w)
+                blended = blend_estimate(maps, estimate, w)
                 for colour in colours:
                     anchored = replace(blended, basecolor=match_photo_colour(blended.basecolor, photo, colour))
                     record(f"{label};blend={w};colour={colour}", folder.name, scores(anchored, target, setups))

@@ -18,15 +18,13 @@ import sys
 import time
 from pathlib import Path
 
-from controlmat.errors import InputError
-from controlmat.eval.report import eval_lights, input_photo, load_target, validation_folders
+from controlmat.eval.report import eval_lights, input_photo, load_target
 from controlmat.models.bundle import load_bundle
 from controlmat.pipeline import SamplingOptions, capture
 
 sys.path.insert(0, str(Path(__file__).parent))
-from blend import parse_config  # noqa: E402 (the studies' one parser of sampling options)
+from blend import parse_config, validation_args, validation_or_exit  # noqa: E402 (the studies' shared pieces)
 
-SHARED = Path(__file__).resolve().parents[3] / "shared" / "data"
 MAPS = ("basecolor", "normal", "height")
 ONE_PASS = 1e-6  # an inpaint start at or below --start: one pass
 
@@ -37,14 +35,10 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--starts", default="none,0.6,1.0")
     ap.add_argument("--config", default="", help="other sampling options, key=value,...")
     ap.add_argument("--size", type=int, default=512)
-    ap.add_argument("--limit", type=int, default=None)
-    ap.add_argument("--materials", default=str(SHARED / "train_materials"))
+    validation_args(ap)
     args = ap.parse_args(argv)
-    try:
-        folders = validation_folders(args.materials, args.limit)
-    except InputError as e:
-        print(f"{e}; this study needs ../shared/data/train_materials", file=sys.stderr)
-        return 2
+    folders = validation_or_exit(args)
+    extra = parse_config(args.config)
     bundle = load_bundle(Path(args.model)).channels_last()
     input_light, _, _ = eval_lights()
     starts = [None if s == "none" else float(s) for s in args.starts.split(",")]
@@ -54,7 +48,7 @@ def main(argv: list[str]) -> int:
         for s in starts:
             t0 = time.perf_counter()
             opts = SamplingOptions(size=(args.size, args.size), seed=0, tileable=True,
-                                   inpaint_start=s if s is not None else ONE_PASS, **parse_config(args.config))
+                                   inpaint_start=s if s is not None else ONE_PASS, **extra)
             tiling = capture(photo, bundle, opts)[0].meta["tiling"]
             for kind in ("seam", "band"):
                 for m in MAPS:

@@ -19,9 +19,14 @@ from dataclasses import asdict, replace
 import torch
 
 from controlmat.choices import INIT_MODES, MAX_SIZE, MIN_SIZE, SIZE_UNIT, round_size  # noqa: F401 (re-exported)
-from controlmat.diffusion.blend import blend_estimate, hidden_latent, two_pass
+from controlmat.diffusion.blend import (
+    blend_estimate,
+    estimate_at,
+    hidden_latent,
+    hidden_pixels,
+    two_pass,
+)
 from controlmat.diffusion.decode import (
-    border_mask,
     patched_decode,
     patched_encode,
     upsample_latent,
@@ -163,8 +168,8 @@ def _denoise_scales(
             timesteps = schedule.timesteps(options.steps, options.start or 1.0)
             if options.init in (*GUESS_INITS, "levels"):  # photo inits: capture only; levels: a photo or image
                 guess = guess_at(w, h).to(noise.dtype)
-                if two_pass(options, cond.spatial):  # what the guess hides is drawn first, from higher up
-                    hidden = hidden_latent(options, cond.spatial, lh, lw).to(device)
+                if two_pass(options, getattr(cond.spatial, "region", None) is not None):  # what the guess hides is drawn first, from higher up
+                    hidden = hidden_latent(options, getattr(cond.spatial, "region", None), lh, lw).to(device)
                     first = schedule.timesteps(options.steps, options.inpaint_start)
                     drawn = sample(options.sampler or "ddim", stepping(bind(fn, cond), progress, f"scale 1/{len(sizes)} "
                                    f"{w}x{h} inpainting", len(first)), schedule.add_noise(guess, noise, first[0]),
@@ -277,15 +282,11 @@ def guess_latent(bundle: Bundle, photo: torch.Tensor, w: int, h: int, options: S
     else:
         maps = trivial(small) if options.init == "photo" else heuristic(small)
     z = _encode(bundle, maps.to_tensor()[None].to(device), options)
-    keep = torch.ones_like(z[:, :1])
-    if options.tileable:
-        keep = keep * (1 - border_mask(*z.shape[-2:], options.border, dtype=z.dtype).to(z.device))
-    if region is not None:
-        keep = keep * ~region_at(region, z.shape[-1], z.shape[-2]).to(z.device)
-    if options.tileable or region is not None:
+    hidden = hidden_pixels(z.shape[-1], z.shape[-2], options.tileable, options.border, region)
+    if hidden is not None:
         mean = recommended(bundle).get("latent_mean")
         fill = mean_latent(mean, z) if mean else torch.zeros_like(z[:, :, :1, :1])
-        z = z * keep + fill * (1 - keep)
+        z = torch.where(hidden.to(z.device), fill, z)
     return z
 
 
@@ -470,8 +471,9 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
 
     results = [mean_of_draws(bundle, sizes, cond_at, options, k, True, progress, {"task": "capture"}, guess_at)
                for k in range(options.samples)]
-    for r in results:  # the estimate blended in and the colour anchoring (each as the options say)
-        r.maps = blend_estimate(r.maps, bundle.estimator, photo, options.estimate_blend, tileable=options.tileable,
+    estimate = estimate_at(bundle.estimator, photo.cpu(), *sizes[-1]) if options.estimate_blend > 0 else None
+    for r in results:  # the estimate blended in (one for all samples) and the colour anchoring, as the options say
+        r.maps = blend_estimate(r.maps, estimate, options.estimate_blend, tileable=options.tileable,
                                 border=options.border, region=region)
         ref = photo.cpu()
         if region is not None:  # inside the mask the capture is its own reference: the photo's pixels are not kept

@@ -43,12 +43,12 @@ def _maps(seed: int, s: int = 64) -> MaterialMaps:
 
 def test_weight_zero_is_the_capture_and_one_the_estimate(bundle):
     photo, maps = torch.rand(3, 64, 64), _maps(0)
-    assert blend_estimate(maps, bundle.estimator, photo, 0.0) is maps
+    assert blend_estimate(maps, estimate_at(bundle.estimator, photo, 64, 64), 0.0) is maps
     est = estimate_maps(bundle.estimator, photo)
-    one = blend_estimate(maps, bundle.estimator, photo, 1.0)
+    one = blend_estimate(maps, estimate_at(bundle.estimator, photo, 64, 64), 1.0)
     for name in ("basecolor", "height", "roughness", "metallic", "opacity", "normal"):
         torch.testing.assert_close(getattr(one, name), getattr(est, name), atol=1e-5, rtol=1e-5)
-    half = blend_estimate(maps, bundle.estimator, photo, 0.5)
+    half = blend_estimate(maps, estimate_at(bundle.estimator, photo, 64, 64), 0.5)
     torch.testing.assert_close(half.roughness, (maps.roughness + est.roughness) / 2)
     torch.testing.assert_close(half.normal.norm(dim=0), torch.ones(64, 64), atol=1e-5, rtol=0)
     assert half.meta["estimate_blend"] == 0.5

@@ -71,23 +71,24 @@ def cmd_train(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-#: what --tileable-sampling may set, and how each is read
-TILEABLE_KEYS = {"start": float, "inpaint_start": float, "estimate_blend": float, "guidance": float,
-                 "control_scale": float, "init": str, "colour": str, "base": int, "steps": int}
+#: the sampling options a KEY=VALUE list may set (--tileable-sampling; the studies' --config),
+#: and how each is read
+SAMPLING_KEYS = {"start": float, "inpaint_start": float, "estimate_blend": float, "guidance": float,
+                 "control_scale": float, "init": str, "sampler": str, "colour": str, "base": int, "steps": int}
 
 
-def parse_sampling(text: str) -> dict:
-    """``start=0.6,estimate_blend=0`` -> {"start": 0.6, "estimate_blend": 0.0}; InputError on
-    a key it does not know or a value that does not read."""
+def parse_sampling(text: str, flag: str = "--tileable-sampling") -> dict:
+    """``start=0.6,estimate_blend=0`` -> {"start": 0.6, "estimate_blend": 0.0}; InputError
+    (naming ``flag``) on a key it does not know or a value that does not read."""
     out = {}
     for part in filter(None, (p.strip() for p in text.split(","))):
         key, eq, value = part.partition("=")
-        if not eq or key not in TILEABLE_KEYS:
-            raise InputError(f"--tileable-sampling {part!r}: give KEY=VALUE with KEY one of {', '.join(TILEABLE_KEYS)}")
+        if not eq or key not in SAMPLING_KEYS:
+            raise InputError(f"{flag} {part!r}: give KEY=VALUE with KEY one of {', '.join(SAMPLING_KEYS)}")
         try:
-            out[key] = TILEABLE_KEYS[key](value)
+            out[key] = SAMPLING_KEYS[key](value)
         except ValueError:
-            raise InputError(f"--tileable-sampling {part!r}: {value!r} is not a {TILEABLE_KEYS[key].__name__}") from None
+            raise InputError(f"{flag} {part!r}: {value!r} is not a {SAMPLING_KEYS[key].__name__}") from None
     return out
 
 

@@ -31,26 +31,19 @@ from controlmat.material.maps import MaterialMaps, renormalize, resize_image
 MAX_ESTIMATE_PX = 1024
 
 
-def two_pass(options, masked) -> bool:
+def two_pass(options, has_region: bool) -> bool:
     """Whether the base scale runs the inpainting pass first: a capture from a guess, with
-    pixels it hides (a tileable capture, or ``masked``: a region, or a PhotoCondition with
-    one), and an ``inpaint_start`` above ``start``."""
+    pixels it hides (a tileable capture, or ``has_region``: a user's mask), and an
+    ``inpaint_start`` above ``start``."""
     from controlmat.diffusion.options import GUESS_INITS
 
-    has_region = bool(masked) if isinstance(masked, bool) else getattr(masked, "region", None) is not None
     return (options.init in GUESS_INITS and options.inpaint_start is not None
             and options.inpaint_start > (options.start or 1.0) and (options.tileable or has_region))
 
 
-def hidden_latent(options, spatial, lh: int, lw: int) -> torch.Tensor:
-    """(lh, lw) bool: the latent pixels that a capture inpaints (border band, region)."""
-    from controlmat.diffusion.regions import region_at
-
-    hidden = hidden_pixels(lw, lh, options.tileable, options.border, None)
-    region = getattr(spatial, "region", None)
-    if region is not None:
-        r = region_at(region.cpu(), lw, lh)
-        hidden = r if hidden is None else hidden | r
+def hidden_latent(options, region: torch.Tensor | None, lh: int, lw: int) -> torch.Tensor:
+    """(lh, lw) bool: the latent pixels that a capture inpaints (border band, ``region``)."""
+    hidden = hidden_pixels(lw, lh, options.tileable, options.border, region)
     return hidden if hidden is not None else torch.zeros(lh, lw, dtype=torch.bool)
 
 
@@ -112,13 +105,12 @@ def blend_maps(maps: MaterialMaps, estimate: MaterialMaps, weight: torch.Tensor)
     return dataclasses.replace(maps, **out, meta=meta)
 
 
-def blend_estimate(maps: MaterialMaps, estimator, photo: torch.Tensor, weight: float, *, tileable: bool = False,
+def blend_estimate(maps: MaterialMaps, estimate: MaterialMaps | None, weight: float, *, tileable: bool = False,
                    border: float = 1 / 16, region: torch.Tensor | None = None) -> MaterialMaps:
-    """A capture's ``maps`` with the direct estimate of ``photo`` blended in at ``weight``
-    outside what was inpainted (see the module)."""
+    """A capture's ``maps`` with ``estimate`` (:func:`estimate_at` at the maps' size) blended
+    in at ``weight`` outside what was inpainted (see the module); ``maps`` itself at weight 0."""
     if weight <= 0:
         return maps
     w, h = maps.shape[::-1]
-    est = estimate_at(estimator, photo.cpu(), w, h)
     ramp = max(2, round(max(w, h) / 128))
-    return blend_maps(maps, est, blend_weight(w, h, weight, hidden_pixels(w, h, tileable, border, region), ramp))
+    return blend_maps(maps, estimate, blend_weight(w, h, weight, hidden_pixels(w, h, tileable, border, region), ramp))
