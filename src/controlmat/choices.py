@@ -10,6 +10,12 @@ COLOUR_MODES = ("off", "mean", "local", "detail", "photo")
 SAMPLERS = ("ddim", "dpm", "unipc")
 #: What the denoising starts from (pipeline).
 INIT_MODES = ("mean", "noise", "photo", "heuristic", "levels", "estimate", "estimator")
+#: What a tileable capture from a guess starts its border band from (pipeline, diffusion.blend):
+#: - mean: the latents' channel means (the photo's own border does not tile);
+#: - offset: the guess read from the photo made to tile by material.tiling.offset_fill (its
+#:   middle rolled onto the border, cross-faded), so the band starts with the photo's texture;
+#:   the direct estimate is read from it too, and blended in over the band as well.
+BORDER_FILLS = ("mean", "offset")
 #: Patched diffusion (diffusion.patching).
 PATCH_MODES = ("grid", "overlap", "full")
 #: Patched VAE decoding (diffusion.decode).

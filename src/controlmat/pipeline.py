@@ -22,6 +22,8 @@ from controlmat.choices import INIT_MODES, MAX_SIZE, MIN_SIZE, SIZE_UNIT, round_
 from controlmat.diffusion.blend import (
     blend_estimate,
     estimate_at,
+    fills_border,
+    guess_source,
     hidden_latent,
     hidden_pixels,
     two_pass,
@@ -274,7 +276,7 @@ def guess_latent(bundle: Bundle, photo: torch.Tensor, w: int, h: int, options: S
     from controlmat.baselines import heuristic, trivial
 
     device = next(bundle.unet.parameters()).device
-    small = resize_image(photo, w, h).float().cpu()
+    small = guess_source(resize_image(photo, w, h).float().cpu(), options)
     if options.init == "estimator":
         from controlmat.models.estimator import estimate_maps
 
@@ -282,7 +284,7 @@ def guess_latent(bundle: Bundle, photo: torch.Tensor, w: int, h: int, options: S
     else:
         maps = trivial(small) if options.init == "photo" else heuristic(small)
     z = _encode(bundle, maps.to_tensor()[None].to(device), options)
-    hidden = hidden_pixels(z.shape[-1], z.shape[-2], options.tileable, options.border, region)
+    hidden = hidden_pixels(z.shape[-1], z.shape[-2], options.tileable and not fills_border(options), options.border, region)
     if hidden is not None:
         mean = recommended(bundle).get("latent_mean")
         fill = mean_latent(mean, z) if mean else torch.zeros_like(z[:, :, :1, :1])
@@ -396,6 +398,8 @@ def model_defaults(options: SamplingOptions, bundle: Bundle, *, photo: bool = Tr
                          "use --init mean, or export the model with a levels run")
     if options.inpaint_start is None and photo and rec.get("inpaint_start") is not None:
         options = replace(options, inpaint_start=float(rec["inpaint_start"]))
+    if options.border_fill is None:
+        options = replace(options, border_fill=str(rec.get("border_fill", "mean")))
     if options.estimate_blend is None:
         options = replace(options, estimate_blend=float(rec.get("estimate_blend", 0.0)) if photo else 0.0)
     for need, flag in ((options.init == "estimator", "--init estimator"), (options.estimate_blend > 0, "--estimate-blend")):
@@ -471,10 +475,12 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
 
     results = [mean_of_draws(bundle, sizes, cond_at, options, k, True, progress, {"task": "capture"}, guess_at)
                for k in range(options.samples)]
-    estimate = estimate_at(bundle.estimator, photo.cpu(), *sizes[-1]) if options.estimate_blend > 0 else None
+    estimate = (estimate_at(bundle.estimator, photo.cpu(), *sizes[-1], options, upsample=False)
+                if options.estimate_blend > 0 else None)
     for r in results:  # the estimate blended in (one for all samples) and the colour anchoring, as the options say
-        r.maps = blend_estimate(r.maps, estimate, options.estimate_blend, tileable=options.tileable,
-                                border=options.border, region=region)
+        r.maps = blend_estimate(r.maps, estimate, options.estimate_blend, border=options.border, region=region,
+                                tileable=options.tileable and not fills_border(options), wrap=fills_border(options),
+                                inplace=True)
         ref = photo.cpu()
         if region is not None:  # inside the mask the capture is its own reference: the photo's pixels are not kept
             ref = resize_image(ref, *r.maps.shape[::-1])

@@ -199,3 +199,59 @@ def test_a_tileable_capture_takes_the_models_tileable_recommendations(bundle, tm
     for bad, message in (("start", "KEY=VALUE"), ("speed=2", "KEY=VALUE"), ("start=fast", "not a float")):
         with pytest.raises(InputError, match=message):
             parse_sampling(bad)
+
+
+def test_the_offset_fill_starts_the_border_from_the_photo_made_to_tile(bundle, tmp_path):
+    from controlmat.material.tiling import offset_fill
+    from controlmat.pipeline import _encode, guess_latent, model_defaults
+
+    photo = torch.rand(3, 128, 128, generator=torch.Generator().manual_seed(4))
+    opts = model_defaults(SamplingOptions(size=(128, 128), steps=2, seed=0, tileable=True, guidance=1.0, colour="off",
+                                          init="estimator", start=0.3, base=128, border_fill="offset"), bundle)
+    # the guess is the estimate of the photo made to tile, the band included (no hole of means)
+    guess = guess_latent(bundle, photo, 128, 128, opts)
+    want = _encode(bundle, estimate_maps(bundle.estimator, offset_fill(photo)).to_tensor()[None], opts)
+    torch.testing.assert_close(guess, want)
+    holed = guess_latent(bundle, photo, 128, 128, replace(opts, border_fill="mean"))
+    band = hidden_pixels(16, 16, True, opts.border, None)
+    assert not torch.allclose(guess[0][:, band], holed[0][:, band])
+
+    # the estimate is read from it too, and blended in over the band as well
+    plain = capture(photo, bundle, replace(opts, estimate_blend=0.0))[0]
+    mixed = capture(photo, bundle, replace(opts, estimate_blend=0.5))[0]
+    pix = hidden_pixels(128, 128, True, opts.border, None)
+    assert (mixed.maps.basecolor[:, pix] - plain.maps.basecolor[:, pix]).abs().max() > 1e-3
+    assert mixed.meta["options"]["border_fill"] == "offset"
+    # a capture that does not tile is not changed by the option
+    flat = replace(opts, tileable=False, estimate_blend=0.5)
+    torch.testing.assert_close(capture(photo, bundle, flat)[0].maps.to_tensor(),
+                               capture(photo, bundle, replace(flat, border_fill="mean"))[0].maps.to_tensor())
+    with pytest.raises(InputError, match="--border-fill"):
+        SamplingOptions(border_fill="mirror").check()
+
+
+def test_the_border_fill_is_a_recommendation_and_a_flag(bundle, tmp_path):
+    import numpy as np
+    from PIL import Image
+
+    from controlmat.cli import main
+    from controlmat.cli.training import parse_sampling
+    from controlmat.models.bundle import load_bundle
+    from controlmat.pipeline import model_defaults
+
+    save_bundle(bundle, tmp_path / "m")
+    doc = json.loads((tmp_path / "m" / "bundle.json").read_text())
+    doc.setdefault("sampling", {})["tileable"] = parse_sampling("border_fill=offset")
+    (tmp_path / "m" / "bundle.json").write_text(json.dumps(doc))
+    b = load_bundle(tmp_path / "m")
+    assert model_defaults(SamplingOptions(tileable=True), b).border_fill == "offset"
+    assert model_defaults(SamplingOptions(), b).border_fill == "mean"
+    Image.fromarray(np.random.default_rng(0).integers(0, 256, (64, 64, 3), dtype=np.uint8)).save(tmp_path / "p.png")
+    args = ["capture", str(tmp_path / "p.png"), "--model", str(tmp_path / "m"), "--size", "64", "--steps", "1",
+            "--tileable", "--seed", "0"]
+    assert main([*args, "-o", str(tmp_path / "out"), "--border-fill", "mean"]) == 0
+    doc = json.loads(next((tmp_path / "out").glob("*/material.json")).read_text())
+    assert '"border_fill": "mean"' in json.dumps(doc)
+    with pytest.raises(SystemExit) as e:  # argparse refuses the choice, before anything loads
+        main([*args, "-o", str(tmp_path / "bad"), "--border-fill", "mirror"])
+    assert e.value.code == 2 and not (tmp_path / "bad").exists()

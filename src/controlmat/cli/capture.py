@@ -6,8 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from controlmat.choices import BORDER_FILLS, DECODE_MODES, INIT_MODES, PATCH_MODES, SAMPLERS
 from controlmat.choices import COLOUR_MODES as COLOUR_CHOICES
-from controlmat.choices import DECODE_MODES, INIT_MODES, PATCH_MODES, SAMPLERS
 from controlmat.cli.common import (
     EXIT_INPUT,
     EXIT_OK,
@@ -198,6 +198,11 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
                    help="capture from a guess: draw what it inpaints (the tile border, the --mask region) first "
                         "from t = F x T, then everything from --start (default: the model's recommended, else "
                         "one pass from --start)")
+    p.add_argument("--border-fill", choices=list(BORDER_FILLS), default=None,
+                   help="--tileable from a guess: start the border band from the latents' means (mean), or "
+                        "read the guess and the blended estimate from the photo made to tile, its middle "
+                        "rolled onto the border and cross-faded (offset) (default: the model's recommended, "
+                        "else mean)")
     p.add_argument("--estimate-blend", type=float, default=None, metavar="W",
                    help="capture: blend the model's direct estimate into the final maps at W (0-1): lower "
                         "error, less detail; never in the tile border or the --mask region (default: the "

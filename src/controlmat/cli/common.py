@@ -82,7 +82,7 @@ def sampling_options(args: argparse.Namespace):
         upsample=args.upsample, decode_mode=args.decode_mode, square=getattr(args, "square", False),
         start=args.start, init=args.init, control_scale=getattr(args, "control_scale", None),
         colour=getattr(args, "colour", None), estimate_blend=getattr(args, "estimate_blend", None),
-        inpaint_start=getattr(args, "inpaint_start", None),
+        inpaint_start=getattr(args, "inpaint_start", None), border_fill=getattr(args, "border_fill", None),
     ).check()
 
 

@@ -74,7 +74,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 #: the sampling options a KEY=VALUE list may set (--tileable-sampling; the studies' --config),
 #: and how each is read
 SAMPLING_KEYS = {"start": float, "inpaint_start": float, "estimate_blend": float, "guidance": float,
-                 "control_scale": float, "init": str, "sampler": str, "colour": str, "base": int, "steps": int}
+                 "control_scale": float, "init": str, "sampler": str, "colour": str, "base": int, "steps": int,
+                 "border_fill": str}
 
 
 def parse_sampling(text: str, flag: str = "--tileable-sampling") -> dict:

@@ -41,6 +41,20 @@ def two_pass(options, has_region: bool) -> bool:
             and options.inpaint_start > (options.start or 1.0) and (options.tileable or has_region))
 
 
+def fills_border(options) -> bool:
+    """Whether a tileable capture's guess and blended estimate are read from the photo made
+    to tile (``--border-fill offset``, material.tiling): the band is then no hole in them."""
+    return bool(options.tileable) and options.border_fill == "offset"
+
+
+def guess_source(image: torch.Tensor, options) -> torch.Tensor:
+    """``image`` (a photo, at the size it is read at) as the guess and the estimate read it:
+    made to tile first when :func:`fills_border`."""
+    from controlmat.material.tiling import offset_fill
+
+    return offset_fill(image, options.border) if fills_border(options) else image
+
+
 def hidden_latent(options, region: torch.Tensor | None, lh: int, lw: int) -> torch.Tensor:
     """(lh, lw) bool: the latent pixels that a capture inpaints (border band, ``region``)."""
     hidden = hidden_pixels(lw, lh, options.tileable, options.border, region)
@@ -75,42 +89,75 @@ def hidden_pixels(w: int, h: int, tileable: bool, border: float, region: torch.T
     return hidden
 
 
-def estimate_at(estimator, photo: torch.Tensor, w: int, h: int) -> MaterialMaps:
+def estimate_at(estimator, photo: torch.Tensor, w: int, h: int, options=None, *, upsample: bool = True) -> MaterialMaps:
     """The estimator's maps for ``photo`` at (w, h), read at most MAX_ESTIMATE_PX on the
-    long side and upsampled from there."""
+    long side and upsampled from there (``upsample=False``: left at that size, for
+    :func:`blend_estimate` to upsample one map at a time); from the photo made to tile if
+    ``options`` say so (:func:`guess_source`)."""
     from controlmat.models.estimator import estimate_maps
 
     scale = min(1.0, MAX_ESTIMATE_PX / max(w, h))
     ew, eh = max(1, round(w * scale)), max(1, round(h * scale))
     device = next(estimator.parameters()).device
-    maps = estimate_maps(estimator, resize_image(photo, ew, eh).float().to(device))
-    if (ew, eh) == (w, h):
+    small = resize_image(photo, ew, eh).float()
+    maps = estimate_maps(estimator, (guess_source(small, options) if options is not None else small).to(device))
+    if (ew, eh) == (w, h) or not upsample:
         return maps
-    # upsampled without wrapping around: the photo, and so the estimate, need not tile
-    return maps.apply(lambda t: resize_image(t, w, h), renormalize_normal=True)
+    wrap = options is not None and fills_border(options)
+    return maps.apply(lambda t: fit_to(t, w, h, wrap), renormalize_normal=True)
 
 
-def blend_maps(maps: MaterialMaps, estimate: MaterialMaps, weight: torch.Tensor) -> MaterialMaps:
+def fit_to(t: torch.Tensor, w: int, h: int, wrap: bool) -> torch.Tensor:
+    """(C, h0, w0) at (w, h): itself, or bilinear, wrapping around the edges only where the
+    estimate tiles (read from the photo made to tile; the photo itself need not)."""
+    if t.shape[-2:] == (h, w):
+        return t
+    return upsample_wrapped(t, w, h) if wrap else resize_image(t, w, h)
+
+
+def upsample_wrapped(t: torch.Tensor, w: int, h: int, pad: int = 2) -> torch.Tensor:
+    """(C, h0, w0) -> (C, h, w) bilinear, as if the image repeated around its edges."""
+    h0, w0 = t.shape[-2:]
+    fy, fx = h / h0, w / w0
+    big = F.interpolate(F.pad(t[None], (pad, pad, pad, pad), mode="circular"),
+                        size=(round((h0 + 2 * pad) * fy), round((w0 + 2 * pad) * fx)), mode="bilinear",
+                        align_corners=False)[0]
+    top, left = round(pad * fy), round(pad * fx)
+    return big[:, top : top + h, left : left + w]
+
+
+def blend_maps(maps: MaterialMaps, estimate: MaterialMaps, weight: torch.Tensor, *, wrap: bool = False,
+               inplace: bool = False) -> MaterialMaps:
     """Per pixel ``weight`` ((1, H, W) in [0, 1]) x ``estimate`` + (1 - weight) x ``maps``;
-    the normals renormalised, the heights (each in [0, 1]) blended as they are."""
+    the normals renormalised, the heights (each in [0, 1]) blended as they are. An estimate
+    of another size is upsampled one map at a time (:func:`fit_to`), and ``inplace`` mixes
+    it into ``maps``' own tensors: at 4K a whole upsampled estimate and a second set of maps
+    would be gigabytes."""
     import dataclasses
 
+    h, w = maps.shape
+
     def mix(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-        return b.to(a.dtype) * weight.to(a.dtype) + a * (1 - weight.to(a.dtype))
+        b, wt = fit_to(b, w, h, wrap).to(a.dtype), weight.to(a.dtype)
+        return a.lerp_(b, wt) if inplace else torch.lerp(a, b, wt)
 
     names = ("basecolor", "height", "roughness", "metallic", "opacity")
     out = {n: mix(getattr(maps, n), getattr(estimate, n)) for n in names}
-    out["normal"] = renormalize(mix(maps.normal, estimate.normal))
+    normal = estimate.normal if estimate.shape == (h, w) else renormalize(fit_to(estimate.normal, w, h, wrap))
+    out["normal"] = renormalize(mix(maps.normal, normal))
     meta = {**maps.meta, "estimate_blend": round(float(weight.max()), 4)}
     return dataclasses.replace(maps, **out, meta=meta)
 
 
 def blend_estimate(maps: MaterialMaps, estimate: MaterialMaps | None, weight: float, *, tileable: bool = False,
-                   border: float = 1 / 16, region: torch.Tensor | None = None) -> MaterialMaps:
-    """A capture's ``maps`` with ``estimate`` (:func:`estimate_at` at the maps' size) blended
-    in at ``weight`` outside what was inpainted (see the module); ``maps`` itself at weight 0."""
+                   border: float = 1 / 16, region: torch.Tensor | None = None, wrap: bool = False,
+                   inplace: bool = False) -> MaterialMaps:
+    """A capture's ``maps`` with ``estimate`` (:func:`estimate_at`, at the maps' size or read
+    smaller) blended in at ``weight`` outside what was inpainted (see the module), through
+    :func:`blend_maps` (``wrap``, ``inplace``); ``maps`` itself at weight 0."""
     if weight <= 0:
         return maps
     w, h = maps.shape[::-1]
     ramp = max(2, round(max(w, h) / 128))
-    return blend_maps(maps, estimate, blend_weight(w, h, weight, hidden_pixels(w, h, tileable, border, region), ramp))
+    return blend_maps(maps, estimate, blend_weight(w, h, weight, hidden_pixels(w, h, tileable, border, region), ramp),
+                      wrap=wrap, inplace=inplace)

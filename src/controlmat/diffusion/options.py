@@ -7,7 +7,7 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
-from controlmat.choices import INIT_MODES, MAX_SIZE, MIN_SIZE, SAMPLERS
+from controlmat.choices import BORDER_FILLS, INIT_MODES, MAX_SIZE, MIN_SIZE, SAMPLERS
 from controlmat.diffusion.decode import DECODE_MODES
 from controlmat.diffusion.patching import PATCH_MODES
 from controlmat.errors import ControlmatError, InputError
@@ -65,6 +65,7 @@ class SamplingOptions:
     square: bool = False  # centre-crop non-square photos instead of keeping the aspect
     inpaint_start: float | None = None  # capture from a guess (GUESS_INITS): what it inpaints (tile border, mask) is first drawn from t = inpaint_start x T, then all goes on from start; None: the model's recommended (else one pass)
     estimate_blend: float | None = None  # capture: the direct estimate's share in the final maps (diffusion/blend.py; controlmat's); None: the model's recommended (0 if none)
+    border_fill: str | None = None  # tileable capture from a guess: the border band's guess, mean (the latents' means) | offset (the photo made to tile, material.tiling; the estimate is then blended in there too) (BORDER_FILLS); None: the model's recommended (mean if none)
     colour: str | None = None  # capture: anchor the basecolor to the photo, off | mean | local | detail | photo (material.colour); None: the model's recommended (off if none; local for a tileable capture when it is detail or photo)
 
     def check(self) -> SamplingOptions:
@@ -103,6 +104,8 @@ class SamplingOptions:
             raise InputError(f"eta is DDIM's: the {self.sampler} solver is deterministic")
         if self.init is not None and self.init not in INIT_MODES:
             raise InputError(f"--init must be one of {', '.join(INIT_MODES)}, got {self.init!r}")
+        if self.border_fill is not None and self.border_fill not in BORDER_FILLS:
+            raise InputError(f"--border-fill must be one of {', '.join(BORDER_FILLS)}, got {self.border_fill!r}")
         if self.colour is not None and self.colour not in COLOUR_MODES:
             raise InputError(f"--colour must be one of {', '.join(COLOUR_MODES)}, got {self.colour!r}")
         check_tileable(self.colour, self.tileable)

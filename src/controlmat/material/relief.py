@@ -42,11 +42,17 @@ def renormalize(normal: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
 
     A vector of zero length (a black pixel in a normal map) becomes the flat normal (0, 0, 1).
     """
-    normal = torch.cat([normal[..., :2, :, :], normal[..., 2:3, :, :].clamp_min(0.0)], dim=-3)
-    length = (normal * normal).sum(dim=-3, keepdim=True).sqrt()  # norm(dim=-3) is slow on CPU
-    flat = torch.zeros_like(normal)
-    flat[..., 2, :, :] = 1.0
-    return torch.where(length > eps, normal / length.clamp_min(eps), flat)
+    # written into one new tensor, with one-channel temporaries: at 4K a normal map is 200 MB
+    z = normal[..., 2:3, :, :].clamp_min(0.0)
+    length = (normal[..., :2, :, :].square().sum(dim=-3, keepdim=True) + z.square()).sqrt_()  # norm() is slow on CPU
+    flat = length <= eps
+    length.clamp_min_(eps)
+    out = torch.empty_like(normal)
+    torch.div(normal[..., :2, :, :], length, out=out[..., :2, :, :])
+    torch.div(z, length, out=out[..., 2:3, :, :])
+    out[..., :2, :, :].masked_fill_(flat, 0.0)
+    out[..., 2:3, :, :].masked_fill_(flat, 1.0)
+    return out
 
 
 def flip_green(normal: torch.Tensor) -> torch.Tensor:

@@ -98,6 +98,12 @@ class TrainConfig:
     #                            away x_0's, and the networks must take it from the photo or condition
     mask_max: float = 0.4  # random inpainting masks cover 0 .. mask_max of the photo
     p_mask: float = 0.5
+    p_border: float = 0.4  # share of the masks that are a tile border band (the rest: random rectangles)
+    border_max: float | None = None  # widest border band, a fraction of each side (unset: what mask_max
+    #                                  allows); the band of a 512-px capture is 1/16 of it, 4 latent pixels,
+    #                                  which is 1/4 of a 128-px training crop
+    border_roll: bool = False  # roll each border band by a random offset, as noise rolling shows it to the
+    #                            networks at sampling time: a cross of strips anywhere (not in the paper)
     p_degrade: float = 0.5  # random downsampling and JPEG of the ControlNet's photo
     val_steps: int = 20  # DDIM steps of the validation samples
     control_lr_scale: float = 1.0  # ControlNet: learning-rate factor of E_c and the zero convolutions
@@ -134,8 +140,10 @@ class TrainConfig:
             raise InputError("perceptual must be auto, lpips, render or none")
         if self.perceptual == "lpips" and not self.lpips:
             raise InputError("perceptual = lpips needs --lpips WEIGHTS.safetensors")
-        if not 0 <= self.mask_max <= 1 or not 0 <= self.cond_drop <= 1:
-            raise InputError("mask_max and cond_drop must be in [0, 1]")
+        if not 0 <= self.mask_max <= 1 or not 0 <= self.cond_drop <= 1 or not 0 <= self.p_border <= 1:
+            raise InputError("mask_max, p_border and cond_drop must be in [0, 1]")
+        if self.border_max is not None and not 0 < self.border_max < 0.5:
+            raise InputError(f"border_max is a fraction of each side, in (0, 0.5), not {self.border_max}")
         if self.gradient_weight < 0 or self.latent_noise < 0:
             raise InputError("gradient_weight and latent_noise must be at least 0")
         if self.noise_offset < 0:

@@ -322,9 +322,12 @@ class MatGenStage(nn.Module):
         return F.mse_loss(out.float(), self.schedule.target(z0, noise, t).float()), {}
 
 
-def random_masks(b: int, h: int, w: int, g: torch.Generator, p_mask: float, mask_max: float) -> torch.Tensor:
+def random_masks(b: int, h: int, w: int, g: torch.Generator, p_mask: float, mask_max: float, *,
+                 p_border: float = 0.4, border_max: float | None = None, border_roll: bool = False) -> torch.Tensor:
     """(B, 1, H, W) inpainting masks: none, a border band (the tileable mode of Sec. 5.2), or
-    random rectangles, covering up to ``mask_max`` of the photo."""
+    random rectangles, covering up to ``mask_max`` of the photo. A band is ``p_border`` of the
+    masks, 1/64 of each side up to ``border_max`` (unset: the band that covers ``mask_max``),
+    rolled by a random offset if ``border_roll``."""
     from controlmat.diffusion.decode import border_mask
 
     masks = torch.zeros(b, 1, h, w)
@@ -332,9 +335,14 @@ def random_masks(b: int, h: int, w: int, g: torch.Generator, p_mask: float, mask
         if float(rand(g, 1)) >= p_mask:
             continue
         target = mask_max * float(rand(g, 1))
-        if float(rand(g, 1)) < 0.4:
-            frac = max(1 / 64, (1 - math.sqrt(1 - target)) / 2)
+        if float(rand(g, 1)) < p_border:
+            if border_max is None:
+                frac = max(1 / 64, (1 - math.sqrt(1 - target)) / 2)
+            else:
+                frac = 1 / 64 + (border_max - 1 / 64) * float(rand(g, 1))
             masks[i, 0] = border_mask(h, w, frac)
+            if border_roll:
+                masks[i] = masks[i].roll((int(rand(g, 1) * h), int(rand(g, 1) * w)), dims=(-2, -1))
             continue
         while masks[i].mean() < target:
             mh, mw = (max(1, int(s * (0.1 + 0.4 * float(rand(g, 1))))) for s in (h, w))
@@ -394,7 +402,9 @@ class ControlNetStage(nn.Module):
 
     def condition(self, photo: torch.Tensor, g: torch.Generator) -> torch.Tensor:
         b, _, h, w = photo.shape
-        mask = random_masks(b, h, w, g, self.cfg.p_mask, self.cfg.mask_max).to(photo)
+        cfg = self.cfg
+        mask = random_masks(b, h, w, g, cfg.p_mask, cfg.mask_max, p_border=cfg.p_border, border_max=cfg.border_max,
+                            border_roll=cfg.border_roll).to(photo)
         rgb = degrade(photo, g, self.cfg.p_degrade) * 2 - 1
         return torch.cat([rgb * (1 - mask), mask], dim=1)
 

@@ -1,0 +1,54 @@
+"""The offset fill (material.tiling): the image made to tile keeps its interior to the pixel,
+wraps without a step, and keeps the band's detail as sharp as the rest."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from controlmat.material.seams import band_sharpness, seam_score
+from controlmat.material.tiling import offset_fill
+
+
+def _gradient_noise(seed: int = 0, h: int = 96, w: int = 128) -> torch.Tensor:
+    """Noise on a strong gradient: its own tiling seam is large."""
+    g = torch.Generator().manual_seed(seed)
+    ramp = torch.linspace(0, 1, w)[None, None, :] * 0.5 + torch.linspace(0, 1, h)[None, :, None] * 0.3
+    return (0.1 * torch.rand(3, h, w, generator=g) + ramp).clamp(0, 1)
+
+
+def test_the_interior_is_the_image_and_the_result_tiles():
+    x = _gradient_noise()
+    y = offset_fill(x, 1 / 16)
+    assert y.shape == x.shape and y.dtype == x.dtype
+    by, bx = 6, 8  # 1/16 of 96 and 128
+    torch.testing.assert_close(y[:, by:-by, bx:-bx], x[:, by:-by, bx:-bx], atol=1e-6, rtol=0)
+    assert seam_score(x) > 3
+    assert seam_score(y) < 1.2  # the step across the wrap is an ordinary neighbour step
+    assert y.min() >= 0 and y.max() <= 1
+
+
+def test_the_band_keeps_its_detail():
+    # a stationary texture: a plain cross-fade of two would halve the band's variance
+    # where they meet; the fill keeps the band as sharp as the inside
+    g = torch.Generator().manual_seed(1)
+    x = torch.rand(1, 128, 128, generator=g)
+    y = offset_fill(x, 1 / 8, lo=None, hi=None)
+    assert band_sharpness(y, 1 / 8) == pytest.approx(1.0, abs=0.12)
+    plain = x.clone()  # the same fill without the contrast kept, for contrast
+    w = (torch.minimum(torch.arange(128), 127 - torch.arange(128)).float() / 16).clamp(0, 1)
+    plain = w * plain + (1 - w) * plain.roll(64, -1)
+    assert band_sharpness(plain, 1 / 8) < 0.9
+
+
+def test_an_image_that_tiles_already_stays_close():
+    # a periodic image: its middle rolled onto the border continues it too, so the fill
+    # changes the band's pixels but not its statistics
+    g = torch.Generator().manual_seed(2)
+    x = torch.rand(3, 8, 8, generator=g).repeat(1, 8, 8)  # 64 x 64, period 8: rolling by 32 is itself
+    torch.testing.assert_close(offset_fill(x), x, atol=1e-5, rtol=0)
+
+
+def test_too_small_an_image_is_refused():
+    with pytest.raises(ValueError, match="too small"):
+        offset_fill(torch.rand(3, 8, 8), 1 / 3)
