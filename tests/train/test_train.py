@@ -275,6 +275,31 @@ def test_random_masks_cover_at_most_mask_max():
     assert random_masks(8, 16, 16, g, p_mask=0.0, mask_max=0.4).sum() == 0
 
 
+def test_border_masks_take_their_share_width_and_roll():
+    from controlmat.errors import InputError
+    from controlmat.train.config import TrainConfig
+    from controlmat.train.stages import random_masks
+
+    g = torch.Generator().manual_seed(0)
+    m = random_masks(64, 64, 64, g, p_mask=1.0, mask_max=0.4, p_border=1.0, border_max=0.25)
+    # every mask a band: its rows and columns are whole lines, at most a quarter of each side
+    widths = []
+    for x in m[:, 0]:
+        rows, cols = x.all(dim=1), x.all(dim=0)
+        assert torch.equal(x.bool(), rows[:, None] | cols[None, :])
+        widths.append(int(rows.sum()) // 2)
+    assert max(widths) <= 16 and max(widths) > 10 and min(widths) >= 1
+    rolled = random_masks(16, 64, 64, g, p_mask=1.0, mask_max=0.4, p_border=1.0, border_max=0.25, border_roll=True)
+    off_edge = [not (x[0, 0] and x[-1, -1]) for x in rolled[:, 0]]
+    assert any(off_edge)  # the cross of strips lands anywhere, not only on the edges
+    for x in rolled[:, 0]:  # still a band's whole lines, as many rows as columns
+        rows, cols = x.all(dim=1), x.all(dim=0)
+        assert torch.equal(x.bool(), rows[:, None] | cols[None, :]) and rows.sum() == cols.sum()
+    assert random_masks(8, 32, 32, g, p_mask=1.0, mask_max=0.4, p_border=0.0).bool().any()
+    with pytest.raises(InputError, match="border_max"):
+        TrainConfig(stage="controlnet", data="d", out="o", init="x", border_max=0.6).check()
+
+
 def test_degrade_keeps_shape_and_range():
     from controlmat.train.stages import degrade
 

@@ -26,21 +26,23 @@ def seam_score(image: torch.Tensor, period: int = 1) -> float:
     block boundary, and the tile border is always one; ``period=8`` asks whether the border
     is worse than the other block boundaries.
     """
-    x = image.to(torch.float64)
-    inner_x = (x[..., :, 1:] - x[..., :, :-1]).abs()
-    inner_y = (x[..., 1:, :] - x[..., :-1, :]).abs()
-    if period > 1:
-        inner_x = inner_x[..., :, (torch.arange(1, x.shape[-1]) % period) == 0]
-        inner_y = inner_y[..., (torch.arange(1, x.shape[-2]) % period) == 0, :]
-    border_x = (x[..., :, 0] - x[..., :, -1]).abs()
-    border_y = (x[..., 0, :] - x[..., -1, :]).abs()
-    if inner_x.numel() + inner_y.numel() == 0:
-        raise ValueError(f"an image of {tuple(x.shape[-2:])} has no interior lines at period {period}")
-    interior = (inner_x.sum() + inner_y.sum()) / (inner_x.numel() + inner_y.numel())
-    border = (border_x.sum() + border_y.sum()) / (border_x.numel() + border_y.numel())
-    if float(interior) < 1e-12:
-        return 1.0 if float(border) < 1e-12 else float("inf")
-    return float(border / interior)
+    h, w = image.shape[-2:]
+    cols = torch.arange(1, w) % period == 0 if period > 1 else slice(None)
+    rows = torch.arange(1, h) % period == 0 if period > 1 else slice(None)
+    inner, n_inner, border, n_border = 0.0, 0, 0.0, 0
+    for x in image.reshape(-1, h, w):  # one channel at a time: at 4K a map in float64 is 400 MB
+        x = x.to(torch.float64)
+        inner_x = (x[:, 1:] - x[:, :-1]).abs()[:, cols]
+        inner_y = (x[1:, :] - x[:-1, :]).abs()[rows, :]
+        inner, n_inner = inner + float(inner_x.sum() + inner_y.sum()), n_inner + inner_x.numel() + inner_y.numel()
+        border += float((x[:, 0] - x[:, -1]).abs().sum() + (x[0, :] - x[-1, :]).abs().sum())
+        n_border += h + w
+    if n_inner == 0:
+        raise ValueError(f"an image of {(h, w)} has no interior lines at period {period}")
+    interior, border = inner / n_inner, border / n_border
+    if interior < 1e-12:
+        return 1.0 if border < 1e-12 else float("inf")
+    return border / interior
 
 
 def patch_seam_score(image: torch.Tensor, patch: int) -> float:
@@ -67,15 +69,17 @@ def band_sharpness(image: torch.Tensor, fraction: float = BAND_FRACTION) -> floa
     scores as better than seamless there; this sees the blur. A real texture scores about 1,
     a blurred band well below (0.47-0.61 on early tileable captures).
     """
-    x = image.to(torch.float64)
-    if x.dim() == 2:
-        x = x[None]
+    x = image if image.dim() > 2 else image[None]
     h, w = x.shape[-2:]
     by, bx = max(1, round(h * fraction)), max(1, round(w * fraction))
     if h <= 2 * by or w <= 2 * bx:
         raise ValueError(f"an image of {h}x{w} has no interior inside a border band of {by}x{bx}")
-    lap = (4 * x - x.roll(1, -1) - x.roll(-1, -1) - x.roll(1, -2) - x.roll(-1, -2)).abs()
-    lap = lap.reshape(-1, h, w).mean(0)
+    lap = torch.zeros(h, w, dtype=torch.float64)
+    channels = x.reshape(-1, h, w)
+    for c in channels:  # one channel at a time: at 4K a map in float64 is 400 MB
+        c = c.to(torch.float64)
+        lap += (4 * c - c.roll(1, -1) - c.roll(-1, -1) - c.roll(1, -2) - c.roll(-1, -2)).abs_()
+    lap /= channels.shape[0]
     band = torch.ones(h, w, dtype=torch.bool)
     band[by : h - by, bx : w - bx] = False
     inside = float(lap[~band].mean())
