@@ -8,6 +8,9 @@ from controlmat.errors import InputError
 COLOUR_MODES = ("off", "mean", "local", "detail", "photo")
 #: Samplers (diffusion.sampler): DDIM (the paper's), DPM-Solver++ 2M, UniPC.
 SAMPLERS = ("ddim", "dpm", "unipc")
+#: The denoiser's arithmetic (pipeline): float32, or bfloat16 autocast (faster on CPUs and
+#: GPUs that have it; bench/models.py, bench/studies/precision.py).
+PRECISIONS = ("fp32", "bf16")
 #: What the denoising starts from (pipeline).
 INIT_MODES = ("mean", "noise", "photo", "heuristic", "levels", "estimate", "estimator")
 #: What a tileable capture from a guess starts its border band from (pipeline, diffusion.blend):

@@ -22,6 +22,7 @@ from controlmat.choices import INIT_MODES, MAX_SIZE, MIN_SIZE, SIZE_UNIT, round_
 from controlmat.diffusion.blend import (
     blend_estimate,
     estimate_at,
+    estimate_wrap,
     fills_border,
     guess_source,
     hidden_latent,
@@ -34,12 +35,15 @@ from controlmat.diffusion.decode import (
     upsample_latent,
 )
 from controlmat.diffusion.options import (  # noqa: F401 (re-exported: the pipeline's API)
+    DEFAULT_GUIDANCE,
     GUESS_INITS,
     MAX_AVERAGE,
     UPSAMPLE_MODES,
     Progress,
     Result,
     SamplingOptions,
+    model_defaults,
+    recommended,
     with_oom_retry,
 )
 from controlmat.diffusion.patching import (
@@ -56,7 +60,7 @@ from controlmat.diffusion.regions import check_region, region_at
 from controlmat.diffusion.sampler import sample
 from controlmat.diffusion.schedule import NoiseSchedule
 from controlmat.errors import InputError
-from controlmat.material.colour import PHOTO_MODES, match_photo_colour
+from controlmat.material.colour import match_photo_colour
 from controlmat.material.maps import MaterialMaps, MaterialMean, resize_image, snap_opacity
 from controlmat.material.seams import tiling_scores
 from controlmat.models.bundle import Bundle
@@ -109,13 +113,13 @@ def centre_square(photo: torch.Tensor) -> torch.Tensor:
 
 
 # --------------------------------------------------------------------------- model fn
-def _model_fn(bundle: Bundle, control_scale: float, use_control: bool):
+def _model_fn(bundle: Bundle, control_scale: float, use_control: bool, precision: str = "fp32"):
     dtype = next(bundle.unet.parameters()).dtype
 
     def fn(x: torch.Tensor, t: int, cond: Condition) -> torch.Tensor:
         tt = torch.full((x.shape[0],), t, dtype=torch.long, device=x.device)
         spatial = cond.spatial.to(dtype) if (use_control and cond.spatial is not None) else None
-        with torch.no_grad():
+        with torch.no_grad(), torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=precision == "bf16"):
             eps = predict_noise(bundle.unet, bundle.controlnet if use_control else None, x.to(dtype), tt,
                                 cond.tokens.to(dtype), spatial, control_scale=control_scale)
         return eps.to(x.dtype)
@@ -154,7 +158,7 @@ def _denoise_scales(
     device = next(bundle.unet.parameters()).device
     schedule = schedule_of(bundle)
     p = options.patch or bundle.preset.unet.sample_size
-    model = guided(_model_fn(bundle, options.control_scale, use_control), options.guidance)
+    model = guided(_model_fn(bundle, options.control_scale, use_control, options.precision), options.guidance)
     z = None
     for i, (w, h) in enumerate(sizes):
         lh, lw = h // DOWNSAMPLE, w // DOWNSAMPLE
@@ -233,11 +237,6 @@ def initial_latent(bundle: Bundle, noise: torch.Tensor, schedule: NoiseSchedule,
     return schedule.add_noise(mean_latent(mean, noise).expand_as(noise), noise, t)
 
 
-def recommended(bundle: Bundle) -> dict:
-    """The model's bundle.json "sampling": recommended settings and the latents' channel means."""
-    return bundle.info.get("sampling") or {}
-
-
 def mean_latent(mean: list[float], like: torch.Tensor) -> torch.Tensor:
     """(1, C, 1, 1): the latents' channel means as a tensor of ``like``'s dtype and device."""
     mu = torch.tensor(mean, dtype=like.dtype, device=like.device).view(1, -1, 1, 1)
@@ -267,20 +266,23 @@ def _encode(bundle: Bundle, x: torch.Tensor, options: SamplingOptions) -> torch.
 
 
 def guess_latent(bundle: Bundle, photo: torch.Tensor, w: int, h: int, options: SamplingOptions,
-                 region: torch.Tensor | None = None) -> torch.Tensor:
+                 region: torch.Tensor | None = None, estimate: MaterialMaps | None = None) -> torch.Tensor:
     """(1, C, h/8, w/8): the latent of the first guess that ``options.init`` names, made
     from the photo at (w, h). What the model inpaints is set to the latents' channel means
     (or 0): for a tileable capture the border band, so that the photo's own borders, which
     do not tile, are not planted there; and the user's ``region`` (an inpainting mask), so
-    that what it covers (a highlight, a stain) is not planted either."""
+    that what it covers (a highlight, a stain) is not planted either. ``estimate``: the
+    estimator's maps for this photo (diffusion.blend.estimate_at), used when they have this size."""
     from controlmat.baselines import heuristic, trivial
 
     device = next(bundle.unet.parameters()).device
     small = guess_source(resize_image(photo, w, h).float().cpu(), options)
-    if options.init == "estimator":
+    if options.init == "estimator" and estimate is not None and estimate.shape == (h, w):
+        maps = estimate  # the same photo, read at the same size
+    elif options.init == "estimator":
         from controlmat.models.estimator import estimate_maps
 
-        maps = estimate_maps(bundle.estimator, small.to(device))
+        maps = estimate_maps(bundle.estimator, small.to(device), wrap=estimate_wrap(options, w, h))
     else:
         maps = trivial(small) if options.init == "photo" else heuristic(small)
     z = _encode(bundle, maps.to_tensor()[None].to(device), options)
@@ -355,60 +357,6 @@ def _generator(seed: int | None, k: int) -> tuple[torch.Generator, int]:
 
 
 # --------------------------------------------------------------------------- public
-DEFAULT_GUIDANCE = 3.0
-
-
-def model_defaults(options: SamplingOptions, bundle: Bundle, *, photo: bool = True) -> SamplingOptions:
-    """Fill what the caller left to the model: the guidance scale, the ControlNet scale, the
-    init and the start recommended in its bundle.json ("sampling", chosen by measurement when it was exported),
-    else 3.0, 1.0, "mean" and 1.0 (from noise, as the paper). A generation has no photo to start
-    from: a recommended photo init falls back to "mean" there, with its start. A tileable
-    capture takes the model's "tileable" recommendations over the others (its border band
-    may need another start, or no estimate blended in: bench/studies/inpaint_start.py)."""
-    rec = recommended(bundle)
-    if photo and options.tileable:
-        rec = {**rec, **(rec.get("tileable") or {})}
-    if options.guidance is None:
-        options = replace(options, guidance=float(rec.get("guidance", DEFAULT_GUIDANCE)))
-    if options.control_scale is None:
-        options = replace(options, control_scale=float(rec.get("control_scale", 1.0)))
-    if options.init is None:
-        init = str(rec.get("init", "mean"))
-        options = replace(options, init="mean" if (init in GUESS_INITS and not photo) else init)
-        if options.start is None and init != options.init:  # the recommended start was for the photo init
-            options = replace(options, start=1.0)
-    if options.start is None:
-        options = replace(options, start=1.0 if options.init == "noise" else float(rec.get("start", 1.0)))
-    if options.sampler is None:
-        options = replace(options, sampler=str(rec.get("sampler", "ddim")))
-    if options.steps is None:  # the recommended steps go with the recommended sampler
-        options = replace(options, steps=int(rec.get("steps", 50)) if options.sampler == rec.get("sampler", "ddim") else 50)
-    if options.refine_steps is None and rec.get("refine_steps") and options.sampler == rec.get("sampler", "ddim"):
-        options = replace(options, refine_steps=int(rec["refine_steps"]))
-    if options.colour is None:
-        colour = str(rec.get("colour", "off")) if photo else "off"
-        if colour in PHOTO_MODES and options.tileable:  # the photo's pixels do not tile: its colour still can
-            colour = "local"
-        options = replace(options, colour=colour)
-    if options.base is None:  # a recommended base was measured on captures; a generation starts at the training size
-        train_px = bundle.preset.unet.sample_size * DOWNSAMPLE
-        options = replace(options, base=int(rec.get("base", train_px)) if photo else train_px)
-    if options.init == "levels" and bundle.levels is None:
-        raise InputError("--init levels needs a model with a levels head (levels/), and this one has none: "
-                         "use --init mean, or export the model with a levels run")
-    if options.inpaint_start is None and photo and rec.get("inpaint_start") is not None:
-        options = replace(options, inpaint_start=float(rec["inpaint_start"]))
-    if options.border_fill is None:
-        options = replace(options, border_fill=str(rec.get("border_fill", "mean")))
-    if options.estimate_blend is None:
-        options = replace(options, estimate_blend=float(rec.get("estimate_blend", 0.0)) if photo else 0.0)
-    for need, flag in ((options.init == "estimator", "--init estimator"), (options.estimate_blend > 0, "--estimate-blend")):
-        if need and bundle.estimator is None:
-            raise InputError(f"{flag} needs a model with a map estimator (estimator/), and this one has none: "
-                             "use the model's defaults, or export the model with an estimator run")
-    return options
-
-
 def predicted_levels(bundle: Bundle, embedding: torch.Tensor, photo: torch.Tensor) -> torch.Tensor:
     """(1, C, 1, 1): the latent channel means the levels head predicts for a photo (3, H, W)
     with image embedding (1, D)."""
@@ -464,10 +412,13 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
         return Condition(tokens, null, spatial_condition(photo, w, h, options.tileable, options.border, region))
 
     guesses: dict[tuple[int, int], torch.Tensor] = {}  # one guess for all samples
+    # one estimate to blend in, for all samples; the guess of that size reads it too
+    estimate = (estimate_at(bundle.estimator, photo.cpu(), *sizes[-1], options, upsample=False)
+                if options.estimate_blend > 0 else None)
 
     def guess_at(w: int, h: int) -> torch.Tensor:
         if (w, h) not in guesses:
-            guesses[(w, h)] = guess_latent(bundle, photo, w, h, options, region)
+            guesses[(w, h)] = guess_latent(bundle, photo, w, h, options, region, estimate)
         return guesses[(w, h)]
 
     if options.init == "levels":
@@ -475,9 +426,7 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
 
     results = [mean_of_draws(bundle, sizes, cond_at, options, k, True, progress, {"task": "capture"}, guess_at)
                for k in range(options.samples)]
-    estimate = (estimate_at(bundle.estimator, photo.cpu(), *sizes[-1], options, upsample=False)
-                if options.estimate_blend > 0 else None)
-    for r in results:  # the estimate blended in (one for all samples) and the colour anchoring, as the options say
+    for r in results:  # the estimate blended in and the colour anchoring, as the options say
         r.maps = blend_estimate(r.maps, estimate, options.estimate_blend, border=options.border, region=region,
                                 tileable=options.tileable and not fills_border(options), wrap=fills_border(options),
                                 inplace=True)

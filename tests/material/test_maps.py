@@ -315,3 +315,18 @@ def test_opacity_without_real_cutouts_is_opaque():
     assert not has_cutouts(o) and torch.equal(snap_opacity(o), torch.ones_like(o))
     o[0, 60:70, 60:70] = 0.0  # a real hole: 1% of the pixels
     assert has_cutouts(o) and float(snap_opacity(o).min()) == 0.0
+
+
+def test_renormalize_gives_the_same_values_with_and_without_gradients():
+    from controlmat.material.relief import renormalize
+
+    x = torch.randn(2, 3, 5, 7, generator=torch.Generator().manual_seed(0))
+    x[0, :, 0, 0] = 0  # no length: the flat normal
+    x[1, :, 1, 1] = torch.tensor([0.0, 0.0, -5.0])  # pointing down: clamped to no length
+    lean = renormalize(x)
+    g = x.clone().requires_grad_()
+    graded = renormalize(g)
+    assert torch.equal(lean, graded.detach())
+    assert torch.equal(lean[0, :, 0, 0], torch.tensor([0.0, 0.0, 1.0])) and torch.equal(lean[1, :, 1, 1], lean[0, :, 0, 0])
+    graded.sum().backward()
+    assert torch.isfinite(g.grad[1, :, 2:]).all()  # (at no length the gradient is undefined)

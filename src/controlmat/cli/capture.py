@@ -6,7 +6,14 @@ import argparse
 import sys
 from pathlib import Path
 
-from controlmat.choices import BORDER_FILLS, DECODE_MODES, INIT_MODES, PATCH_MODES, SAMPLERS
+from controlmat.choices import (
+    BORDER_FILLS,
+    DECODE_MODES,
+    INIT_MODES,
+    PATCH_MODES,
+    PRECISIONS,
+    SAMPLERS,
+)
 from controlmat.choices import COLOUR_MODES as COLOUR_CHOICES
 from controlmat.cli.common import (
     EXIT_INPUT,
@@ -179,6 +186,9 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sampler", choices=list(SAMPLERS), default=None,
                    help="ddim (the paper's), dpm (DPM-Solver++ 2M) or unipc: the multistep solvers reach DDIM's "
                         "result in fewer --steps (default: the model's recommended, else ddim)")
+    p.add_argument("--precision", choices=list(PRECISIONS), default=None,
+                   help="the denoiser's arithmetic: fp32, or bf16 (bfloat16 autocast: faster where the CPU or "
+                        "GPU has it, results differ slightly) (default: the model's recommended, else fp32)")
     p.add_argument("--guidance", type=float, default=None,
                    help="classifier-free guidance scale (default: the model's recommended, else 3.0)")
     p.add_argument("--start", type=float, default=None,

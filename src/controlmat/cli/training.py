@@ -75,7 +75,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 #: and how each is read
 SAMPLING_KEYS = {"start": float, "inpaint_start": float, "estimate_blend": float, "guidance": float,
                  "control_scale": float, "init": str, "sampler": str, "colour": str, "base": int, "steps": int,
-                 "border_fill": str}
+                 "border_fill": str, "precision": str}
 
 
 def parse_sampling(text: str, flag: str = "--tileable-sampling") -> dict:

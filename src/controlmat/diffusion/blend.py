@@ -47,6 +47,16 @@ def fills_border(options) -> bool:
     return bool(options.tileable) and options.border_fill == "offset"
 
 
+#: Pixels wrapped around the photo made to tile before the estimator reads it (its own zero
+#: padding would draw a seam that a capture from 0.2 T, and the blend, keep).
+ESTIMATE_WRAP_PX = 32
+
+
+def estimate_wrap(options, w: int, h: int) -> int:
+    """The wrap-around the estimator reads a (w, h) guess source with (0: none)."""
+    return ESTIMATE_WRAP_PX if options is not None and fills_border(options) and min(w, h) >= 2 * ESTIMATE_WRAP_PX else 0
+
+
 def guess_source(image: torch.Tensor, options) -> torch.Tensor:
     """``image`` (a photo, at the size it is read at) as the guess and the estimate read it:
     made to tile first when :func:`fills_border`."""
@@ -100,7 +110,8 @@ def estimate_at(estimator, photo: torch.Tensor, w: int, h: int, options=None, *,
     ew, eh = max(1, round(w * scale)), max(1, round(h * scale))
     device = next(estimator.parameters()).device
     small = resize_image(photo, ew, eh).float()
-    maps = estimate_maps(estimator, (guess_source(small, options) if options is not None else small).to(device))
+    small = guess_source(small, options) if options is not None else small
+    maps = estimate_maps(estimator, small.to(device), wrap=estimate_wrap(options, ew, eh))
     if (ew, eh) == (w, h) or not upsample:
         return maps
     wrap = options is not None and fills_border(options)

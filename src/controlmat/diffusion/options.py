@@ -1,18 +1,24 @@
 """The sampling's options (:class:`SamplingOptions`, every switch of capture() and generate(),
-checked with messages for people) and what a sampling returns (:class:`Result`)."""
+checked with messages for people), what the model fills in of them (:func:`model_defaults`)
+and what a sampling returns (:class:`Result`)."""
 
 from __future__ import annotations
 
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
-from controlmat.choices import BORDER_FILLS, INIT_MODES, MAX_SIZE, MIN_SIZE, SAMPLERS
+from controlmat.choices import BORDER_FILLS, INIT_MODES, MAX_SIZE, MIN_SIZE, PRECISIONS, SAMPLERS
 from controlmat.diffusion.decode import DECODE_MODES
 from controlmat.diffusion.patching import PATCH_MODES
 from controlmat.errors import ControlmatError, InputError
-from controlmat.material.colour import COLOUR_MODES, check_tileable
+from controlmat.material.colour import COLOUR_MODES, PHOTO_MODES, check_tileable
 from controlmat.material.maps import MaterialMaps
+from controlmat.models.presets import DOWNSAMPLE
+
+if TYPE_CHECKING:
+    from controlmat.models.bundle import Bundle
 
 MAX_AVERAGE = 64
 UPSAMPLE_MODES = ("latent", "decode")
@@ -66,6 +72,7 @@ class SamplingOptions:
     inpaint_start: float | None = None  # capture from a guess (GUESS_INITS): what it inpaints (tile border, mask) is first drawn from t = inpaint_start x T, then all goes on from start; None: the model's recommended (else one pass)
     estimate_blend: float | None = None  # capture: the direct estimate's share in the final maps (diffusion/blend.py; controlmat's); None: the model's recommended (0 if none)
     border_fill: str | None = None  # tileable capture from a guess: the border band's guess, mean (the latents' means) | offset (the photo made to tile, material.tiling; the estimate is then blended in there too) (BORDER_FILLS); None: the model's recommended (mean if none)
+    precision: str | None = None  # fp32 | bf16 (PRECISIONS): the U-Net and ControlNet under bfloat16 autocast; None: the model's recommended (fp32 if none)
     colour: str | None = None  # capture: anchor the basecolor to the photo, off | mean | local | detail | photo (material.colour); None: the model's recommended (off if none; local for a tileable capture when it is detail or photo)
 
     def check(self) -> SamplingOptions:
@@ -106,6 +113,8 @@ class SamplingOptions:
             raise InputError(f"--init must be one of {', '.join(INIT_MODES)}, got {self.init!r}")
         if self.border_fill is not None and self.border_fill not in BORDER_FILLS:
             raise InputError(f"--border-fill must be one of {', '.join(BORDER_FILLS)}, got {self.border_fill!r}")
+        if self.precision is not None and self.precision not in PRECISIONS:
+            raise InputError(f"--precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
         if self.colour is not None and self.colour not in COLOUR_MODES:
             raise InputError(f"--colour must be one of {', '.join(COLOUR_MODES)}, got {self.colour!r}")
         check_tileable(self.colour, self.tileable)
@@ -147,3 +156,64 @@ def with_oom_retry(run: Callable[[SamplingOptions], Result], options: SamplingOp
             warnings.warn(f"out of memory with {options.max_batch} patches per batch; retrying with "
                           f"{options.max_batch // 2}", stacklevel=2)
             options = replace(options, max_batch=options.max_batch // 2)
+
+
+def recommended(bundle: Bundle) -> dict:
+    """The model's bundle.json "sampling": recommended settings and the latents' channel means."""
+    return bundle.info.get("sampling") or {}
+
+
+DEFAULT_GUIDANCE = 3.0
+
+
+def model_defaults(options: SamplingOptions, bundle: Bundle, *, photo: bool = True) -> SamplingOptions:
+    """Fill what the caller left to the model: the guidance scale, the ControlNet scale, the
+    init and the start recommended in its bundle.json ("sampling", chosen by measurement when it was exported),
+    else 3.0, 1.0, "mean" and 1.0 (from noise, as the paper). A generation has no photo to start
+    from: a recommended photo init falls back to "mean" there, with its start. A tileable
+    capture takes the model's "tileable" recommendations over the others (its border band
+    may need another start, or no estimate blended in: bench/studies/inpaint_start.py)."""
+    rec = recommended(bundle)
+    if photo and options.tileable:
+        rec = {**rec, **(rec.get("tileable") or {})}
+    if options.guidance is None:
+        options = replace(options, guidance=float(rec.get("guidance", DEFAULT_GUIDANCE)))
+    if options.control_scale is None:
+        options = replace(options, control_scale=float(rec.get("control_scale", 1.0)))
+    if options.init is None:
+        init = str(rec.get("init", "mean"))
+        options = replace(options, init="mean" if (init in GUESS_INITS and not photo) else init)
+        if options.start is None and init != options.init:  # the recommended start was for the photo init
+            options = replace(options, start=1.0)
+    if options.start is None:
+        options = replace(options, start=1.0 if options.init == "noise" else float(rec.get("start", 1.0)))
+    if options.sampler is None:
+        options = replace(options, sampler=str(rec.get("sampler", "ddim")))
+    if options.steps is None:  # the recommended steps go with the recommended sampler
+        options = replace(options, steps=int(rec.get("steps", 50)) if options.sampler == rec.get("sampler", "ddim") else 50)
+    if options.refine_steps is None and rec.get("refine_steps") and options.sampler == rec.get("sampler", "ddim"):
+        options = replace(options, refine_steps=int(rec["refine_steps"]))
+    if options.colour is None:
+        colour = str(rec.get("colour", "off")) if photo else "off"
+        if colour in PHOTO_MODES and options.tileable:  # the photo's pixels do not tile: its colour still can
+            colour = "local"
+        options = replace(options, colour=colour)
+    if options.base is None:  # a recommended base was measured on captures; a generation starts at the training size
+        train_px = bundle.preset.unet.sample_size * DOWNSAMPLE
+        options = replace(options, base=int(rec.get("base", train_px)) if photo else train_px)
+    if options.init == "levels" and bundle.levels is None:
+        raise InputError("--init levels needs a model with a levels head (levels/), and this one has none: "
+                         "use --init mean, or export the model with a levels run")
+    if options.inpaint_start is None and photo and rec.get("inpaint_start") is not None:
+        options = replace(options, inpaint_start=float(rec["inpaint_start"]))
+    if options.precision is None:
+        options = replace(options, precision=str(rec.get("precision", "fp32")))
+    if options.border_fill is None:
+        options = replace(options, border_fill=str(rec.get("border_fill", "mean")))
+    if options.estimate_blend is None:
+        options = replace(options, estimate_blend=float(rec.get("estimate_blend", 0.0)) if photo else 0.0)
+    for need, flag in ((options.init == "estimator", "--init estimator"), (options.estimate_blend > 0, "--estimate-blend")):
+        if need and bundle.estimator is None:
+            raise InputError(f"{flag} needs a model with a map estimator (estimator/), and this one has none: "
+                             "use the model's defaults, or export the model with an estimator run")
+    return options

@@ -42,9 +42,16 @@ def renormalize(normal: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
 
     A vector of zero length (a black pixel in a normal map) becomes the flat normal (0, 0, 1).
     """
-    # written into one new tensor, with one-channel temporaries: at 4K a normal map is 200 MB
     z = normal[..., 2:3, :, :].clamp_min(0.0)
-    length = (normal[..., :2, :, :].square().sum(dim=-3, keepdim=True) + z.square()).sqrt_()  # norm() is slow on CPU
+    if torch.is_grad_enabled() and normal.requires_grad:  # training: differentiable
+        normal = torch.cat([normal[..., :2, :, :], z], dim=-3)
+        length = (normal * normal).sum(dim=-3, keepdim=True).sqrt()  # norm(dim=-3) is slow on CPU
+        flat = torch.zeros_like(normal)
+        flat[..., 2, :, :] = 1.0
+        return torch.where(length > eps, normal / length.clamp_min(eps), flat)
+    # the same values written into one new tensor, with one-channel temporaries: at 4K a
+    # normal map is 200 MB
+    length = (normal[..., :2, :, :].square().sum(dim=-3, keepdim=True) + z.square()).sqrt_()
     flat = length <= eps
     length.clamp_min_(eps)
     out = torch.empty_like(normal)
