@@ -22,11 +22,10 @@ from controlmat.choices import INIT_MODES, MAX_SIZE, MIN_SIZE, SIZE_UNIT, round_
 from controlmat.diffusion.blend import (
     blend_estimate,
     estimate_at,
-    estimate_wrap,
     fills_border,
-    guess_source,
     hidden_latent,
     hidden_pixels,
+    tiled_guess,
     two_pass,
 )
 from controlmat.diffusion.decode import (
@@ -276,15 +275,15 @@ def guess_latent(bundle: Bundle, photo: torch.Tensor, w: int, h: int, options: S
     from controlmat.baselines import heuristic, trivial
 
     device = next(bundle.unet.parameters()).device
-    small = guess_source(resize_image(photo, w, h).float().cpu(), options)
+    small = resize_image(photo, w, h).float().cpu()
     if options.init == "estimator" and estimate is not None and estimate.shape == (h, w):
         maps = estimate  # the same photo, read at the same size
     elif options.init == "estimator":
         from controlmat.models.estimator import estimate_maps
 
-        maps = estimate_maps(bundle.estimator, small.to(device), wrap=estimate_wrap(options, w, h))
+        maps = tiled_guess(estimate_maps(bundle.estimator, small.to(device)), options)
     else:
-        maps = trivial(small) if options.init == "photo" else heuristic(small)
+        maps = tiled_guess(trivial(small) if options.init == "photo" else heuristic(small), options)
     z = _encode(bundle, maps.to_tensor()[None].to(device), options)
     hidden = hidden_pixels(z.shape[-1], z.shape[-2], options.tileable and not fills_border(options), options.border, region)
     if hidden is not None:

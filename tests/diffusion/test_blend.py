@@ -16,7 +16,6 @@ from controlmat.diffusion.blend import (
     blend_weight,
     estimate_at,
     hidden_pixels,
-    upsample_wrapped,
 )
 from controlmat.errors import InputError
 from controlmat.material.maps import MaterialMaps
@@ -203,27 +202,29 @@ def test_a_tileable_capture_takes_the_models_tileable_recommendations(bundle, tm
 
 
 def test_the_offset_fill_starts_the_border_from_the_photo_made_to_tile(bundle, tmp_path):
-    from controlmat.material.tiling import offset_fill
+    from controlmat.material.seams import seam_score
+    from controlmat.material.tiling import offset_fill_maps
     from controlmat.pipeline import _encode, guess_latent, model_defaults
 
     photo = torch.rand(3, 128, 128, generator=torch.Generator().manual_seed(4))
     opts = model_defaults(SamplingOptions(size=(128, 128), steps=2, seed=0, tileable=True, guidance=1.0, colour="off",
                                           init="estimator", start=0.3, base=128, border_fill="offset"), bundle)
-    # the guess is the estimate of the photo made to tile, the band included (no hole of means)
+    # the guess is the photo's estimate made to tile, the band included (no hole of means)
     guess = guess_latent(bundle, photo, 128, 128, opts)
-    filled = offset_fill(photo)
-    want = _encode(bundle, estimate_maps(bundle.estimator, filled, wrap=32).to_tensor()[None], opts)
+    want = _encode(bundle, offset_fill_maps(estimate_maps(bundle.estimator, photo)).to_tensor()[None], opts)
     torch.testing.assert_close(guess, want)
     holed = guess_latent(bundle, photo, 128, 128, replace(opts, border_fill="mean"))
     band = hidden_pixels(16, 16, True, opts.border, None)
     assert not torch.allclose(guess[0][:, band], holed[0][:, band])
 
-    # the estimate is read from it too, and blended in over the band as well
+    # the estimate is made to tile too, and blended in over the band as well
     plain = capture(photo, bundle, replace(opts, estimate_blend=0.0))[0]
     mixed = capture(photo, bundle, replace(opts, estimate_blend=0.5))[0]
     pix = hidden_pixels(128, 128, True, opts.border, None)
     assert (mixed.maps.basecolor[:, pix] - plain.maps.basecolor[:, pix]).abs().max() > 1e-3
     assert mixed.meta["options"]["border_fill"] == "offset"
+    # the estimate tiles, so the blend adds no seam (a capture blended beside a hole did)
+    assert seam_score(mixed.maps.height) < seam_score(plain.maps.height) + 0.1
     # a capture that does not tile is not changed by the option
     flat = replace(opts, tileable=False, estimate_blend=0.5)
     torch.testing.assert_close(capture(photo, bundle, flat)[0].maps.to_tensor(),
@@ -257,20 +258,3 @@ def test_the_border_fill_is_a_recommendation_and_a_flag(bundle, tmp_path):
     with pytest.raises(SystemExit) as e:  # argparse refuses the choice, before anything loads
         main([*args, "-o", str(tmp_path / "bad"), "--border-fill", "mirror"])
     assert e.value.code == 2 and not (tmp_path / "bad").exists()
-
-
-def test_the_estimator_reads_a_photo_that_tiles_wrapped_around(bundle):
-    # a photo that tiles has no edges: wrapped around by its whole size, the estimator reads
-    # exactly the middle of a 3 x 3 tiling; by 32 pixels, the edges come much closer to that
-    # than with the estimator's own padding, which draws a seam there
-    g = torch.Generator().manual_seed(5)
-    photo = upsample_wrapped(torch.rand(3, 16, 16, generator=g), 128, 128)  # smooth, and it tiles
-    tiled = estimate_maps(bundle.estimator, photo.repeat(1, 3, 3)).to_tensor()[:, 128:256, 128:256]
-    torch.testing.assert_close(estimate_maps(bundle.estimator, photo, wrap=128).to_tensor(), tiled)
-    edge = torch.ones(128, 128, dtype=torch.bool)
-    edge[4:-4, 4:-4] = False
-
-    def off(wrap: int) -> float:
-        return float((estimate_maps(bundle.estimator, photo, wrap=wrap).to_tensor() - tiled)[:, edge].abs().mean())
-
-    assert off(32) < 0.5 * off(0), (off(32), off(0))

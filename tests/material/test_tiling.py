@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from controlmat.material.seams import band_sharpness, seam_score
-from controlmat.material.tiling import offset_fill
+from controlmat.material.maps import MaterialMaps
+from controlmat.material.tiling import offset_fill, offset_fill_maps, quiet_cut
 
 
 def _gradient_noise(seed: int = 0, h: int = 96, w: int = 128) -> torch.Tensor:
@@ -41,12 +42,37 @@ def test_the_band_keeps_its_detail():
     assert band_sharpness(plain, 1 / 8) < 0.9
 
 
-def test_an_image_that_tiles_already_stays_close():
-    # a periodic image: its middle rolled onto the border continues it too, so the fill
-    # changes the band's pixels but not its statistics
+def test_an_image_that_tiles_already_stays_itself():
+    # rolled by a whole period, a periodic image is itself, and the fill (which keeps the
+    # contrast of one texture mixed with itself as it is) changes nothing
     g = torch.Generator().manual_seed(2)
-    x = torch.rand(3, 8, 8, generator=g).repeat(1, 8, 8)  # 64 x 64, period 8: rolling by 32 is itself
-    torch.testing.assert_close(offset_fill(x), x, atol=1e-5, rtol=0)
+    x = torch.rand(3, 8, 8, generator=g).repeat(1, 8, 8)  # 64 x 64, period 8
+    torch.testing.assert_close(offset_fill(x, cut=(32, 24)), x, atol=1e-5, rtol=0)
+
+
+def test_the_cut_avoids_an_edge_in_the_middle():
+    # tiles whose grout lines run through the middle: rolled by half, the wrap would step
+    # as hard as a grout line; the cut picks a quiet line beside it
+    g = torch.Generator().manual_seed(3)
+    x = 0.5 + 0.05 * torch.rand(1, 128, 128, generator=g)
+    x[:, :, 64] = 0.0
+    x[:, 64, :] = 0.0
+    cy, cx = quiet_cut(x)  # a cut at 64 or 65 puts the line's step on the wrap
+    assert cy not in (64, 65) and cx not in (64, 65) and abs(cx - 64) < 20
+    assert seam_score(offset_fill(x)) < 1.1 < seam_score(offset_fill(x, cut=(64, 64)))
+
+
+def test_a_material_is_filled_map_by_map_with_unit_normals():
+    g = torch.Generator().manual_seed(4)
+    maps = MaterialMaps.from_tensor(torch.rand(9, 64, 96, generator=g) * 2 - 1)
+    tiled = offset_fill_maps(maps)
+    assert tiled.shape == maps.shape
+    torch.testing.assert_close(tiled.normal.norm(dim=0), torch.ones(64, 96), atol=1e-5, rtol=0)
+    torch.testing.assert_close(tiled.roughness[:, 8:-8, 8:-8], maps.roughness[:, 8:-8, 8:-8])
+    for name in ("basecolor", "height", "roughness"):
+        t = getattr(tiled, name)
+        assert 0 <= float(t.min()) and float(t.max()) <= 1
+        assert seam_score(t) < 1.2
 
 
 def test_too_small_an_image_is_refused():

@@ -42,27 +42,17 @@ def two_pass(options, has_region: bool) -> bool:
 
 
 def fills_border(options) -> bool:
-    """Whether a tileable capture's guess and blended estimate are read from the photo made
-    to tile (``--border-fill offset``, material.tiling): the band is then no hole in them."""
+    """Whether a tileable capture's guess and blended estimate are made to tile
+    (``--border-fill offset``, material.tiling): the band is then no hole in them."""
     return bool(options.tileable) and options.border_fill == "offset"
 
 
-#: Pixels wrapped around the photo made to tile before the estimator reads it (its own zero
-#: padding would draw a seam that a capture from 0.2 T, and the blend, keep).
-ESTIMATE_WRAP_PX = 32
+def tiled_guess(maps: MaterialMaps, options) -> MaterialMaps:
+    """A guess (or the estimate to blend in) as a tileable capture from it starts: made to
+    tile by the offset fill (material.tiling) when :func:`fills_border`, else itself."""
+    from controlmat.material.tiling import offset_fill_maps
 
-
-def estimate_wrap(options, w: int, h: int) -> int:
-    """The wrap-around the estimator reads a (w, h) guess source with (0: none)."""
-    return ESTIMATE_WRAP_PX if options is not None and fills_border(options) and min(w, h) >= 2 * ESTIMATE_WRAP_PX else 0
-
-
-def guess_source(image: torch.Tensor, options) -> torch.Tensor:
-    """``image`` (a photo, at the size it is read at) as the guess and the estimate read it:
-    made to tile first when :func:`fills_border`."""
-    from controlmat.material.tiling import offset_fill
-
-    return offset_fill(image, options.border) if fills_border(options) else image
+    return offset_fill_maps(maps, options.border) if fills_border(options) else maps
 
 
 def hidden_latent(options, region: torch.Tensor | None, lh: int, lw: int) -> torch.Tensor:
@@ -102,16 +92,16 @@ def hidden_pixels(w: int, h: int, tileable: bool, border: float, region: torch.T
 def estimate_at(estimator, photo: torch.Tensor, w: int, h: int, options=None, *, upsample: bool = True) -> MaterialMaps:
     """The estimator's maps for ``photo`` at (w, h), read at most MAX_ESTIMATE_PX on the
     long side and upsampled from there (``upsample=False``: left at that size, for
-    :func:`blend_estimate` to upsample one map at a time); from the photo made to tile if
-    ``options`` say so (:func:`guess_source`)."""
+    :func:`blend_estimate` to upsample one map at a time); made to tile if ``options`` say so
+    (:func:`tiled_guess`)."""
     from controlmat.models.estimator import estimate_maps
 
     scale = min(1.0, MAX_ESTIMATE_PX / max(w, h))
     ew, eh = max(1, round(w * scale)), max(1, round(h * scale))
     device = next(estimator.parameters()).device
-    small = resize_image(photo, ew, eh).float()
-    small = guess_source(small, options) if options is not None else small
-    maps = estimate_maps(estimator, small.to(device), wrap=estimate_wrap(options, ew, eh))
+    maps = estimate_maps(estimator, resize_image(photo, ew, eh).float().to(device))
+    if options is not None:
+        maps = tiled_guess(maps, options)
     if (ew, eh) == (w, h) or not upsample:
         return maps
     wrap = options is not None and fills_border(options)

@@ -121,20 +121,13 @@ class MapEstimator(nn.Module):
         return torch.cat([out[:, :3] + photo * 2 - 1, out[:, 3:]], dim=1)
 
 
-def estimate_maps(estimator: MapEstimator, photo: torch.Tensor, wrap: int = 0):
-    """(3, H, W) sRGB photo -> MaterialMaps: the estimator's maps at the photo's size.
-    ``wrap`` > 0: the photo tiles, and the estimator reads it padded by that many pixels
-    wrapped around from the other side (its own padding would draw a seam at the edges)."""
+def estimate_maps(estimator: MapEstimator, photo: torch.Tensor):
+    """(3, H, W) sRGB photo -> MaterialMaps: the estimator's maps at the photo's size."""
     from controlmat.material.maps import MaterialMaps
 
     dtype = next(estimator.parameters()).dtype
-    x = photo[None].to(dtype)
-    if wrap:
-        x = F.pad(x, (wrap, wrap, wrap, wrap), mode="circular")
     with torch.no_grad():
-        x = estimator(x).float()[0]
-    if wrap:
-        x = x[:, wrap:-wrap, wrap:-wrap]
+        x = estimator(photo[None].to(dtype)).float()[0]
     return MaterialMaps.from_tensor(x.cpu(), meta={"method": "estimator"})
 
 
