@@ -13,12 +13,15 @@ SAMPLERS = ("ddim", "dpm", "unipc")
 PRECISIONS = ("fp32", "bf16")
 #: What the denoising starts from (pipeline).
 INIT_MODES = ("mean", "noise", "photo", "heuristic", "levels", "estimate", "estimator")
-#: What a tileable capture from a guess starts its border band from (pipeline, diffusion.blend):
-#: - mean: the latents' channel means (the photo's own border does not tile);
-#: - offset: the guess read from the photo made to tile by material.tiling.offset_fill (its
-#:   middle rolled onto the border, cross-faded), so the band starts with the photo's texture;
-#:   the direct estimate is read from it too, and blended in over the band as well.
-BORDER_FILLS = ("mean", "offset")
+#: What a tileable capture starts its border band from (pipeline, diffusion.blend):
+#: - mean: the latents' channel means (the photo's own border does not tile), the band
+#:   masked for the model to redraw (Sec. 5.2);
+#: - offset: the first guess and the blended estimate made to tile by the offset fill
+#:   (material.tiling: a quiet line from the middle rolled onto the border, cross-faded), the
+#:   band still masked: the model redraws it from the estimate's texture;
+#: - photo: as offset, and the model sees the photo made to tile in the band, not a mask:
+#:   the band is captured from the filled photo as the rest is from the photo.
+BORDER_FILLS = ("mean", "offset", "photo")
 #: Patched diffusion (diffusion.patching).
 PATCH_MODES = ("grid", "overlap", "full")
 #: Patched VAE decoding (diffusion.decode).

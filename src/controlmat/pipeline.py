@@ -21,10 +21,13 @@ import torch
 from controlmat.choices import INIT_MODES, MAX_SIZE, MIN_SIZE, SIZE_UNIT, round_size  # noqa: F401 (re-exported)
 from controlmat.diffusion.blend import (
     blend_estimate,
+    cut_at,
     estimate_at,
     fills_border,
+    fills_photo,
     hidden_latent,
     hidden_pixels,
+    photo_cut,
     tiled_guess,
     two_pass,
 )
@@ -62,6 +65,7 @@ from controlmat.errors import InputError
 from controlmat.material.colour import match_photo_colour
 from controlmat.material.maps import MaterialMaps, MaterialMean, resize_image, snap_opacity
 from controlmat.material.seams import tiling_scores
+from controlmat.material.tiling import offset_fill
 from controlmat.models.bundle import Bundle
 from controlmat.models.controlnet import predict_noise
 from controlmat.models.presets import DOWNSAMPLE, LATENT_CHANNELS
@@ -132,11 +136,15 @@ SPATIAL_DTYPE = torch.float16
 
 
 def spatial_condition(photo: torch.Tensor, w: int, h: int, tileable: bool, border: float,
-                      region: torch.Tensor | None = None) -> PhotoCondition:
+                      region: torch.Tensor | None = None, fill_cut: tuple[float, float] | None = None) -> PhotoCondition:
     """The spatial condition at (w, h) (Sec. 5.2): the photo resized (no copy when it has
     that size already), cut into patches on demand; ``region``, a user's inpainting mask
-    ((H, W) bool at any size), masked as well."""
-    return PhotoCondition(resize_image(photo, w, h), tileable, border, dtype=SPATIAL_DTYPE,
+    ((H, W) bool at any size), masked as well. ``fill_cut`` (``--border-fill photo``): the
+    photo made to tile, cut there (diffusion.blend.photo_cut), and its band not masked."""
+    small = resize_image(photo, w, h)
+    if tileable and fill_cut is not None:
+        small, tileable = offset_fill(small, border, cut=cut_at(fill_cut, h, w)), False
+    return PhotoCondition(small, tileable, border, dtype=SPATIAL_DTYPE,
                           region=None if region is None else region_at(region, w, h))
 
 
@@ -281,9 +289,9 @@ def guess_latent(bundle: Bundle, photo: torch.Tensor, w: int, h: int, options: S
     elif options.init == "estimator":
         from controlmat.models.estimator import estimate_maps
 
-        maps = tiled_guess(estimate_maps(bundle.estimator, small.to(device)), options)
+        maps = tiled_guess(estimate_maps(bundle.estimator, small.to(device)), options, small)
     else:
-        maps = tiled_guess(trivial(small) if options.init == "photo" else heuristic(small), options)
+        maps = tiled_guess(trivial(small) if options.init == "photo" else heuristic(small), options, small)
     z = _encode(bundle, maps.to_tensor()[None].to(device), options)
     hidden = hidden_pixels(z.shape[-1], z.shape[-2], options.tileable and not fills_border(options), options.border, region)
     if hidden is not None:
@@ -407,8 +415,10 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
         emb = bundle.encoder.embed(seen[None])
         tokens, null = bundle.encoder.tokens(emb), bundle.encoder.null_tokens(1)
 
+    fill_cut = photo_cut(photo, options) if fills_photo(options) else None
+
     def cond_at(w: int, h: int) -> Condition:
-        return Condition(tokens, null, spatial_condition(photo, w, h, options.tileable, options.border, region))
+        return Condition(tokens, null, spatial_condition(photo, w, h, options.tileable, options.border, region, fill_cut))
 
     guesses: dict[tuple[int, int], torch.Tensor] = {}  # one guess for all samples
     # one estimate to blend in, for all samples; the guess of that size reads it too

@@ -202,6 +202,7 @@ def test_a_tileable_capture_takes_the_models_tileable_recommendations(bundle, tm
 
 
 def test_the_offset_fill_starts_the_border_from_the_photo_made_to_tile(bundle, tmp_path):
+    from controlmat.diffusion.blend import cut_at, photo_cut
     from controlmat.material.seams import seam_score
     from controlmat.material.tiling import offset_fill_maps
     from controlmat.pipeline import _encode, guess_latent, model_defaults
@@ -211,7 +212,8 @@ def test_the_offset_fill_starts_the_border_from_the_photo_made_to_tile(bundle, t
                                           init="estimator", start=0.3, base=128, border_fill="offset"), bundle)
     # the guess is the photo's estimate made to tile, the band included (no hole of means)
     guess = guess_latent(bundle, photo, 128, 128, opts)
-    want = _encode(bundle, offset_fill_maps(estimate_maps(bundle.estimator, photo)).to_tensor()[None], opts)
+    cut = cut_at(photo_cut(photo, opts), 128, 128)
+    want = _encode(bundle, offset_fill_maps(estimate_maps(bundle.estimator, photo), cut=cut).to_tensor()[None], opts)
     torch.testing.assert_close(guess, want)
     holed = guess_latent(bundle, photo, 128, 128, replace(opts, border_fill="mean"))
     band = hidden_pixels(16, 16, True, opts.border, None)
@@ -231,6 +233,32 @@ def test_the_offset_fill_starts_the_border_from_the_photo_made_to_tile(bundle, t
                                capture(photo, bundle, replace(flat, border_fill="mean"))[0].maps.to_tensor())
     with pytest.raises(InputError, match="--border-fill"):
         SamplingOptions(border_fill="mirror").check()
+
+
+def test_the_photo_fill_shows_the_model_the_photo_made_to_tile(bundle, monkeypatch):
+    from controlmat.diffusion.blend import cut_at, photo_cut
+    from controlmat.material.tiling import offset_fill
+    from controlmat.pipeline import spatial_condition
+
+    photo = torch.rand(3, 128, 128, generator=torch.Generator().manual_seed(6))
+    masked = spatial_condition(photo, 128, 128, True, 1 / 16).materialize()
+    o = SamplingOptions(tileable=True, border_fill="photo")
+    cut = photo_cut(photo, o)
+    filled = spatial_condition(photo, 128, 128, True, 1 / 16, fill_cut=cut).materialize()
+    masked, filled = masked[0], filled[0]
+    assert masked[3, :8].eq(1).all() and filled[3].eq(0).all()  # the mask channel: the band, then nothing
+    want = offset_fill(photo, 1 / 16, cut=cut_at(cut, 128, 128)) * 2 - 1
+    torch.testing.assert_close(filled[:3].float(), want, atol=2e-3, rtol=0)  # (float16)
+    # a capture asks for it in photo mode only, with the photo's cut
+    import controlmat.pipeline as pipeline
+
+    seen, real = [], pipeline.spatial_condition
+    monkeypatch.setattr(pipeline, "spatial_condition", lambda *a, **k: seen.append(a[-1]) or real(*a, **k))
+    opts = SamplingOptions(size=(128, 128), steps=2, seed=0, tileable=True, guidance=1.0, colour="off",
+                           init="estimator", start=0.3, base=128, estimate_blend=0.5)
+    capture(photo, bundle, replace(opts, border_fill="offset"))
+    capture(photo, bundle, replace(opts, border_fill="photo"))
+    assert seen == [None, cut]
 
 
 def test_the_border_fill_is_a_recommendation_and_a_flag(bundle, tmp_path):

@@ -78,3 +78,35 @@ def test_a_material_is_filled_map_by_map_with_unit_normals():
 def test_too_small_an_image_is_refused():
     with pytest.raises(ValueError, match="too small"):
         offset_fill(torch.rand(3, 8, 8), 1 / 3)
+
+
+def _reference_fill(x: torch.Tensor, bands: tuple[int, int], cut: tuple[int, int]) -> torch.Tensor:
+    """The fill computed over the whole image, as the module describes it."""
+    from controlmat.material.tiling import MAX_GAIN, _local_mean
+
+    def fade(x, dim, c):
+        n, band = x.shape[dim], bands[dim]
+        other = x.roll(n - c, dims=dim)
+        i = torch.arange(n)
+        w = (torch.minimum(i, n - 1 - i).float() / band).clamp(0, 1)
+        w = w.view(-1, 1) if dim == -2 else w.view(1, -1)
+        r = max(1, band // 2)
+
+        def local(t):
+            return _local_mean(_local_mean(t, r, -1), r, -2)
+
+        mx, mo = local(x), local(other)
+        dx, do = x - mx, other - mo
+        sx, so = local(dx * dx).clamp_min(0).sqrt(), local(do * do).clamp_min(0).sqrt()
+        got = (w**2 * sx**2 + (1 - w) ** 2 * so**2 + 2 * w * (1 - w) * local(dx * do)).clamp_min(0).sqrt()
+        gain = ((w * sx + (1 - w) * so) / got.clamp_min(1e-6)).clamp(1.0, MAX_GAIN)
+        return w * mx + (1 - w) * mo + (w * dx + (1 - w) * do) * gain
+
+    return fade(fade(x, -1, cut[1]), -2, cut[0])  # bands: (rows, columns), indexed by dim -2, -1
+
+
+def test_the_strips_give_what_the_whole_image_gives():
+    g = torch.Generator().manual_seed(6)
+    x = torch.rand(3, 80, 112, generator=g)
+    got = offset_fill(x, 1 / 16, lo=None, hi=None, cut=(37, 50))
+    torch.testing.assert_close(got, _reference_fill(x, (5, 7), (37, 50)), atol=1e-5, rtol=1e-5)

@@ -209,10 +209,11 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
                         "from t = F x T, then everything from --start (default: the model's recommended, else "
                         "one pass from --start)")
     p.add_argument("--border-fill", choices=list(BORDER_FILLS), default=None,
-                   help="--tileable from a guess: start the border band from the latents' means (mean), or "
-                        "read the guess and the blended estimate from the photo made to tile, its middle "
-                        "rolled onto the border and cross-faded (offset) (default: the model's recommended, "
-                        "else mean)")
+                   help="--tileable: start the border band from the latents' means, masked for the model to "
+                        "redraw (mean, the paper's); from the guess and blended estimate made to tile, their "
+                        "middle rolled onto the border and cross-faded, still masked (offset); or as offset, "
+                        "with the model seeing the photo made to tile there, not a mask (photo) (default: the "
+                        "model's recommended, else mean)")
     p.add_argument("--estimate-blend", type=float, default=None, metavar="W",
                    help="capture: blend the model's direct estimate into the final maps at W (0-1): lower "
                         "error, less detail; never in the tile border or the --mask region (default: the "

@@ -43,16 +43,47 @@ def two_pass(options, has_region: bool) -> bool:
 
 def fills_border(options) -> bool:
     """Whether a tileable capture's guess and blended estimate are made to tile
-    (``--border-fill offset``, material.tiling): the band is then no hole in them."""
-    return bool(options.tileable) and options.border_fill == "offset"
+    (``--border-fill offset`` or ``photo``, material.tiling): the band is then no hole in them."""
+    return bool(options.tileable) and options.border_fill in ("offset", "photo")
 
 
-def tiled_guess(maps: MaterialMaps, options) -> MaterialMaps:
+def fills_photo(options) -> bool:
+    """Whether the model sees the photo made to tile in the band, not a masked band
+    (``--border-fill photo``)."""
+    return bool(options.tileable) and options.border_fill == "photo"
+
+
+#: The long side at which the photo's quiet lines are looked for (:func:`photo_cut`).
+CUT_PX = 512
+
+
+def photo_cut(photo: torch.Tensor, options) -> tuple[float, float]:
+    """Where the offset fill cuts, as fractions of the height and width: the photo's quiet
+    lines (material.tiling.quiet_cut), so that the guess, the estimate and the photo the
+    model sees are all cut at the same place, at any size."""
+    from controlmat.material.tiling import quiet_cut
+
+    h, w = photo.shape[-2:]
+    scale = min(1.0, CUT_PX / max(h, w))
+    small = resize_image(photo, max(8, round(w * scale)), max(8, round(h * scale)))
+    cy, cx = quiet_cut(small, options.border)
+    return cy / small.shape[-2], cx / small.shape[-1]
+
+
+def cut_at(cut: tuple[float, float], h: int, w: int) -> tuple[int, int]:
+    """:func:`photo_cut`'s fractions as the lines of an (h, w) image."""
+    return round(cut[0] * h), round(cut[1] * w)
+
+
+def tiled_guess(maps: MaterialMaps, options, photo: torch.Tensor) -> MaterialMaps:
     """A guess (or the estimate to blend in) as a tileable capture from it starts: made to
-    tile by the offset fill (material.tiling) when :func:`fills_border`, else itself."""
+    tile by the offset fill (material.tiling), cut where ``photo`` is quiet, when
+    :func:`fills_border`; else itself."""
     from controlmat.material.tiling import offset_fill_maps
 
-    return offset_fill_maps(maps, options.border) if fills_border(options) else maps
+    if not fills_border(options):
+        return maps
+    return offset_fill_maps(maps, options.border, cut=cut_at(photo_cut(photo, options), *maps.shape))
 
 
 def hidden_latent(options, region: torch.Tensor | None, lh: int, lw: int) -> torch.Tensor:
@@ -101,7 +132,7 @@ def estimate_at(estimator, photo: torch.Tensor, w: int, h: int, options=None, *,
     device = next(estimator.parameters()).device
     maps = estimate_maps(estimator, resize_image(photo, ew, eh).float().to(device))
     if options is not None:
-        maps = tiled_guess(maps, options)
+        maps = tiled_guess(maps, options, photo)
     if (ew, eh) == (w, h) or not upsample:
         return maps
     wrap = options is not None and fills_border(options)

@@ -35,26 +35,37 @@ def _local_mean(x: torch.Tensor, radius: int, dim: int) -> torch.Tensor:
 
 
 def _fade_axis(x: torch.Tensor, band: int, dim: int, cut: int) -> torch.Tensor:
+    """``x`` with its first and last ``band`` lines along ``dim`` cross-faded to the lines
+    from ``cut`` on (line ``cut`` lands on the first line, ``cut - 1`` on the last: they meet
+    across the wrap). Only a strip around the band is computed (at 4K the whole image's
+    temporaries would be gigabytes): the band and, on each side, the reach of a box blur of
+    a box blur (the local deviation is the blurred square of the deviation from the blur)."""
     n = x.shape[dim]
-    other = x.roll(n - cut, dims=dim)  # line ``cut`` first, line cut - 1 last: they meet across the wrap
-    i = torch.arange(n, device=x.device)
-    # 0 on the first and last line (so both ends are the rolled image's), 1 from the band in
-    w = (torch.minimum(i, n - 1 - i).to(x.dtype) / band).clamp(0, 1)
-    w = w.view(-1, 1) if dim == -2 else w.view(1, -1)
     radius = max(1, band // 2)
+    m = min(band + 2 * radius, n // 2)
+    lines = torch.cat([torch.arange(n - m, n), torch.arange(0, m)]).to(x.device)  # contiguous across the wrap
+    xs = x.index_select(dim, lines)
+    other = x.index_select(dim, (lines + cut) % n)
+    # 0 on the first and last line (so both ends are the rolled image's), 1 from the band in
+    w = (torch.minimum(lines, n - 1 - lines).to(x.dtype) / band).clamp(0, 1)
+    w = w.view(-1, 1) if dim == -2 else w.view(1, -1)
 
-    def local(t: torch.Tensor) -> torch.Tensor:
+    def local(t: torch.Tensor) -> torch.Tensor:  # the strip's ends are not neighbours: only its middle is kept
         return _local_mean(_local_mean(t, radius, -1), radius, -2)
 
-    mx, mo = local(x), local(other)
-    dx, do = x - mx, other - mo
+    mx, mo = local(xs), local(other)
+    dx, do = xs - mx, other - mo
     sx, so = local(dx * dx).clamp_min(0).sqrt(), local(do * do).clamp_min(0).sqrt()
     mixed = w * dx + (1 - w) * do
     # the mix's local deviation brought back to the weighted mean of the two (two unrelated
     # textures at half weight each would lose 1 - 1/sqrt(2) of it; one texture twice, none)
     got = (w**2 * sx**2 + (1 - w) ** 2 * so**2 + 2 * w * (1 - w) * local(dx * do)).clamp_min(0).sqrt()
     gain = ((w * sx + (1 - w) * so) / got.clamp_min(1e-6)).clamp(1.0, MAX_GAIN)
-    return w * mx + (1 - w) * mo + mixed * gain
+    faded = w * mx + (1 - w) * mo + mixed * gain
+    keep = slice(m - band, m + band)  # the band's lines, n - band .. n - 1 and 0 .. band - 1
+    out = x.clone()
+    out.index_copy_(dim, lines[keep], faded.narrow(dim, keep.start, keep.stop - keep.start))
+    return out
 
 
 def quiet_cut(image: torch.Tensor, fraction: float = 1 / 16) -> tuple[int, int]:
@@ -105,11 +116,12 @@ def offset_fill(image: torch.Tensor, fraction: float = 1 / 16, lo: float | None 
     return x.to(image.dtype)
 
 
-def offset_fill_maps(maps, fraction: float = 1 / 16):
-    """A material (MaterialMaps) made to tile map by map, with one cut for all (the quiet
-    lines of its basecolor, normal and height together); the normal renormalised."""
+def offset_fill_maps(maps, fraction: float = 1 / 16, cut: tuple[int, int] | None = None):
+    """A material (MaterialMaps) made to tile map by map, with one cut for all (default: the
+    quiet lines of its basecolor, normal and height together); the normal renormalised."""
     from controlmat.material.maps import renormalize
 
-    cut = quiet_cut(torch.cat([maps.basecolor, maps.normal, maps.height]), fraction)
+    if cut is None:
+        cut = quiet_cut(torch.cat([maps.basecolor, maps.normal, maps.height]), fraction)
     return maps.apply(lambda t: offset_fill(t, fraction, cut=cut),
                       normal_fn=lambda n: renormalize(offset_fill(n, fraction, lo=None, hi=None, cut=cut)))
