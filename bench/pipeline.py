@@ -9,7 +9,7 @@ also shown so that a 50-step run can be estimated. Rows marked `full` decode the
 latent at once instead of by mean-matched patches. "working" is the peak less the input
 photo and the returned maps (float32, which on a CPU must live in the same memory): the
 memory the capture itself needs, the quantity the paper reports flat (14 GB at 2K and 4K).
-Run: .venv/bin/python bench/pipeline.py [--shipped] [--quick] [SIZE ...]
+Run: .venv/bin/python bench/pipeline.py [--shipped [--precision fp32|bf16]] [--quick] [SIZE ...]
 """
 
 from __future__ import annotations
@@ -55,8 +55,9 @@ def one(size: int, steps: int, decode_mode: str) -> dict:
             "working_gb": (peak - result - held) / 1e9}
 
 
-def shipped(size: int) -> dict:
-    """One capture with the shipped model's defaults: only the size and the seed are given."""
+def shipped(size: int, precision: str | None = None) -> dict:
+    """One capture with the shipped model's defaults: only the size and the seed (and
+    ``precision``, if given) are given."""
     import resource
 
     import torch
@@ -68,7 +69,7 @@ def shipped(size: int) -> dict:
     torch.set_grad_enabled(False)
     bundle = load_bundle(default_model_dir()).channels_last()
     photo = torch.rand(3, size, size, generator=torch.Generator().manual_seed(0))
-    options = SamplingOptions(size=(size, size), seed=0)
+    options = SamplingOptions(size=(size, size), seed=0, precision=precision)
     o = model_defaults(options, bundle)
     sched = schedule_of(bundle)
     t = time.perf_counter()
@@ -77,32 +78,44 @@ def shipped(size: int) -> dict:
     scales = r.meta["scales"]
     steps = [len(sched.timesteps(o.steps, o.start))] + [len(sched.timesteps(o.refine_steps or o.steps, o.strength))] * (
         len(scales) - 1)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    held = photo.untyped_storage().nbytes() + sum({getattr(r.maps, n).untyped_storage().data_ptr():
+                                                   getattr(r.maps, n).untyped_storage().nbytes()
+                                                   for n in ("basecolor", "normal", "height", "roughness", "metallic",
+                                                             "opacity")}.values())
     return {"size": size, "seconds": dt, "sampler": o.sampler, "steps": steps, "patches": r.meta["patches_denoised"],
-            "peak_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e9}
+            "peak_gb": peak / 1e9, "working_gb": (peak - held) / 1e9, "precision": o.precision}
 
 
-def main_shipped(sizes: list[int]) -> None:
-    print("shipped model, its default sampling; "
+def main_shipped(sizes: list[int], precision: str | None) -> None:
+    print(f"shipped model, its default sampling{'; --precision ' + precision if precision else ''}; "
           f"{os.cpu_count()} cores, torch threads {os.environ.get('OMP_NUM_THREADS', 'default')}\n")
-    print("| size | sampler | steps per scale | patches denoised | time (s) | peak RSS (GB) |")
-    print("|---|---|---|---|---|---|")
+    print("| size | sampler | steps per scale | patches denoised | time (s) | peak RSS (GB) | working (GB) |")
+    print("|---|---|---|---|---|---|---|")
+    done = {}
     for size in sizes:
-        proc = subprocess.run([sys.executable, __file__, "--shipped-row", str(size)], capture_output=True, text=True,
-                              env={**os.environ, "PYTHONWARNINGS": "ignore"})
+        proc = subprocess.run([sys.executable, __file__, "--shipped-row", str(size), precision or "default"],
+                              capture_output=True, text=True, env={**os.environ, "PYTHONWARNINGS": "ignore"})
         if proc.returncode != 0:
-            print(f"| {size} | failed: {(proc.stderr.strip().splitlines() or ['?'])[-1][:80]} | | | | |", flush=True)
+            print(f"| {size} | failed: {(proc.stderr.strip().splitlines() or ['?'])[-1][:80]} | | | | | |", flush=True)
             continue
-        r = json.loads(proc.stdout.strip().splitlines()[-1])
+        r = done[size] = json.loads(proc.stdout.strip().splitlines()[-1])
         print(f"| {size} | {r['sampler']} | {' + '.join(map(str, r['steps']))} | {r['patches']} | {r['seconds']:.1f} "
-              f"| {r['peak_gb']:.2f} |", flush=True)
+              f"| {r['peak_gb']:.2f} | {r['working_gb']:.2f} |", flush=True)
+    a, b = done.get(2048), done.get(4096)
+    if a and b:
+        print(f"\n4K / 2K: time {b['seconds'] / a['seconds']:.2f}x (goal at most 4.5x), peak RSS "
+              f"{b['peak_gb'] / a['peak_gb']:.2f}x, working memory (less the photo and the returned maps) "
+              f"{b['working_gb'] / a['working_gb']:.2f}x (goal 1.3x)")
 
 
 def main() -> None:
     if sys.argv[1:2] == ["--shipped-row"]:
-        print(json.dumps(shipped(int(sys.argv[2]))))
+        print(json.dumps(shipped(int(sys.argv[2]), None if sys.argv[3] == "default" else sys.argv[3])))
         return
     if "--shipped" in sys.argv:
-        main_shipped([int(a) for a in sys.argv[1:] if a.isdigit()] or [512, 1024, 2048, 4096])
+        precision = sys.argv[sys.argv.index("--precision") + 1] if "--precision" in sys.argv else None
+        main_shipped([int(a) for a in sys.argv[1:] if a.isdigit()] or [512, 1024, 2048, 4096], precision)
         return
     if sys.argv[1:2] == ["--row"]:
         print(json.dumps(one(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4])))

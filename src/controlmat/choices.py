@@ -8,8 +8,8 @@ from controlmat.errors import InputError
 COLOUR_MODES = ("off", "mean", "local", "detail", "photo")
 #: Samplers (diffusion.sampler): DDIM (the paper's), DPM-Solver++ 2M, UniPC.
 SAMPLERS = ("ddim", "dpm", "unipc")
-#: The denoiser's arithmetic (pipeline): float32, or bfloat16 autocast (faster on CPUs and
-#: GPUs that have it; bench/models.py, bench/studies/precision.py).
+#: The denoiser's arithmetic (pipeline): float32, or bfloat16 autocast (for CPUs and GPUs
+#: with bfloat16 units; on an AVX2 CPU without them it is several times slower).
 PRECISIONS = ("fp32", "bf16")
 #: What the denoising starts from (pipeline).
 INIT_MODES = ("mean", "noise", "photo", "heuristic", "levels", "estimate", "estimator")

@@ -6,8 +6,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from controlmat.material.seams import band_sharpness, seam_score
 from controlmat.material.maps import MaterialMaps
+from controlmat.material.seams import band_sharpness, seam_score
 from controlmat.material.tiling import offset_fill, offset_fill_maps, quiet_cut
 
 

@@ -187,8 +187,9 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
                    help="ddim (the paper's), dpm (DPM-Solver++ 2M) or unipc: the multistep solvers reach DDIM's "
                         "result in fewer --steps (default: the model's recommended, else ddim)")
     p.add_argument("--precision", choices=list(PRECISIONS), default=None,
-                   help="the denoiser's arithmetic: fp32, or bf16 (bfloat16 autocast: faster where the CPU or "
-                        "GPU has it, results differ slightly) (default: the model's recommended, else fp32)")
+                   help="the denoiser's arithmetic: fp32, or bf16 (bfloat16 autocast, for a CPU or GPU with "
+                        "bfloat16 units; results differ slightly, and without those units it is several times "
+                        "slower) (default: the model's recommended, else fp32)")
     p.add_argument("--guidance", type=float, default=None,
                    help="classifier-free guidance scale (default: the model's recommended, else 3.0)")
     p.add_argument("--start", type=float, default=None,
