@@ -22,6 +22,7 @@ import torch.nn.functional as F
 
 from controlmat.choices import DECODE_MODES  # noqa: F401 (re-exported)
 from controlmat.material.maps import _resize_wrap
+from controlmat.material.seams import border_band  # noqa: F401 (re-exported)
 from controlmat.models.presets import DOWNSAMPLE
 
 Coder = Callable[[torch.Tensor], torch.Tensor]
@@ -176,11 +177,6 @@ def upsample_latent(z: torch.Tensor, factor: int = 2) -> torch.Tensor:
     """Bilinear upsampling of a latent with wrap-around borders (multiscale, Sec. 5.3)."""
     h, w = z.shape[-2:]
     return _resize_wrap(z, h * factor, w * factor)
-
-
-def border_band(height: int, width: int, fraction: float = 1 / 16) -> tuple[int, int]:
-    """Rows and columns of the inpainting border band on each side (at least 1)."""
-    return max(1, round(height * fraction)), max(1, round(width * fraction))
 
 
 def border_mask(height: int, width: int, fraction: float = 1 / 16, dtype=torch.float32) -> torch.Tensor:

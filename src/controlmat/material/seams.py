@@ -12,6 +12,11 @@ import torch
 BAND_FRACTION = 1 / 16
 
 
+def border_band(height: int, width: int, fraction: float = BAND_FRACTION) -> tuple[int, int]:
+    """Rows and columns of the inpainting border band on each side (at least 1)."""
+    return max(1, round(height * fraction)), max(1, round(width * fraction))
+
+
 def seam_score(image: torch.Tensor, period: int = 1) -> float:
     """How visible the tiling seam of a (C, H, W) or (B, C, H, W) image is; 1.0 = none.
 
@@ -71,7 +76,7 @@ def band_sharpness(image: torch.Tensor, fraction: float = BAND_FRACTION) -> floa
     """
     x = image if image.dim() > 2 else image[None]
     h, w = x.shape[-2:]
-    by, bx = max(1, round(h * fraction)), max(1, round(w * fraction))
+    by, bx = border_band(h, w, fraction)
     if h <= 2 * by or w <= 2 * bx:
         raise ValueError(f"an image of {h}x{w} has no interior inside a border band of {by}x{bx}")
     lap = torch.zeros(h, w, dtype=torch.float64)

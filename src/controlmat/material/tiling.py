@@ -73,7 +73,7 @@ def quiet_cut(image: torch.Tensor, fraction: float = 1 / 16) -> tuple[int, int]:
     step from the line before (mean |difference| over the other axis and the channels, each
     channel's steps over their median) is at most the median step, among those at least
     2 bands from the edges. The wrap then steps as an ordinary line does."""
-    from controlmat.diffusion.decode import border_band
+    from controlmat.material.seams import border_band
 
     x = image.to(torch.float32).reshape(-1, *image.shape[-2:])
     h, w = x.shape[-2:]
@@ -101,7 +101,7 @@ def offset_fill(image: torch.Tensor, fraction: float = 1 / 16, lo: float | None 
     :func:`quiet_cut`) to the border (see the module). Columns first, then rows: the first
     pass's result wraps left to right, and rolling it by rows keeps that. Clamped to
     [lo, hi] (None: not clamped)."""
-    from controlmat.diffusion.decode import border_band
+    from controlmat.material.seams import border_band
 
     h, w = image.shape[-2:]
     by, bx = border_band(h, w, fraction)
