@@ -26,6 +26,15 @@ ROWS = [  # (size, steps, decode mode)
 ]
 
 
+def maps_bytes(maps) -> int:
+    """Bytes of the returned maps' storages (maps that share one storage counted once)."""
+    storages = {}
+    for name in ("basecolor", "normal", "height", "roughness", "metallic", "opacity"):
+        st = getattr(maps, name).untyped_storage()
+        storages[st.data_ptr()] = st.nbytes()
+    return sum(storages.values())
+
+
 def one(size: int, steps: int, decode_mode: str) -> dict:
     import resource
 
@@ -43,11 +52,7 @@ def one(size: int, steps: int, decode_mode: str) -> dict:
                                                decode_mode=decode_mode))[0]
     dt = time.perf_counter() - t
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-    storages = {}
-    for name in ("basecolor", "normal", "height", "roughness", "metallic", "opacity"):
-        st = getattr(r.maps, name).untyped_storage()
-        storages[st.data_ptr()] = st.nbytes()
-    result = sum(storages.values())
+    result = maps_bytes(r.maps)
     held = photo.untyped_storage().nbytes()
     return {"size": size, "steps": steps, "decode": decode_mode, "seconds": dt,
             "patches": r.meta["patches_denoised"], "scales": len(r.meta["scales"]),
@@ -79,10 +84,7 @@ def shipped(size: int, precision: str | None = None) -> dict:
     steps = [len(sched.timesteps(o.steps, o.start))] + [len(sched.timesteps(o.refine_steps or o.steps, o.strength))] * (
         len(scales) - 1)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-    held = photo.untyped_storage().nbytes() + sum({getattr(r.maps, n).untyped_storage().data_ptr():
-                                                   getattr(r.maps, n).untyped_storage().nbytes()
-                                                   for n in ("basecolor", "normal", "height", "roughness", "metallic",
-                                                             "opacity")}.values())
+    held = photo.untyped_storage().nbytes() + maps_bytes(r.maps)
     return {"size": size, "seconds": dt, "sampler": o.sampler, "steps": steps, "patches": r.meta["patches_denoised"],
             "peak_gb": peak / 1e9, "working_gb": (peak - held) / 1e9, "precision": o.precision}
 

@@ -10,6 +10,7 @@ ablations run from the CLI and benchmarks.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 import warnings
@@ -27,6 +28,7 @@ from controlmat.diffusion.blend import (
     fills_photo,
     hidden_latent,
     hidden_pixels,
+    hides_band,
     photo_cut,
     tiled_guess,
     two_pass,
@@ -118,11 +120,15 @@ def centre_square(photo: torch.Tensor) -> torch.Tensor:
 # --------------------------------------------------------------------------- model fn
 def _model_fn(bundle: Bundle, control_scale: float, use_control: bool, precision: str = "fp32"):
     dtype = next(bundle.unet.parameters()).dtype
+    device = next(bundle.unet.parameters()).device
+
+    def arithmetic():  # float32 as it is; bf16 under autocast
+        return torch.autocast(device.type, dtype=torch.bfloat16) if precision == "bf16" else contextlib.nullcontext()
 
     def fn(x: torch.Tensor, t: int, cond: Condition) -> torch.Tensor:
         tt = torch.full((x.shape[0],), t, dtype=torch.long, device=x.device)
         spatial = cond.spatial.to(dtype) if (use_control and cond.spatial is not None) else None
-        with torch.no_grad(), torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=precision == "bf16"):
+        with torch.no_grad(), arithmetic():
             eps = predict_noise(bundle.unet, bundle.controlnet if use_control else None, x.to(dtype), tt,
                                 cond.tokens.to(dtype), spatial, control_scale=control_scale)
         return eps.to(x.dtype)
@@ -273,13 +279,15 @@ def _encode(bundle: Bundle, x: torch.Tensor, options: SamplingOptions) -> torch.
 
 
 def guess_latent(bundle: Bundle, photo: torch.Tensor, w: int, h: int, options: SamplingOptions,
-                 region: torch.Tensor | None = None, estimate: MaterialMaps | None = None) -> torch.Tensor:
+                 region: torch.Tensor | None = None, estimate: MaterialMaps | None = None,
+                 cut: tuple[float, float] | None = None) -> torch.Tensor:
     """(1, C, h/8, w/8): the latent of the first guess that ``options.init`` names, made
     from the photo at (w, h). What the model inpaints is set to the latents' channel means
     (or 0): for a tileable capture the border band, so that the photo's own borders, which
     do not tile, are not planted there; and the user's ``region`` (an inpainting mask), so
     that what it covers (a highlight, a stain) is not planted either. ``estimate``: the
-    estimator's maps for this photo (diffusion.blend.estimate_at), used when they have this size."""
+    estimator's maps for this photo (diffusion.blend.estimate_at), used when they have this size;
+    ``cut``: where a border fill cuts (diffusion.blend.photo_cut; unset: found in the photo)."""
     from controlmat.baselines import heuristic, trivial
 
     device = next(bundle.unet.parameters()).device
@@ -289,11 +297,11 @@ def guess_latent(bundle: Bundle, photo: torch.Tensor, w: int, h: int, options: S
     elif options.init == "estimator":
         from controlmat.models.estimator import estimate_maps
 
-        maps = tiled_guess(estimate_maps(bundle.estimator, small.to(device)), options, small)
+        maps = tiled_guess(estimate_maps(bundle.estimator, small.to(device)), options, small, cut)
     else:
-        maps = tiled_guess(trivial(small) if options.init == "photo" else heuristic(small), options, small)
+        maps = tiled_guess(trivial(small) if options.init == "photo" else heuristic(small), options, small, cut)
     z = _encode(bundle, maps.to_tensor()[None].to(device), options)
-    hidden = hidden_pixels(z.shape[-1], z.shape[-2], options.tileable and not fills_border(options), options.border, region)
+    hidden = hidden_pixels(z.shape[-1], z.shape[-2], hides_band(options), options.border, region)
     if hidden is not None:
         mean = recommended(bundle).get("latent_mean")
         fill = mean_latent(mean, z) if mean else torch.zeros_like(z[:, :, :1, :1])
@@ -415,19 +423,20 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
         emb = bundle.encoder.embed(seen[None])
         tokens, null = bundle.encoder.tokens(emb), bundle.encoder.null_tokens(1)
 
-    fill_cut = photo_cut(photo, options) if fills_photo(options) else None
+    cut = photo_cut(photo, options) if fills_border(options) else None  # one cut for guess, estimate, photo
 
     def cond_at(w: int, h: int) -> Condition:
-        return Condition(tokens, null, spatial_condition(photo, w, h, options.tileable, options.border, region, fill_cut))
+        return Condition(tokens, null, spatial_condition(photo, w, h, options.tileable, options.border, region,
+                                                         cut if fills_photo(options) else None))
 
     guesses: dict[tuple[int, int], torch.Tensor] = {}  # one guess for all samples
     # one estimate to blend in, for all samples; the guess of that size reads it too
-    estimate = (estimate_at(bundle.estimator, photo.cpu(), *sizes[-1], options, upsample=False)
+    estimate = (estimate_at(bundle.estimator, photo.cpu(), *sizes[-1], options, upsample=False, cut=cut)
                 if options.estimate_blend > 0 else None)
 
     def guess_at(w: int, h: int) -> torch.Tensor:
         if (w, h) not in guesses:
-            guesses[(w, h)] = guess_latent(bundle, photo, w, h, options, region, estimate)
+            guesses[(w, h)] = guess_latent(bundle, photo, w, h, options, region, estimate, cut)
         return guesses[(w, h)]
 
     if options.init == "levels":
@@ -437,7 +446,7 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
                for k in range(options.samples)]
     for r in results:  # the estimate blended in and the colour anchoring, as the options say
         r.maps = blend_estimate(r.maps, estimate, options.estimate_blend, border=options.border, region=region,
-                                tileable=options.tileable and not fills_border(options), wrap=fills_border(options),
+                                tileable=hides_band(options), wrap=fills_border(options),
                                 inplace=True)
         ref = photo.cpu()
         if region is not None:  # inside the mask the capture is its own reference: the photo's pixels are not kept

@@ -23,7 +23,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from controlmat.material.maps import MaterialMaps, renormalize, resize_image
+from controlmat.material.maps import MaterialMaps, _resize_wrap, renormalize, resize_image
 
 #: The long side at which the estimator runs for the blend: at a larger output its estimate
 #: is upsampled (the diffusion adds the detail; at 4K the estimator's activations would
@@ -75,15 +75,22 @@ def cut_at(cut: tuple[float, float], h: int, w: int) -> tuple[int, int]:
     return round(cut[0] * h), round(cut[1] * w)
 
 
-def tiled_guess(maps: MaterialMaps, options, photo: torch.Tensor) -> MaterialMaps:
+def hides_band(options) -> bool:
+    """Whether the guess and the blended estimate leave the tile border band as a hole (a
+    tileable capture without a border fill): the means in the guess, no blend there."""
+    return bool(options.tileable) and not fills_border(options)
+
+
+def tiled_guess(maps: MaterialMaps, options, photo: torch.Tensor,
+                cut: tuple[float, float] | None = None) -> MaterialMaps:
     """A guess (or the estimate to blend in) as a tileable capture from it starts: made to
-    tile by the offset fill (material.tiling), cut where ``photo`` is quiet, when
-    :func:`fills_border`; else itself."""
+    tile by the offset fill (material.tiling) at ``cut`` (:func:`photo_cut`, which a capture
+    finds once; unset: found in ``photo``) when :func:`fills_border`; else itself."""
     from controlmat.material.tiling import offset_fill_maps
 
     if not fills_border(options):
         return maps
-    return offset_fill_maps(maps, options.border, cut=cut_at(photo_cut(photo, options), *maps.shape))
+    return offset_fill_maps(maps, options.border, cut=cut_at(cut or photo_cut(photo, options), *maps.shape))
 
 
 def hidden_latent(options, region: torch.Tensor | None, lh: int, lw: int) -> torch.Tensor:
@@ -120,11 +127,12 @@ def hidden_pixels(w: int, h: int, tileable: bool, border: float, region: torch.T
     return hidden
 
 
-def estimate_at(estimator, photo: torch.Tensor, w: int, h: int, options=None, *, upsample: bool = True) -> MaterialMaps:
+def estimate_at(estimator, photo: torch.Tensor, w: int, h: int, options=None, *, upsample: bool = True,
+                cut: tuple[float, float] | None = None) -> MaterialMaps:
     """The estimator's maps for ``photo`` at (w, h), read at most MAX_ESTIMATE_PX on the
     long side and upsampled from there (``upsample=False``: left at that size, for
-    :func:`blend_estimate` to upsample one map at a time); made to tile if ``options`` say so
-    (:func:`tiled_guess`)."""
+    :func:`blend_estimate` to upsample one map at a time); made to tile (at ``cut``) if
+    ``options`` say so (:func:`tiled_guess`)."""
     from controlmat.models.estimator import estimate_maps
 
     scale = min(1.0, MAX_ESTIMATE_PX / max(w, h))
@@ -132,7 +140,7 @@ def estimate_at(estimator, photo: torch.Tensor, w: int, h: int, options=None, *,
     device = next(estimator.parameters()).device
     maps = estimate_maps(estimator, resize_image(photo, ew, eh).float().to(device))
     if options is not None:
-        maps = tiled_guess(maps, options, photo)
+        maps = tiled_guess(maps, options, photo, cut)
     if (ew, eh) == (w, h) or not upsample:
         return maps
     wrap = options is not None and fills_border(options)
@@ -141,21 +149,10 @@ def estimate_at(estimator, photo: torch.Tensor, w: int, h: int, options=None, *,
 
 def fit_to(t: torch.Tensor, w: int, h: int, wrap: bool) -> torch.Tensor:
     """(C, h0, w0) at (w, h): itself, or bilinear, wrapping around the edges only where the
-    estimate tiles (read from the photo made to tile; the photo itself need not)."""
+    estimate tiles (made to tile; the photo itself need not)."""
     if t.shape[-2:] == (h, w):
         return t
-    return upsample_wrapped(t, w, h) if wrap else resize_image(t, w, h)
-
-
-def upsample_wrapped(t: torch.Tensor, w: int, h: int, pad: int = 2) -> torch.Tensor:
-    """(C, h0, w0) -> (C, h, w) bilinear, as if the image repeated around its edges."""
-    h0, w0 = t.shape[-2:]
-    fy, fx = h / h0, w / w0
-    big = F.interpolate(F.pad(t[None], (pad, pad, pad, pad), mode="circular"),
-                        size=(round((h0 + 2 * pad) * fy), round((w0 + 2 * pad) * fx)), mode="bilinear",
-                        align_corners=False)[0]
-    top, left = round(pad * fy), round(pad * fx)
-    return big[:, top : top + h, left : left + w]
+    return _resize_wrap(t, h, w) if wrap else resize_image(t, w, h)
 
 
 def blend_maps(maps: MaterialMaps, estimate: MaterialMaps, weight: torch.Tensor, *, wrap: bool = False,

@@ -18,6 +18,9 @@ from __future__ import annotations
 
 import torch
 
+from controlmat.material.relief import renormalize
+from controlmat.material.seams import border_band
+
 #: The most the fill strengthens the mixed detail (where the local deviation is near 0).
 MAX_GAIN = 2.0
 
@@ -73,8 +76,6 @@ def quiet_cut(image: torch.Tensor, fraction: float = 1 / 16) -> tuple[int, int]:
     step from the line before (mean |difference| over the other axis and the channels, each
     channel's steps over their median) is at most the median step, among those at least
     2 bands from the edges. The wrap then steps as an ordinary line does."""
-    from controlmat.material.seams import border_band
-
     x = image.to(torch.float32).reshape(-1, *image.shape[-2:])
     h, w = x.shape[-2:]
     by, bx = border_band(h, w, fraction)
@@ -101,8 +102,6 @@ def offset_fill(image: torch.Tensor, fraction: float = 1 / 16, lo: float | None 
     :func:`quiet_cut`) to the border (see the module). Columns first, then rows: the first
     pass's result wraps left to right, and rolling it by rows keeps that. Clamped to
     [lo, hi] (None: not clamped)."""
-    from controlmat.material.seams import border_band
-
     h, w = image.shape[-2:]
     by, bx = border_band(h, w, fraction)
     if h < 4 * by or w < 4 * bx:
@@ -119,8 +118,6 @@ def offset_fill(image: torch.Tensor, fraction: float = 1 / 16, lo: float | None 
 def offset_fill_maps(maps, fraction: float = 1 / 16, cut: tuple[int, int] | None = None):
     """A material (MaterialMaps) made to tile map by map, with one cut for all (default: the
     quiet lines of its basecolor, normal and height together); the normal renormalised."""
-    from controlmat.material.maps import renormalize
-
     if cut is None:
         cut = quiet_cut(torch.cat([maps.basecolor, maps.normal, maps.height]), fraction)
     return maps.apply(lambda t: offset_fill(t, fraction, cut=cut),
