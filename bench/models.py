@@ -4,7 +4,10 @@ Parameter counts per component and preset (``paper`` built on the meta device); 
 of one denoising step of the U-Net + ControlNet with a classifier-free-guidance batch of 2
 at a 64 x 64 latent (512 px) for ``small``; FLOPs counted with torch.utils.flop_counter
 divided by that time, beside the machine's measured float32 matmul rate. Variants:
-channels_last, bfloat16 autocast, torch.compile. Run: .venv/bin/python bench/models.py
+channels_last, bfloat16 autocast, torch.compile. "patches per call": the time per patch of
+a patched capture's calls (16 x 16 latent patches through U-Net + ControlNet, 40 x 40 ones
+through the VAE decoder) against the batch, on 1 thread and all, which sizes the default
+batches (diffusion.options.patch_batch, decode_batch). Run: .venv/bin/python bench/models.py
 """
 
 from __future__ import annotations
@@ -107,6 +110,36 @@ def step_table() -> None:
         print(f"| {name} | {s:.3f} | {flops / s / 1e9:.1f} | {100 * flops / s / 1e9 / rate:.0f}% |")
 
 
+def batch_table() -> None:
+    from controlmat.models.vae import decode as vae_decode
+
+    torch.set_grad_enabled(False)
+    b = build_bundle("small").eval().channels_last()
+    p = b.preset.unet.sample_size
+    threads = torch.get_num_threads()
+    print(f"\npatches per call, small preset: ms per patch ({p} x {p} latent patches through U-Net + ControlNet, "
+          "40 x 40 through the VAE decoder)")
+    print("| threads | network | " + " | ".join(f"batch {n}" for n in (1, 2, 4, 8, 16, 32, 64)) + " |")
+    print("|---|---|" + "---|" * 7)
+    for n_threads in sorted({1, threads}):
+        torch.set_num_threads(n_threads)
+        cells = []
+        for n in (1, 2, 4, 8, 16, 32, 64):
+            z = torch.randn(n, 14, p, p).to(memory_format=torch.channels_last)
+            cond = torch.rand(n, 4, 8 * p, 8 * p)
+            tokens = b.encoder(torch.rand(n, 3, 128, 128))
+            t = torch.full((n,), 500)
+            cells.append(step_time(lambda: predict_noise(b.unet, b.controlnet, z, t, tokens, cond)) / n)
+        print(f"| {n_threads} | denoiser | " + " | ".join(f"{1000 * c:.1f}" for c in cells) + " |", flush=True)
+        cells = []
+        for n in (1, 2, 4, 8):
+            z = torch.randn(n, 14, 40, 40)
+            cells.append(step_time(lambda: vae_decode(b.vae, z)) / n)
+        print(f"| {n_threads} | decoder | " + " | ".join(f"{1000 * c:.0f}" for c in cells) + " | | | |", flush=True)
+    torch.set_num_threads(threads)
+
+
 if __name__ == "__main__":
     param_table()
     step_table()
+    batch_table()

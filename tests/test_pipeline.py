@@ -191,6 +191,29 @@ def test_out_of_memory_retries_with_a_smaller_batch():
         _with_oom_retry(always, SamplingOptions(max_batch=2))
 
 
+def test_patch_batches_are_sized_to_the_device_and_an_explicit_batch_is_kept(tiny):
+    from controlmat.diffusion.options import decode_batch, model_defaults, patch_batch
+
+    threads = torch.get_num_threads()
+    cpu = torch.device("cpu")
+    try:
+        for n, want in ((1, 16), (2, 32), (4, 64), (16, 128)):
+            torch.set_num_threads(n)
+            assert patch_batch(cpu) == want
+    finally:
+        torch.set_num_threads(threads)
+    assert patch_batch(torch.device("cuda")) == 32
+    filled = model_defaults(SamplingOptions(), tiny)
+    assert filled.max_batch == patch_batch(cpu)
+    assert model_defaults(SamplingOptions(max_batch=3), tiny).max_batch == 3
+    # the decoder's batch: two on a CPU (its patches are large), half the denoiser's on a GPU
+    assert decode_batch(replace(filled, max_batch=32), cpu) == 2
+    assert decode_batch(replace(filled, max_batch=1), cpu) == 1
+    assert decode_batch(replace(filled, max_batch=32), torch.device("cuda")) == 16
+    with pytest.raises(InputError, match="max_batch"):
+        SamplingOptions(max_batch=0).check()
+
+
 # ----------------------------------------------------------------------------- CLI
 def write_photo(path, h=80, w=80, seed=0):
     arr = (np.random.default_rng(seed).random((h, w, 3)) * 255).astype(np.uint8)

@@ -46,6 +46,7 @@ from controlmat.diffusion.options import (  # noqa: F401 (re-exported: the pipel
     Progress,
     Result,
     SamplingOptions,
+    decode_batch,
     model_defaults,
     recommended,
     with_oom_retry,
@@ -334,7 +335,7 @@ def _decode(bundle: Bundle, z: torch.Tensor, options: SamplingOptions, progress:
     if options.decode_mode != "full" and h <= p and w <= p:
         return whole(z.float())
 
-    return patched_decode(dec, z.float(), mode=options.decode_mode, patch=p, max_batch=max(1, options.max_batch // 2),
+    return patched_decode(dec, z.float(), mode=options.decode_mode, patch=p, max_batch=decode_batch(options, z.device),
                           on_batch=(lambda: progress(1)) if progress else None, whole=whole)
 
 
@@ -362,7 +363,7 @@ def total_units(bundle: Bundle, sizes: list[tuple[int, int]], options: SamplingO
     if options.decode_mode != "full" and (lh > p or lw > p):
         stride = p if options.decode_mode == "naive" else max(1, p - p // 4)
         n = (-(-lh // stride)) * (-(-lw // stride))
-        units += -(-n // max(1, options.max_batch // 2))
+        units += -(-n // decode_batch(options, next(bundle.vae.parameters()).device))
     return units * options.average
 
 

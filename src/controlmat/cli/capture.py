@@ -232,7 +232,8 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--patch-mode", choices=list(PATCH_MODES), default="grid",
                    help="patched diffusion: grid (default), overlap (MultiDiffusion), full")
     p.add_argument("--no-rolling", action="store_true", help="turn noise rolling off (ablation)")
-    p.add_argument("--max-batch", type=int, default=8, help="patches per model call (memory)")
+    p.add_argument("--max-batch", type=int, default=None, metavar="N",
+                   help="patches per model call (memory; default: sized to the device, 16 per CPU thread)")
     p.add_argument("--no-multiscale", action="store_true", help="denoise at the target size directly")
     p.add_argument("--base", type=int, default=None, metavar="PX",
                    help="multiscale: start at the first halving of the output whose longer side is at most PX "

@@ -58,7 +58,7 @@ class SamplingOptions:
     patch: int | None = None  # latent patch size p; None: the model's training size
     patch_mode: str = "grid"  # grid | overlap | full
     rolling: bool = True  # noise rolling (Alg. 1)
-    max_batch: int = 8  # patches per model call
+    max_batch: int | None = None  # patches per model call; None: sized to the device (patch_batch)
     multiscale: bool = True  # Sec. 5.3; False: denoise at the target size directly
     base: int | None = None  # px: the ladder starts at the first halving of the target whose longer side is at most this; None: the model's recommended for a capture, else its training size
     upsample: str = "latent"  # latent | decode (decode, upsample the maps, re-encode)
@@ -91,7 +91,7 @@ class SamplingOptions:
             raise InputError(f"--samples must be at least 1, got {self.samples}")
         if not 1 <= self.average <= MAX_AVERAGE:
             raise InputError(f"--average must be between 1 and {MAX_AVERAGE}, got {self.average}")
-        if self.max_batch < 1:
+        if self.max_batch is not None and self.max_batch < 1:
             raise InputError("max_batch must be at least 1")
         if self.base is not None and not MIN_SIZE <= self.base <= MAX_SIZE:
             raise InputError(f"--base must be between {MIN_SIZE} and {MAX_SIZE} pixels, got {self.base}")
@@ -158,6 +158,32 @@ def with_oom_retry(run: Callable[[SamplingOptions], Result], options: SamplingOp
             options = replace(options, max_batch=options.max_batch // 2)
 
 
+#: Patches per denoising call on a CPU: the small preset's patches are 16 x 16 latents, too
+#: small for one call to keep the threads busy; the time per patch is least at about 16
+#: patches a call on 1 thread and 32 on 2 (bench/models.py, "patches per call": 22 and 11 ms,
+#: against 24 and 16 ms at the earlier fixed 8).
+CPU_PATCHES_PER_THREAD = 16
+MIN_CPU_BATCH, MAX_CPU_BATCH = 16, 128
+#: Patches per call on a GPU (out of memory halves it: with_oom_retry).
+GPU_BATCH = 32
+
+
+def patch_batch(device) -> int:
+    """The default patches per denoising call on ``device`` (a torch.device)."""
+    import torch
+
+    if device.type != "cpu":
+        return GPU_BATCH
+    return min(MAX_CPU_BATCH, max(MIN_CPU_BATCH, CPU_PATCHES_PER_THREAD * torch.get_num_threads()))
+
+
+def decode_batch(options: SamplingOptions, device) -> int:
+    """Patches per VAE decoder call: a decoder patch's activations are large (32 x 32
+    latents and up, at 8x the size), so on a CPU two at a time use the caches best
+    (bench/models.py); on a GPU half the denoising batch."""
+    return max(1, min(2, options.max_batch) if device.type == "cpu" else options.max_batch // 2)
+
+
 def recommended(bundle: Bundle) -> dict:
     """The model's bundle.json "sampling": recommended settings and the latents' channel means."""
     return bundle.info.get("sampling") or {}
@@ -174,6 +200,8 @@ def model_defaults(options: SamplingOptions, bundle: Bundle, *, photo: bool = Tr
     capture takes the model's "tileable" recommendations over the others (its border band
     may need another start, or no estimate blended in: bench/studies/inpaint_start.py)."""
     rec = recommended(bundle)
+    if options.max_batch is None:
+        options = replace(options, max_batch=patch_batch(next(bundle.unet.parameters()).device))
     if photo and options.tileable:
         rec = {**rec, **(rec.get("tileable") or {})}
     if options.guidance is None:
