@@ -129,12 +129,13 @@ def batch_table() -> None:
             cond = torch.rand(n, 4, 8 * p, 8 * p)
             tokens = b.encoder(torch.rand(n, 3, 128, 128))
             t = torch.full((n,), 500)
-            cells.append(step_time(lambda: predict_noise(b.unet, b.controlnet, z, t, tokens, cond)) / n)
+            cells.append(step_time(lambda z=z, t=t, tokens=tokens, cond=cond: predict_noise(
+                b.unet, b.controlnet, z, t, tokens, cond)) / n)
         print(f"| {n_threads} | denoiser | " + " | ".join(f"{1000 * c:.1f}" for c in cells) + " |", flush=True)
         cells = []
         for n in (1, 2, 4, 8):
             z = torch.randn(n, 14, 40, 40)
-            cells.append(step_time(lambda: vae_decode(b.vae, z)) / n)
+            cells.append(step_time(lambda z=z: vae_decode(b.vae, z)) / n)
         print(f"| {n_threads} | decoder | " + " | ".join(f"{1000 * c:.0f}" for c in cells) + " | | | |", flush=True)
     torch.set_num_threads(threads)
 
