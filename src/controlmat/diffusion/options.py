@@ -181,7 +181,8 @@ def decode_batch(options: SamplingOptions, device) -> int:
     """Patches per VAE decoder call: a decoder patch's activations are large (32 x 32
     latents and up, at 8x the size), so on a CPU two at a time use the caches best
     (bench/models.py); on a GPU half the denoising batch."""
-    return max(1, min(2, options.max_batch) if device.type == "cpu" else options.max_batch // 2)
+    n = options.max_batch or patch_batch(device)
+    return max(1, min(2, n) if device.type == "cpu" else n // 2)
 
 
 def recommended(bundle: Bundle) -> dict:
