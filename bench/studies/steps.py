@@ -20,8 +20,12 @@ from pathlib import Path
 
 import torch
 
-from controlmat.eval.metrics import map_rmse, ratio_ci95, rerender_rmse
-from controlmat.eval.report import eval_lights, input_photo, load_target, method_fn
+from controlmat.errors import InputError
+from controlmat.eval.metrics import ratio_ci95
+from controlmat.eval.report import eval_lights, input_photo, load_target, method_fn, only_listed
+
+sys.path.insert(0, str(Path(__file__).parent))
+from blend import scores  # noqa: E402 (the studies' shared scoring: map RMSE and the renderings)
 
 KEYS = ("renderings", "basecolor", "normal", "height", "roughness")
 
@@ -35,41 +39,40 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--size", type=int, default=512)
     ap.add_argument("--out", type=Path, default=None, help="write the per-material scores here (JSON)")
     args = ap.parse_args(argv)
-    if args.only_file:
-        listed = Path(args.only_file) if Path(args.only_file).exists() else args.materials / args.only_file
-        names = [line.strip() for line in listed.read_text().splitlines() if line.strip()]
-    else:
-        names = sorted(p.name for p in args.materials.iterdir() if p.is_dir())
-    if not names:
-        print(f"{args.materials}: no materials", file=sys.stderr)
+    folders = sorted(p for p in args.materials.iterdir() if p.is_dir()) if args.materials.is_dir() else []
+    try:
+        if args.only_file:
+            folders = only_listed(folders, args.only_file)
+        if not folders:
+            raise InputError(f"{args.materials}: no material folders")
+    except InputError as e:
+        print(e, file=sys.stderr)
         return 2
+    names = [f.name for f in folders]
     torch.set_grad_enabled(False)
     light, setups, _ = eval_lights()
     runs = {"default": None, f"steps {args.steps}": args.steps}
-    scores: dict[str, dict[str, dict]] = {label: {} for label in runs}
-    for name in names:
+    means: dict[str, dict[str, dict]] = {label: {} for label in runs}
+    for name, folder in zip(names, folders, strict=True):
         t0 = time.perf_counter()
-        target = load_target(args.materials / name, args.size)
+        target = load_target(folder, args.size)
         photo = input_photo(target, light)
         for label, steps in runs.items():
             per = []
             for seed in range(args.seeds):
-                maps = method_fn("default", steps, seed)(photo)
-                s = map_rmse(maps, target)
-                s["renderings"] = rerender_rmse(maps, target, setups)["mean"]
-                per.append(s)
-            scores[label][name] = {k: sum(float(p[k]) for p in per) / len(per) for k in KEYS}
+                per.append(scores(method_fn("default", steps, seed)(photo), target, setups))
+            means[label][name] = {k: sum(float(p[k]) for p in per) / len(per) for k in KEYS}
         print(f"{name}: {time.perf_counter() - t0:.0f} s", flush=True)
         if args.out:
-            args.out.write_text(json.dumps(scores, indent=1) + "\n")
+            args.out.write_text(json.dumps(means, indent=1) + "\n")
     (short, long_) = runs
     print(f"\n{len(names)} materials of {args.materials}, {args.size} px, seeds 0-{args.seeds - 1}: the default "
           f"against `--steps {args.steps}` (ratio of the means, 95% paired bootstrap, materials lower)\n")
     print("| map | default | " + f"--steps {args.steps} | ratio |")
     print("|---|---|---|---|")
     for k in KEYS:
-        a = [scores[short][n][k] for n in names]
-        b = [scores[long_][n][k] for n in names]
+        a = [means[short][n][k] for n in names]
+        b = [means[long_][n][k] for n in names]
         ci = ratio_ci95(a, b)
         print(f"| {k} | {sum(a) / len(a):.4f} | {sum(b) / len(b):.4f} | {ci['ratio']:.3f} [{ci['lo']:.3f}, "
               f"{ci['hi']:.3f}] {ci['wins']}/{ci['n']} |")
