@@ -447,7 +447,7 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
                for k in range(options.samples)]
     for r in results:  # the estimate blended in and the colour anchoring, as the options say
         r.maps = blend_estimate(r.maps, estimate, options.estimate_blend, border=options.border, region=region,
-                                tileable=hides_band(options), wrap=fills_border(options),
+                                hide_band=hides_band(options), wrap=fills_border(options),
                                 inplace=True)
         ref = photo.cpu()
         if region is not None:  # inside the mask the capture is its own reference: the photo's pixels are not kept

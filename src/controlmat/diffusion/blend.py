@@ -115,12 +115,12 @@ def blend_weight(w: int, h: int, weight: float, hidden: torch.Tensor | None, ram
     return out * ((ramp + 1 - near[0]) / ramp).clamp(0, 1)
 
 
-def hidden_pixels(w: int, h: int, tileable: bool, border: float, region: torch.Tensor | None) -> torch.Tensor | None:
-    """(h, w) bool: what the capture inpaints, the tile border band and the user's region."""
+def hidden_pixels(w: int, h: int, band: bool, border: float, region: torch.Tensor | None) -> torch.Tensor | None:
+    """(h, w) bool: what the capture inpaints, the tile border band (``band``) and the user's region."""
     from controlmat.diffusion.decode import border_mask
     from controlmat.diffusion.regions import region_at
 
-    hidden = border_mask(h, w, border)[0] > 0 if tileable else None
+    hidden = border_mask(h, w, border)[0] > 0 if band else None
     if region is not None:
         r = region_at(region.cpu(), w, h)
         hidden = r if hidden is None else hidden | r
@@ -178,15 +178,16 @@ def blend_maps(maps: MaterialMaps, estimate: MaterialMaps, weight: torch.Tensor,
     return dataclasses.replace(maps, **out, meta=meta)
 
 
-def blend_estimate(maps: MaterialMaps, estimate: MaterialMaps | None, weight: float, *, tileable: bool = False,
+def blend_estimate(maps: MaterialMaps, estimate: MaterialMaps | None, weight: float, *, hide_band: bool = False,
                    border: float = 1 / 16, region: torch.Tensor | None = None, wrap: bool = False,
                    inplace: bool = False) -> MaterialMaps:
     """A capture's ``maps`` with ``estimate`` (:func:`estimate_at`, at the maps' size or read
-    smaller) blended in at ``weight`` outside what was inpainted (see the module), through
+    smaller) blended in at ``weight`` outside what was inpainted (see the module: the tile
+    border band when ``hide_band``, :func:`hides_band`; the ``region``), through
     :func:`blend_maps` (``wrap``, ``inplace``); ``maps`` itself at weight 0."""
     if weight <= 0:
         return maps
     w, h = maps.shape[::-1]
     ramp = max(2, round(max(w, h) / 128))
-    return blend_maps(maps, estimate, blend_weight(w, h, weight, hidden_pixels(w, h, tileable, border, region), ramp),
+    return blend_maps(maps, estimate, blend_weight(w, h, weight, hidden_pixels(w, h, hide_band, border, region), ramp),
                       wrap=wrap, inplace=inplace)
