@@ -68,7 +68,7 @@ from controlmat.errors import InputError
 from controlmat.material.colour import match_photo_colour
 from controlmat.material.maps import MaterialMaps, MaterialMean, resize_image, snap_opacity
 from controlmat.material.seams import tiling_scores
-from controlmat.material.tiling import offset_fill
+from controlmat.material.tiling import mend_seams, offset_fill
 from controlmat.models.bundle import Bundle
 from controlmat.models.controlnet import predict_noise
 from controlmat.models.presets import DOWNSAMPLE, LATENT_CHANNELS
@@ -456,6 +456,8 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
             r.meta["mask"] = {"share": round(float(region.float().mean()), 4)}
         r.maps = replace(r.maps, basecolor=match_photo_colour(r.maps.basecolor, ref, options.colour,
                                                               tileable=options.tileable))
+        if options.tileable and options.mend_seams:
+            r.maps = mend_seams(r.maps, options.border, inplace=True)
         if options.tileable:
             r.meta["tiling"] = tiling_scores(r.maps)
     return results

@@ -286,3 +286,50 @@ def test_the_border_fill_is_a_recommendation_and_a_flag(bundle, tmp_path):
     with pytest.raises(SystemExit) as e:  # argparse refuses the choice, before anything loads
         main([*args, "-o", str(tmp_path / "bad"), "--border-fill", "mirror"])
     assert e.value.code == 2 and not (tmp_path / "bad").exists()
+
+
+def test_the_seam_mend_changes_only_the_band_and_makes_the_capture_tile(bundle, tmp_path):
+    import numpy as np
+    from PIL import Image
+
+    from controlmat.cli import main
+    from controlmat.cli.training import parse_sampling
+    from controlmat.material.seams import seam_score
+    from controlmat.material.tiling import mend_seams
+    from controlmat.models.bundle import load_bundle
+    from controlmat.pipeline import model_defaults
+
+    photo = torch.rand(3, 128, 128, generator=torch.Generator().manual_seed(7))
+    opts = SamplingOptions(size=(128, 128), steps=2, seed=0, tileable=True, guidance=1.0, colour="off",
+                           init="estimator", start=0.3, base=128, border_fill="photo", estimate_blend=0.5)
+    plain = capture(photo, bundle, replace(opts, mend_seams=False))[0]
+    mended = capture(photo, bundle, replace(opts, mend_seams=True))[0]
+    # the mend is the last step: the same capture, its band cut in from the maps themselves
+    torch.testing.assert_close(mended.maps.to_tensor(), mend_seams(plain.maps).to_tensor(), atol=1e-6, rtol=0)
+    inside = (slice(None), slice(8, -8), slice(8, -8))
+    torch.testing.assert_close(mended.maps.basecolor[inside], plain.maps.basecolor[inside], atol=0, rtol=0)
+    for name in ("basecolor", "normal", "height"):
+        assert seam_score(getattr(mended.maps, name)) < 1.1
+        assert mended.meta["tiling"]["seam"][name] == round(seam_score(getattr(mended.maps, name)), 3)
+    assert mended.meta["options"]["mend_seams"] is True
+    # a capture that does not tile is not changed by the option
+    flat = replace(opts, tileable=False)
+    torch.testing.assert_close(capture(photo, bundle, replace(flat, mend_seams=True))[0].maps.to_tensor(),
+                               capture(photo, bundle, flat)[0].maps.to_tensor())
+    # a recommendation of the model's tileable sampling, off by default, and a flag
+    save_bundle(bundle, tmp_path / "m")
+    doc = json.loads((tmp_path / "m" / "bundle.json").read_text())
+    doc.setdefault("sampling", {})["tileable"] = parse_sampling("border_fill=photo,mend_seams=true")
+    (tmp_path / "m" / "bundle.json").write_text(json.dumps(doc))
+    b = load_bundle(tmp_path / "m")
+    assert model_defaults(SamplingOptions(tileable=True), b).mend_seams is True
+    assert model_defaults(SamplingOptions(), b).mend_seams is False
+    assert model_defaults(SamplingOptions(tileable=True), bundle).mend_seams is False
+    Image.fromarray(np.random.default_rng(0).integers(0, 256, (64, 64, 3), dtype=np.uint8)).save(tmp_path / "p.png")
+    args = ["capture", str(tmp_path / "p.png"), "--model", str(tmp_path / "m"), "--size", "64", "--steps", "1",
+            "--tileable", "--seed", "0"]
+    assert main([*args, "-o", str(tmp_path / "out"), "--no-mend-seams"]) == 0
+    doc = json.loads(next((tmp_path / "out").glob("*/material.json")).read_text())
+    assert '"mend_seams": false' in json.dumps(doc)
+    with pytest.raises(InputError, match="not a boolean"):
+        parse_sampling("mend_seams=maybe")

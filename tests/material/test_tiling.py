@@ -1,5 +1,6 @@
-"""The offset fill (material.tiling): the image made to tile keeps its interior to the pixel,
-wraps without a step, and keeps the band's detail as sharp as the rest."""
+"""The offset fill and the seam mend (material.tiling): the image or material made to tile
+keeps its interior to the pixel, wraps without a step, and keeps the band's detail as sharp
+as the rest."""
 
 from __future__ import annotations
 
@@ -8,7 +9,15 @@ import torch
 
 from controlmat.material.maps import MaterialMaps
 from controlmat.material.seams import band_sharpness, seam_score
-from controlmat.material.tiling import offset_fill, offset_fill_maps, quiet_cut
+from controlmat.material.tiling import (
+    FEATHER,
+    _min_cut,
+    mend_seams,
+    offset_fill,
+    offset_fill_maps,
+    quiet_cut,
+    quiet_cut_maps,
+)
 
 
 def _gradient_noise(seed: int = 0, h: int = 96, w: int = 128) -> torch.Tensor:
@@ -110,3 +119,108 @@ def test_the_strips_give_what_the_whole_image_gives():
     x = torch.rand(3, 80, 112, generator=g)
     got = offset_fill(x, 1 / 16, lo=None, hi=None, cut=(37, 50))
     torch.testing.assert_close(got, _reference_fill(x, (5, 7), (37, 50)), atol=1e-5, rtol=1e-5)
+
+
+def _noise_material(seed: int = 7, h: int = 96, w: int = 128) -> MaterialMaps:
+    """A stationary noise material on strong gradients: it does not tile."""
+    g = torch.Generator().manual_seed(seed)
+    ramp = torch.linspace(0, 1, w)[None, None, :] * 0.35 + torch.linspace(0, 1, h)[None, :, None] * 0.25
+    x = torch.rand(9, h, w, generator=g) * 0.4 + ramp  # in [0, 1]: nothing clamped
+    return MaterialMaps.from_tensor(x * 2 - 1)
+
+
+def test_the_min_cut_follows_the_cheapest_path():
+    # a valley that wanders by one column a row: the path follows it exactly
+    h, b = 12, 8
+    valley = torch.tensor([3, 4, 5, 5, 4, 3, 2, 2, 3, 4, 5, 6])
+    cost = torch.ones(h, b)
+    cost[torch.arange(h), valley] = 0.0
+    torch.testing.assert_close(_min_cut(cost), valley)
+    # a valley that jumps two columns cannot be followed in one row: the path moves by at most 1
+    cost = torch.rand(40, 10, generator=torch.Generator().manual_seed(0))
+    path = _min_cut(cost)
+    assert (path[1:] - path[:-1]).abs().max() <= 1
+    # and it is the cheapest such path (brute force over all 3-row paths of a small cost)
+    small = torch.rand(3, 4, generator=torch.Generator().manual_seed(1))
+    best = min(float(small[0, a] + small[1, b] + small[2, c]) for a in range(4) for b in range(4) for c in range(4)
+               if abs(a - b) <= 1 and abs(b - c) <= 1)
+    got = _min_cut(small)
+    assert float(small[torch.arange(3), got].sum()) == pytest.approx(best)
+
+
+def test_the_mend_keeps_the_inside_and_makes_the_material_tile():
+    m = _noise_material()
+    mended = mend_seams(m)
+    by, bx = 6, 8  # 1/16 of 96 and 128
+    inside = (slice(None), slice(by, -by), slice(bx, -bx))
+    for name in ("basecolor", "height", "roughness", "metallic"):
+        torch.testing.assert_close(getattr(mended, name)[inside], getattr(m, name)[inside], atol=0, rtol=0)
+    torch.testing.assert_close(mended.normal[inside], m.normal[inside], atol=1e-6, rtol=0)
+    torch.testing.assert_close(mended.normal.norm(dim=0), torch.ones(96, 128), atol=1e-5, rtol=0)
+    for name in ("basecolor", "normal", "height"):
+        assert seam_score(getattr(m, name)) > 2
+        assert seam_score(getattr(mended, name)) < 1.1
+        # every band pixel is one of the material's own, but for the feathered lines: the
+        # band holds as much detail as the inside (a cross-fade of two noises would lose some)
+        assert band_sharpness(getattr(mended, name)) == pytest.approx(1.0, abs=0.15)
+    assert FEATHER <= 2
+
+
+def test_the_mend_takes_the_band_from_the_material_itself():
+    # away from the feathered lines each pixel of the band is either the material's own
+    # or the one the roll brings there
+    m = _noise_material(seed=8)
+    cy, cx = quiet_cut_maps(m)
+    cols = mend_seams(m, 1 / 16)  # columns first: look at the rows inside the row band
+    x, h = m.basecolor, cols.basecolor
+    rows = slice(12, 84)  # clear of the row band (6 rows) and of the rows the roll brings
+    own = (h[:, rows, :8] - x[:, rows, :8]).abs().amax(0)
+    rolled = (h[:, rows, :8] - x.roll(-cx, -1)[:, rows, :8]).abs().amax(0)
+    exact = (own < 1e-6) | (rolled < 1e-6)
+    assert exact.float().mean() > 0.6  # the rest are the feathered lines either side of the path
+    assert (rolled[:, 0] < 1e-6).all()  # the border line is the rolled one: it meets line cx - 1 across the wrap
+
+
+def test_the_mend_cuts_at_a_line_quiet_in_every_map():
+    # the height has a ridge through the middle that the basecolor does not show: a cut
+    # chosen on the basecolor alone could put it on the wrap
+    import dataclasses
+
+    m = MaterialMaps.from_tensor(torch.rand(9, 128, 128, generator=torch.Generator().manual_seed(9)) * 0.1 - 0.5)
+    height = m.height.clone()
+    height[:, 62:66, :] = 1.0
+    m = dataclasses.replace(m, height=height)
+    assert quiet_cut(m.basecolor)[0] in range(60, 69)  # the basecolor alone has no reason to avoid it
+    cy, _ = quiet_cut_maps(m)
+    assert cy not in range(62, 67)
+    assert seam_score(mend_seams(m).height) < 1.1
+
+
+def test_the_mend_cuts_where_the_detail_is_the_wholes_and_keeps_the_bands_own():
+    # fine noise over a middle band of columns, almost none elsewhere (an object on a plain
+    # ground): a line in the plain part would bring a plain strip, one in the object a
+    # strip busier than the whole; the mend's line lies on the object's edge, where the
+    # lines about it hold the whole's detail on average
+    g = torch.Generator().manual_seed(11)
+    amp = torch.full((128,), 0.02)
+    amp[40:90] = 0.3
+    m = MaterialMaps.from_tensor((0.4 + amp * torch.rand(9, 128, 128, generator=g)) * 2 - 1)
+    _, cx = quiet_cut_maps(m)
+    assert min(abs(cx - 40), abs(cx - 90)) <= 8  # within a band (8 lines) of the object's edge
+    # the cut keeps the material's own plain edges where they match best: the band is not
+    # blurred below what the material itself has there
+    assert band_sharpness(mend_seams(m).basecolor) > 0.95 * band_sharpness(m.basecolor)
+
+
+def test_the_mend_in_place_gives_the_same_material():
+    m = _noise_material(seed=10)
+    want = mend_seams(m)
+    copy = m.apply(lambda t: t.clone())
+    got = mend_seams(copy, inplace=True)
+    assert got.basecolor.data_ptr() == copy.basecolor.data_ptr()
+    torch.testing.assert_close(got.to_tensor(), want.to_tensor(), atol=0, rtol=0)
+
+
+def test_too_small_a_material_is_refused():
+    with pytest.raises(ValueError, match="too small"):
+        mend_seams(_noise_material(h=8, w=8), 1 / 3)

@@ -71,11 +71,21 @@ def cmd_train(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def boolean(text: str) -> bool:
+    """``true``/``false`` (also yes/no, on/off, 1/0) as a bool; ValueError otherwise."""
+    value = text.strip().lower()
+    if value in ("true", "yes", "on", "1"):
+        return True
+    if value in ("false", "no", "off", "0"):
+        return False
+    raise ValueError(text)
+
+
 #: the sampling options a KEY=VALUE list may set (--tileable-sampling; the studies' --config),
 #: and how each is read
 SAMPLING_KEYS = {"start": float, "inpaint_start": float, "estimate_blend": float, "guidance": float,
                  "control_scale": float, "init": str, "sampler": str, "colour": str, "base": int, "steps": int,
-                 "border_fill": str, "precision": str}
+                 "border_fill": str, "precision": str, "mend_seams": boolean}
 
 
 def parse_sampling(text: str, flag: str = "--tileable-sampling") -> dict:

@@ -72,6 +72,7 @@ class SamplingOptions:
     inpaint_start: float | None = None  # capture from a guess (GUESS_INITS): what it inpaints (tile border, mask) is first drawn from t = inpaint_start x T, then all goes on from start; None: the model's recommended (else one pass)
     estimate_blend: float | None = None  # capture: the direct estimate's share in the final maps (diffusion/blend.py; controlmat's); None: the model's recommended (0 if none)
     border_fill: str | None = None  # tileable capture: mean | offset | photo, what the border band starts from (BORDER_FILLS); None: the model's recommended (mean if none)
+    mend_seams: bool | None = None  # tileable capture: the finished maps made to tile once more at their quietest lines, the band cut in from there (material.tiling.mend_seams; controlmat's); None: the model's recommended (off if none)
     precision: str | None = None  # fp32 | bf16 (PRECISIONS): the U-Net and ControlNet under bfloat16 autocast; None: the model's recommended (fp32 if none)
     colour: str | None = None  # capture: anchor the basecolor to the photo, off | mean | local | detail | photo (material.colour); None: the model's recommended (off if none; local for a tileable capture when it is detail or photo)
 
@@ -239,6 +240,8 @@ def model_defaults(options: SamplingOptions, bundle: Bundle, *, photo: bool = Tr
         options = replace(options, precision=str(rec.get("precision", "fp32")))
     if options.border_fill is None:
         options = replace(options, border_fill=str(rec.get("border_fill", "mean")))
+    if options.mend_seams is None:
+        options = replace(options, mend_seams=bool(rec.get("mend_seams", False)) and photo)
     if options.estimate_blend is None:
         options = replace(options, estimate_blend=float(rec.get("estimate_blend", 0.0)) if photo else 0.0)
     for need, flag in ((options.init == "estimator", "--init estimator"), (options.estimate_blend > 0, "--estimate-blend")):

@@ -12,6 +12,15 @@ back to the deviation they had (as histogram-preserving blending does for two un
 textures, whose mix at half weight each loses 1 - 1/sqrt(2) of it), so that the band is as
 sharp as the rest, not a blur of two. The interior is the image itself.
 :func:`offset_fill_maps` does the same to every map of a material, with one cut.
+
+:func:`mend_seams` makes a finished material tile once more, for a tileable capture whose
+decoded maps step across the tile border (the decoder draws its own edges there) or whose
+band is softer than the rest: the material rolled to bring the line that is quietest in all
+of its maps together (:func:`quiet_cut_maps`) to the border, and its band taken from that
+copy up to the path along which the two differ least (image quilting's minimum-error
+boundary cut, Efros and Freeman 2001), not cross-faded: every pixel but a line or two along
+the path is one of the material's own, so the band is as sharp as the rest, and the tile
+border steps as the maps do across their quiet line.
 """
 
 from __future__ import annotations
@@ -122,3 +131,183 @@ def offset_fill_maps(maps, fraction: float = 1 / 16, cut: tuple[int, int] | None
         cut = quiet_cut(torch.cat([maps.basecolor, maps.normal, maps.height]), fraction)
     return maps.apply(lambda t: offset_fill(t, fraction, cut=cut),
                       normal_fn=lambda n: renormalize(offset_fill(n, fraction, lo=None, hi=None, cut=cut)))
+
+
+#: The maps whose steps choose a mend's cut: those that tiling shows.
+CUT_MAPS = ("basecolor", "normal", "height")
+
+
+def _line_steps(t: torch.Tensor, dim: int) -> torch.Tensor:
+    """(n,) mean |difference| between line k - 1 and line k (wrapping: line 0 against the
+    last) of a (C, H, W) map along ``dim``, over the channels and the other axis, one
+    channel at a time (at 4K a map's differences would be hundreds of megabytes)."""
+    total = None
+    for c in t.reshape(-1, *t.shape[-2:]):
+        c = c.to(torch.float32)
+        step = (c - c.roll(1, dim)).abs().mean(dim=-1 if dim == -2 else -2)
+        total = step if total is None else total + step
+    return total / t.reshape(-1, *t.shape[-2:]).shape[0]
+
+
+def _line_detail(t: torch.Tensor, dim: int) -> torch.Tensor:
+    """(n,) mean |Laplacian| (4-neighbour, wrapping) on each line along ``dim`` of a
+    (C, H, W) map, over the channels and the other axis, one channel at a time."""
+    total = None
+    for c in t.reshape(-1, *t.shape[-2:]):
+        c = c.to(torch.float32)
+        lap = (4 * c - c.roll(1, -1) - c.roll(-1, -1) - c.roll(1, -2) - c.roll(-1, -2)).abs_()
+        line = lap.mean(dim=-1 if dim == -2 else -2)
+        total = line if total is None else total + line
+    return total / t.reshape(-1, *t.shape[-2:]).shape[0]
+
+
+#: A mend's cut is a line whose step is at most this many times the map's mean step, in
+#: every map of CUT_MAPS (an ordinary step or a quieter one), where one exists.
+MAX_CUT_STEP = 1.0
+
+
+def quiet_cut_maps(maps, fraction: float = 1 / 16) -> tuple[int, int]:
+    """(row, column) that a mend rolls onto the border (:func:`mend_seams`), on each axis
+    among the lines at least 2 bands from the edges. The border should look like the rest:
+    its step ordinary (at most MAX_CUT_STEP x each map's mean step across a line of that
+    axis) and the band it brings there as detailed as the whole (the mean |Laplacian| of
+    the lines within a band of it over that of all lines, in each map, as near 1 as can
+    be: on a photo whose middle holds an object and whose edges are plain, the quietest
+    line would bring a plain strip to a border that the rest outdoes). Of the lines with an ordinary step, the one
+    whose detail is nearest the whole's; if none, the one with the smallest step; of
+    equals, the nearest the middle."""
+    h, w = maps.shape
+    by, bx = border_band(h, w, fraction)
+    out = []
+    for dim, band, n in ((-2, by, h), (-1, bx, w)):
+        lines = torch.arange(2 * band, n - 2 * band)
+        if lines.numel() == 0:
+            out.append(n // 2)
+            continue
+        step, detail = None, None
+        for name in CUT_MAPS:
+            steps = _line_steps(getattr(maps, name), dim)
+            ratio = steps / steps.mean().clamp_min(1e-12)
+            step = ratio if step is None else torch.maximum(step, ratio)
+            d = _line_detail(getattr(maps, name), dim)
+            acc = torch.cat([torch.zeros(1), torch.cat([d[-band:], d, d[:band]]).cumsum(0)])
+            near = (acc[2 * band : 2 * band + n] - acc[:n]) / (2 * band)  # lines c - band .. c + band - 1
+            off = (near.clamp_min(1e-12) / d.mean().clamp_min(1e-12)).log().abs()
+            detail = off if detail is None else torch.maximum(detail, off)
+        middle = 1e-6 * (lines - n // 2).abs()  # ties: the nearest the middle
+        ordinary = step[lines] <= MAX_CUT_STEP
+        if ordinary.any():
+            score = torch.where(ordinary, detail[lines], torch.full_like(detail[lines], float("inf"))) + middle
+        else:
+            score = step[lines] + middle
+        out.append(int(lines[score.argmin()]))
+    return out[0], out[1]
+
+
+def _min_cut(cost: torch.Tensor) -> torch.Tensor:
+    """(H, B) cost of switching at each column of each row -> (H,) the switch column per row
+    on the path of least total cost whose column moves by at most 1 from row to row
+    (dynamic programming, as image quilting's minimum-error boundary cut)."""
+    h, b = cost.shape
+    inf = torch.tensor(float("inf"), dtype=cost.dtype)
+    acc = cost.clone()
+    came = torch.zeros(h, b, dtype=torch.long)
+    cols = torch.arange(b)
+    for r in range(1, h):
+        prev = acc[r - 1]
+        left = torch.cat([inf[None], prev[:-1]])
+        right = torch.cat([prev[1:], inf[None]])
+        options = torch.stack([left, prev, right])  # from column j - 1, j, j + 1
+        best, which = options.min(0)
+        acc[r] += best
+        came[r] = cols + which - 1
+    path = torch.empty(h, dtype=torch.long)
+    path[-1] = int(acc[-1].argmin())
+    for r in range(h - 1, 0, -1):
+        path[r - 1] = came[r, path[r]]
+    return path
+
+
+#: Lines over which a mend's cut is feathered on each side of the path (a hard switch draws
+#: a jagged line where two textures do not match).
+FEATHER = 1
+
+
+def _feather(take: torch.Tensor, radius: int) -> torch.Tensor:
+    """(other, band) bool -> float: ``radius`` passes of a 3-line box blur along the band,
+    the outer line's value held beyond it (1: rolled) and the inner line's (0)."""
+    x = take.to(torch.float32)
+    for _ in range(radius):
+        pad = torch.cat([x[:, :1], x, x[:, -1:]], 1)
+        x = (pad[:, :-2] + pad[:, 1:-1] + pad[:, 2:]) / 3
+    return x
+
+
+def _cut_weights(maps, band: int, dim: int, cut: int) -> torch.Tensor:
+    """How much of a material's band on ``dim`` (-1: columns, -2: rows) is taken from the
+    material rolled by ``cut``: (n_other, 2 band) in [0, 1] for the first and the last
+    ``band`` lines (1: rolled), each switching once per line across, along the path on
+    which the two differ least (:func:`_min_cut`), feathered over FEATHER lines each side;
+    the outermost lines wholly rolled, the innermost not at all."""
+    n = maps.shape[0 if dim == -2 else 1]
+    radius = FEATHER if band >= 2 * FEATHER + 2 else 0
+    sides = []
+    for lines, outer_first in ((torch.arange(0, band), True), (torch.arange(n - band, n).flip(0), False)):
+        cost = None  # (other, band): lines ordered from the border inwards
+        for name in CUT_MAPS:
+            t = getattr(maps, name).to(torch.float32)
+            t = t.reshape(-1, *t.shape[-2:])
+            scale = _line_steps(t, dim).mean().clamp_min(1e-6) ** 2
+            d = ((t.index_select(dim, lines) - t.index_select(dim, (lines + cut) % n)) ** 2).mean(0) / scale
+            d = d if dim == -1 else d.T
+            cost = d if cost is None else cost + d
+        if band < 2:
+            take = torch.ones(cost.shape, dtype=torch.bool)
+        else:
+            switch = cost + torch.cat([cost[:, :1], cost[:, :-1]], 1)  # a switch at k: lines k - 1 and k
+            allowed = torch.zeros(band, dtype=torch.bool)
+            allowed[1 + radius : band - radius] = True
+            switch[:, ~allowed] = float("inf")
+            k = _min_cut(switch)
+            take = torch.arange(band)[None, :] < k[:, None]  # lines before the switch: rolled
+        weight = _feather(take, radius)
+        sides.append(weight if outer_first else weight.flip(1))
+    return torch.cat(sides, 1)
+
+
+def _cut_axis(maps, band: int, dim: int, cut: int, inplace: bool):
+    """``maps`` with the bands on ``dim`` taken from the material rolled by ``cut`` on the
+    border's side of the least-difference path (:func:`_cut_weights`): but for the
+    feathered lines, every pixel is one of the material's own, so the band is as sharp as
+    the rest. The rolled lines lie inside (``cut`` is at least 2 bands from the edges), so
+    ``inplace`` may write the band into the maps' own tensors (at 4K a copy of a material is
+    gigabytes). The normal renormalised in the band."""
+    n = maps.shape[0 if dim == -2 else 1]
+    weight = _cut_weights(maps, band, dim, cut)
+    weight = weight if dim == -1 else weight.T
+    lines = torch.cat([torch.arange(0, band), torch.arange(n - band, n)])
+
+    def cut_map(t: torch.Tensor, unit: bool = False) -> torch.Tensor:
+        idx = lines.to(t.device)
+        strip = torch.lerp(t.index_select(dim, idx), t.index_select(dim, (idx + cut) % n), weight.to(t.device, t.dtype))
+        out = t if inplace else t.clone()
+        return out.index_copy_(dim, idx, renormalize(strip) if unit else strip)
+
+    return maps.apply(cut_map, normal_fn=lambda v: cut_map(v, unit=True))
+
+
+def mend_seams(maps, fraction: float = 1 / 16, *, inplace: bool = False):
+    """A finished material made to tile at its own quietest lines (:func:`quiet_cut_maps`):
+    on each axis (columns, then rows), the band of ``fraction`` of each side taken from the
+    material rolled to bring those lines to the border, up to the path along which the two
+    differ least (image quilting's minimum-error boundary cut), and from the material
+    itself beyond it. Every pixel stays one of the material's, so the band keeps its detail;
+    the tile border steps as the material does across its quiet line. ``inplace`` writes
+    into the maps' own tensors."""
+    h, w = maps.shape
+    by, bx = border_band(h, w, fraction)
+    if h < 4 * by or w < 4 * bx:
+        raise ValueError(f"a material of {w}x{h} is too small for a border band of {bx}x{by} pixels")
+    cy, cx = quiet_cut_maps(maps, fraction)
+    maps = _cut_axis(maps, bx, -1, cx, inplace)
+    return _cut_axis(maps, by, -2, cy, inplace)
