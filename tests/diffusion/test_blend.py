@@ -196,9 +196,11 @@ def test_a_tileable_capture_takes_the_models_tileable_recommendations(bundle, tm
     assert (plain.start, plain.estimate_blend) == (0.2, 0.5)
     assert (tiled.start, tiled.estimate_blend, tiled.init) == (0.6, 0.0, "estimator")
     assert model_defaults(SamplingOptions(tileable=True, start=0.3), b).start == 0.3  # a flag still wins
-    for bad, message in (("start", "KEY=VALUE"), ("speed=2", "KEY=VALUE"), ("start=fast", "not a float")):
+    for bad, message in (("start", "KEY=VALUE"), ("speed=2", "KEY=VALUE"), ("start=fast", "not a float"),
+                         ("refine_steps=0.5", "not a int")):
         with pytest.raises(InputError, match=message):
             parse_sampling(bad)
+    assert parse_sampling("refine_steps=16,mend_seams=yes") == {"refine_steps": 16, "mend_seams": True}
 
 
 def test_the_offset_fill_starts_the_border_from_the_photo_made_to_tile(bundle, tmp_path):

@@ -85,7 +85,7 @@ def boolean(text: str) -> bool:
 #: and how each is read
 SAMPLING_KEYS = {"start": float, "inpaint_start": float, "estimate_blend": float, "guidance": float,
                  "control_scale": float, "init": str, "sampler": str, "colour": str, "base": int, "steps": int,
-                 "border_fill": str, "precision": str, "mend_seams": boolean}
+                 "refine_steps": int, "border_fill": str, "precision": str, "mend_seams": boolean}
 
 
 def parse_sampling(text: str, flag: str = "--tileable-sampling") -> dict:
