@@ -23,7 +23,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from controlmat.material.maps import MaterialMaps, _resize_wrap, renormalize, resize_image
+from controlmat.material.maps import MaterialMaps, renormalize, resize_image, resize_wrapped
 
 #: The long side at which the estimator runs for the blend: at a larger output its estimate
 #: is upsampled (the diffusion adds the detail; at 4K the estimator's activations would
@@ -152,7 +152,7 @@ def fit_to(t: torch.Tensor, w: int, h: int, wrap: bool) -> torch.Tensor:
     estimate tiles (made to tile; the photo itself need not)."""
     if t.shape[-2:] == (h, w):
         return t
-    return _resize_wrap(t, h, w) if wrap else resize_image(t, w, h)
+    return resize_wrapped(t, h, w) if wrap else resize_image(t, w, h)
 
 
 def blend_maps(maps: MaterialMaps, estimate: MaterialMaps, weight: torch.Tensor, *, wrap: bool = False,

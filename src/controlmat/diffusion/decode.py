@@ -21,7 +21,7 @@ import torch
 import torch.nn.functional as F
 
 from controlmat.choices import DECODE_MODES  # noqa: F401 (re-exported)
-from controlmat.material.maps import _resize_wrap
+from controlmat.material.maps import resize_wrapped
 from controlmat.material.seams import border_band  # noqa: F401 (re-exported)
 from controlmat.models.presets import DOWNSAMPLE
 
@@ -176,7 +176,7 @@ def patched_encode(encode: Coder, x: torch.Tensor, *, patch_px: int = 256, overl
 def upsample_latent(z: torch.Tensor, factor: int = 2) -> torch.Tensor:
     """Bilinear upsampling of a latent with wrap-around borders (multiscale, Sec. 5.3)."""
     h, w = z.shape[-2:]
-    return _resize_wrap(z, h * factor, w * factor)
+    return resize_wrapped(z, h * factor, w * factor)
 
 
 def border_mask(height: int, width: int, fraction: float = 1 / 16, dtype=torch.float32) -> torch.Tensor:

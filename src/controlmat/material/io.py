@@ -163,9 +163,9 @@ def read_material(
                     f"{info.files['basecolor'].name} is {size[1]}x{size[0]}; "
                     "pass --resize to resample every map to the basecolor's size"
                 )
-            from controlmat.material.maps import _resize_wrap
+            from controlmat.material.maps import resize_wrapped
 
-            raw[role] = _resize_wrap(t, size[0], size[1])
+            raw[role] = resize_wrapped(t, size[0], size[1])
             info.notes.append(f"{info.files[role].name}: resized to {size[1]}x{size[0]}")
     maps = _assemble(raw, info)
     maps.check_finite(str(folder))

@@ -332,7 +332,7 @@ class MaterialMaps:
         """Resample to (height, width) with wrap-around borders (bilinear when enlarging,
         antialiased when shrinking); normals are renormalised afterwards."""
         width = width or height
-        return self.apply(lambda t: _resize_wrap(t, height, width), renormalize_normal=True)
+        return self.apply(lambda t: resize_wrapped(t, height, width), renormalize_normal=True)
 
     def relief(self, max_size: int = 1024) -> float:
         """The displacement scale of this height map, fitted to its normals
@@ -407,8 +407,9 @@ def normalize_range(x: torch.Tensor) -> tuple[torch.Tensor, tuple[float, float]]
     return (x - lo) / (hi - lo), (lo, hi)
 
 
-def _resize_wrap(t: torch.Tensor, height: int, width: int) -> torch.Tensor:
-    """Resize (..., C, H, W) with periodic boundaries: pad by wrap, resample, crop."""
+def resize_wrapped(t: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """Resize (..., C, H, W) with periodic boundaries (a tiling stays a tiling): pad by
+    wrap, resample, crop."""
     h, w = t.shape[-2:]
     if (h, w) == (height, width):
         return t.clone()
