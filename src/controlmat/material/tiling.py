@@ -15,12 +15,13 @@ sharp as the rest, not a blur of two. The interior is the image itself.
 
 :func:`mend_seams` makes a finished material tile once more, for a tileable capture whose
 decoded maps step across the tile border (the decoder draws its own edges there) or whose
-band is softer than the rest: the material rolled to bring the line that is quietest in all
-of its maps together (:func:`quiet_cut_maps`) to the border, and its band taken from that
-copy up to the path along which the two differ least (image quilting's minimum-error
-boundary cut, Efros and Freeman 2001), not cross-faded: every pixel but a line or two along
-the path is one of the material's own, so the band is as sharp as the rest, and the tile
-border steps as the maps do across their quiet line.
+band is softer than the rest: the material rolled to bring to the border a line across which
+all of its maps step as ordinary neighbours do, and about which they hold the whole's
+detail (:func:`quiet_cut_maps`), and its band taken from that copy up to the path along
+which the two differ least (image quilting's minimum-error boundary cut, Efros and Freeman
+2001), not cross-faded: two copies of a directional texture out of phase would cancel.
+Every pixel but a line either side of the path is one of the material's own, so the band
+is as sharp as the rest, and the tile border steps as the maps do across that line.
 """
 
 from __future__ import annotations
@@ -173,9 +174,9 @@ def quiet_cut_maps(maps, fraction: float = 1 / 16) -> tuple[int, int]:
     axis) and the band it brings there as detailed as the whole (the mean |Laplacian| of
     the lines within a band of it over that of all lines, in each map, as near 1 as can
     be: on a photo whose middle holds an object and whose edges are plain, the quietest
-    line would bring a plain strip to a border that the rest outdoes). Of the lines with an ordinary step, the one
-    whose detail is nearest the whole's; if none, the one with the smallest step; of
-    equals, the nearest the middle."""
+    line would bring a plain strip to a border that the rest outdoes). Of the lines with an
+    ordinary step, the one whose detail is nearest the whole's; if none, the one with the
+    smallest step; of equals, the nearest the middle."""
     h, w = maps.shape
     by, bx = border_band(h, w, fraction)
     out = []
@@ -297,13 +298,13 @@ def _cut_axis(maps, band: int, dim: int, cut: int, inplace: bool):
 
 
 def mend_seams(maps, fraction: float = 1 / 16, *, inplace: bool = False):
-    """A finished material made to tile at its own quietest lines (:func:`quiet_cut_maps`):
-    on each axis (columns, then rows), the band of ``fraction`` of each side taken from the
-    material rolled to bring those lines to the border, up to the path along which the two
+    """A finished material made to tile at the lines :func:`quiet_cut_maps` picks: on each
+    axis (columns, then rows), the band of ``fraction`` of each side taken from the
+    material rolled to bring that line to the border, up to the path along which the two
     differ least (image quilting's minimum-error boundary cut), and from the material
     itself beyond it. Every pixel stays one of the material's, so the band keeps its detail;
-    the tile border steps as the material does across its quiet line. ``inplace`` writes
-    into the maps' own tensors."""
+    the tile border steps as the material does across that line. ``inplace`` writes into
+    the maps' own tensors."""
     h, w = maps.shape
     by, bx = border_band(h, w, fraction)
     if h < 4 * by or w < 4 * bx:
