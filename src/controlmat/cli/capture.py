@@ -217,7 +217,8 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
                         "model's recommended, else mean)")
     p.add_argument("--mend-seams", action=argparse.BooleanOptionalAction, default=None,
                    help="--tileable: make the finished maps tile once more, the border band cut in from the "
-                        "maps rolled to their quietest lines along the path where the two differ least "
+                        "maps rolled to a line where every map steps as ordinary neighbours do, along the path "
+                        "where the two differ least "
                         "(default: the model's recommended, else off)")
     p.add_argument("--estimate-blend", type=float, default=None, metavar="W",
                    help="capture: blend the model's direct estimate into the final maps at W (0-1): lower "

@@ -72,7 +72,7 @@ class SamplingOptions:
     inpaint_start: float | None = None  # capture from a guess (GUESS_INITS): what it inpaints (tile border, mask) is first drawn from t = inpaint_start x T, then all goes on from start; None: the model's recommended (else one pass)
     estimate_blend: float | None = None  # capture: the direct estimate's share in the final maps (diffusion/blend.py; controlmat's); None: the model's recommended (0 if none)
     border_fill: str | None = None  # tileable capture: mean | offset | photo, what the border band starts from (BORDER_FILLS); None: the model's recommended (mean if none)
-    mend_seams: bool | None = None  # tileable capture: the finished maps made to tile once more at their quietest lines, the band cut in from there (material.tiling.mend_seams; controlmat's); None: the model's recommended (off if none)
+    mend_seams: bool | None = None  # tileable capture: the finished maps made to tile once more, the band cut in from them rolled to a line chosen in them (material.tiling.mend_seams; controlmat's); None: the model's recommended (off if none)
     precision: str | None = None  # fp32 | bf16 (PRECISIONS): the U-Net and ControlNet under bfloat16 autocast; None: the model's recommended (fp32 if none)
     colour: str | None = None  # capture: anchor the basecolor to the photo, off | mean | local | detail | photo (material.colour); None: the model's recommended (off if none; local for a tileable capture when it is detail or photo)
 

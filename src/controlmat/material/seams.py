@@ -65,6 +65,11 @@ def patch_seam_score(image: torch.Tensor, patch: int) -> float:
     return float(on.mean() / off.mean().clamp_min(1e-12))
 
 
+def abs_laplacian(c: torch.Tensor) -> torch.Tensor:
+    """|4-neighbour Laplacian| of an (H, W) image, periodic (the tile's wrap counts)."""
+    return (4 * c - c.roll(1, -1) - c.roll(-1, -1) - c.roll(1, -2) - c.roll(-1, -2)).abs_()
+
+
 def band_sharpness(image: torch.Tensor, fraction: float = BAND_FRACTION) -> float:
     """How much detail the band along the tile border holds against the rest; 1.0 = as much.
 
@@ -83,7 +88,7 @@ def band_sharpness(image: torch.Tensor, fraction: float = BAND_FRACTION) -> floa
     channels = x.reshape(-1, h, w)
     for c in channels:  # one channel at a time: at 4K a map in float64 is 400 MB
         c = c.to(torch.float64)
-        lap += (4 * c - c.roll(1, -1) - c.roll(-1, -1) - c.roll(1, -2) - c.roll(-1, -2)).abs_()
+        lap += abs_laplacian(c)
     lap /= channels.shape[0]
     band = torch.ones(h, w, dtype=torch.bool)
     band[by : h - by, bx : w - bx] = False

@@ -29,7 +29,7 @@ from __future__ import annotations
 import torch
 
 from controlmat.material.relief import renormalize
-from controlmat.material.seams import border_band
+from controlmat.material.seams import abs_laplacian, border_band
 
 #: The most the fill strengthens the mixed detail (where the local deviation is near 0).
 MAX_GAIN = 2.0
@@ -138,28 +138,22 @@ def offset_fill_maps(maps, fraction: float = 1 / 16, cut: tuple[int, int] | None
 CUT_MAPS = ("basecolor", "normal", "height")
 
 
+def _line_means(t: torch.Tensor, image) -> tuple[torch.Tensor, torch.Tensor]:
+    """((H,), (W,)): ``image`` ((H, W) -> (H, W)) of each channel of a (C, H, W) map, averaged
+    over the channels and over each line's length, for the rows and for the columns; one
+    channel at a time (at 4K a map's whole differences would be hundreds of megabytes)."""
+    rows, cols, n = 0.0, 0.0, 0
+    for c in t.reshape(-1, *t.shape[-2:]):
+        x = image(c.to(torch.float32))
+        rows, cols, n = rows + x.mean(-1), cols + x.mean(-2), n + 1
+    return rows / n, cols / n
+
+
 def _line_steps(t: torch.Tensor, dim: int) -> torch.Tensor:
     """(n,) mean |difference| between line k - 1 and line k (wrapping: line 0 against the
-    last) of a (C, H, W) map along ``dim``, over the channels and the other axis, one
-    channel at a time (at 4K a map's differences would be hundreds of megabytes)."""
-    total = None
-    for c in t.reshape(-1, *t.shape[-2:]):
-        c = c.to(torch.float32)
-        step = (c - c.roll(1, dim)).abs().mean(dim=-1 if dim == -2 else -2)
-        total = step if total is None else total + step
-    return total / t.reshape(-1, *t.shape[-2:]).shape[0]
-
-
-def _line_detail(t: torch.Tensor, dim: int) -> torch.Tensor:
-    """(n,) mean |Laplacian| (4-neighbour, wrapping) on each line along ``dim`` of a
-    (C, H, W) map, over the channels and the other axis, one channel at a time."""
-    total = None
-    for c in t.reshape(-1, *t.shape[-2:]):
-        c = c.to(torch.float32)
-        lap = (4 * c - c.roll(1, -1) - c.roll(-1, -1) - c.roll(1, -2) - c.roll(-1, -2)).abs_()
-        line = lap.mean(dim=-1 if dim == -2 else -2)
-        total = line if total is None else total + line
-    return total / t.reshape(-1, *t.shape[-2:]).shape[0]
+    last) of a (C, H, W) map along ``dim``, over the channels and the other axis."""
+    rows, cols = _line_means(t, lambda c: (c - c.roll(1, dim)).abs_())
+    return rows if dim == -2 else cols
 
 
 #: A mend's cut is a line whose step is at most this many times the map's mean step, in
@@ -179,6 +173,7 @@ def quiet_cut_maps(maps, fraction: float = 1 / 16) -> tuple[int, int]:
     smallest step; of equals, the nearest the middle."""
     h, w = maps.shape
     by, bx = border_band(h, w, fraction)
+    details = {name: _line_means(getattr(maps, name), abs_laplacian) for name in CUT_MAPS}  # (rows, columns)
     out = []
     for dim, band, n in ((-2, by, h), (-1, bx, w)):
         lines = torch.arange(2 * band, n - 2 * band)
@@ -190,7 +185,7 @@ def quiet_cut_maps(maps, fraction: float = 1 / 16) -> tuple[int, int]:
             steps = _line_steps(getattr(maps, name), dim)
             ratio = steps / steps.mean().clamp_min(1e-12)
             step = ratio if step is None else torch.maximum(step, ratio)
-            d = _line_detail(getattr(maps, name), dim)
+            d = details[name][0 if dim == -2 else 1]
             acc = torch.cat([torch.zeros(1), torch.cat([d[-band:], d, d[:band]]).cumsum(0)])
             near = (acc[2 * band : 2 * band + n] - acc[:n]) / (2 * band)  # lines c - band .. c + band - 1
             off = (near.clamp_min(1e-12) / d.mean().clamp_min(1e-12)).log().abs()
@@ -252,16 +247,18 @@ def _cut_weights(maps, band: int, dim: int, cut: int) -> torch.Tensor:
     the outermost lines wholly rolled, the innermost not at all."""
     n = maps.shape[0 if dim == -2 else 1]
     radius = FEATHER if band >= 2 * FEATHER + 2 else 0
-    sides = []
-    for lines, outer_first in ((torch.arange(0, band), True), (torch.arange(n - band, n).flip(0), False)):
-        cost = None  # (other, band): lines ordered from the border inwards
-        for name in CUT_MAPS:
-            t = getattr(maps, name).to(torch.float32)
-            t = t.reshape(-1, *t.shape[-2:])
-            scale = _line_steps(t, dim).mean().clamp_min(1e-6) ** 2
+    sides_lines = ((torch.arange(0, band), True), (torch.arange(n - band, n).flip(0), False))
+    costs = [None, None]  # per side, (other, band): lines ordered from the border inwards
+    for name in CUT_MAPS:
+        t = getattr(maps, name).to(torch.float32)
+        t = t.reshape(-1, *t.shape[-2:])
+        scale = _line_steps(t, dim).mean().clamp_min(1e-6) ** 2
+        for i, (lines, _) in enumerate(sides_lines):
             d = ((t.index_select(dim, lines) - t.index_select(dim, (lines + cut) % n)) ** 2).mean(0) / scale
             d = d if dim == -1 else d.T
-            cost = d if cost is None else cost + d
+            costs[i] = d if costs[i] is None else costs[i] + d
+    sides = []
+    for cost, (_, outer_first) in zip(costs, sides_lines, strict=True):
         if band < 2:
             take = torch.ones(cost.shape, dtype=torch.bool)
         else:
