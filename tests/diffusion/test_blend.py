@@ -288,6 +288,15 @@ def test_the_border_fill_is_a_recommendation_and_a_flag(bundle, tmp_path):
     with pytest.raises(SystemExit) as e:  # argparse refuses the choice, before anything loads
         main([*args, "-o", str(tmp_path / "bad"), "--border-fill", "mirror"])
     assert e.value.code == 2 and not (tmp_path / "bad").exists()
+    # the border's flags on a capture that does not tile would be ignored: refused, saying why
+    flat = [a for a in args if a != "--tileable"]
+    for flags in (["--border-fill", "photo"], ["--mend-seams"], ["--border-fill", "mean", "--mend-seams"]):
+        assert main([*flat, "-o", str(tmp_path / "flat"), *flags]) == 2
+        assert not (tmp_path / "flat").exists()
+    assert main([*flat, "-o", str(tmp_path / "flat"), "--no-mend-seams"]) == 0  # asks for nothing to be ignored
+    with pytest.raises(SystemExit) as e:  # a generation has no photo to fill its border from
+        main(["generate", "--model", str(tmp_path / "m"), "-o", str(tmp_path / "gen"), "--mend-seams"])
+    assert e.value.code == 2 and not (tmp_path / "gen").exists()
 
 
 def test_the_seam_mend_changes_only_the_band_and_makes_the_capture_tile(bundle, tmp_path):

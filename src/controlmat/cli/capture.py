@@ -37,6 +37,11 @@ def cmd_capture(args: argparse.Namespace) -> int:
     parse_size(args.size)
     out = Path(args.output)
     check_output(out)
+    ignored = [flag for flag, given in (("--border-fill", args.border_fill is not None), ("--mend-seams", args.mend_seams))
+               if given]
+    if ignored and not args.tileable:
+        raise InputError(f"{' and '.join(ignored)} shape the tile border of a --tileable capture, and this capture "
+                         "does not tile: add --tileable, or leave them out")
     if args.mask and len(args.photos) != 1:
         raise InputError(f"--mask {args.mask}: a mask is drawn over one photo; give one photo with it, not "
                          f"{len(args.photos)}")
@@ -209,17 +214,6 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
                    help="capture from a guess: draw what it inpaints (the tile border, the --mask region) first "
                         "from t = F x T, then everything from --start (default: the model's recommended, else "
                         "one pass from --start)")
-    p.add_argument("--border-fill", choices=list(BORDER_FILLS), default=None,
-                   help="--tileable: start the border band from the latents' means, masked for the model to "
-                        "redraw (mean, the paper's); from the guess and blended estimate made to tile, their "
-                        "middle rolled onto the border and cross-faded, still masked (offset); or as offset, "
-                        "with the model seeing the photo made to tile there, not a mask (photo) (default: the "
-                        "model's recommended, else mean)")
-    p.add_argument("--mend-seams", action=argparse.BooleanOptionalAction, default=None,
-                   help="--tileable: make the finished maps tile once more, the border band cut in from the "
-                        "maps rolled to a line where every map steps as ordinary neighbours do, along the path "
-                        "where the two differ least "
-                        "(default: the model's recommended, else off)")
     p.add_argument("--estimate-blend", type=float, default=None, metavar="W",
                    help="capture: blend the model's direct estimate into the final maps at W (0-1): lower "
                         "error, less detail; never in the tile border or the --mask region (default: the "
@@ -257,6 +251,17 @@ def register(sub) -> None:
     p.add_argument("photos", nargs="+", help="photos of flat materials")
     _sampling_args(p)
     p.add_argument("--tileable", action="store_true", help="border inpainting + rolling: a material that tiles")
+    p.add_argument("--border-fill", choices=list(BORDER_FILLS), default=None,
+                   help="--tileable: start the border band from the latents' means, masked for the model to "
+                        "redraw (mean, the paper's); from the guess and blended estimate made to tile, their "
+                        "middle rolled onto the border and cross-faded, still masked (offset); or as offset, "
+                        "with the model seeing the photo made to tile there, not a mask (photo) (default: the "
+                        "model's recommended, else mean)")
+    p.add_argument("--mend-seams", action=argparse.BooleanOptionalAction, default=None,
+                   help="--tileable: make the finished maps tile once more, the border band cut in from the "
+                        "maps rolled to a line where every map steps as ordinary neighbours do, along the path "
+                        "where the two differ least "
+                        "(default: the model's recommended, else off)")
     p.add_argument("--square", action="store_true", help="centre-crop non-square photos")
     p.add_argument("--mask", default=None, metavar="MASK.png",
                    help="inpainting (the paper's): white marks a region to regenerate from the surrounding material "
