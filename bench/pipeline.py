@@ -69,7 +69,7 @@ def shipped(size: int, precision: str | None = None) -> dict:
 
     from controlmat.models.bundle import load_bundle
     from controlmat.models.shipped import default_model_dir
-    from controlmat.pipeline import SamplingOptions, capture, model_defaults, schedule_of
+    from controlmat.pipeline import SamplingOptions, capture, model_defaults, scale_timesteps, schedule_of
 
     torch.set_grad_enabled(False)
     bundle = load_bundle(default_model_dir()).channels_last()
@@ -81,8 +81,7 @@ def shipped(size: int, precision: str | None = None) -> dict:
     r = capture(photo, bundle, options)[0]
     dt = time.perf_counter() - t
     scales = r.meta["scales"]
-    steps = [len(sched.timesteps(o.steps, o.start))] + [len(sched.timesteps(o.refine_steps or o.steps, o.strength))] * (
-        len(scales) - 1)
+    steps = [len(scale_timesteps(sched, o, k)) for k in range(len(scales))]
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     held = photo.untyped_storage().nbytes() + maps_bytes(r.maps)
     return {"size": size, "seconds": dt, "sampler": o.sampler, "steps": steps, "patches": r.meta["patches_denoised"],

@@ -185,7 +185,7 @@ def _denoise_scales(
             fn = rolled(fn, generator, max_roll=min(p, lh, lw) if not fits else min(lh, lw))
         noise = torch.randn((1, LATENT_CHANNELS, lh, lw), generator=generator).to(device)
         if z is None:  # 4. the base scale, from noise
-            timesteps = schedule.timesteps(options.steps, options.start or 1.0)
+            timesteps = scale_timesteps(schedule, options, 0)
             if options.init in (*GUESS_INITS, "levels"):  # photo inits: capture only; levels: a photo or image
                 guess = guess_at(w, h).to(noise.dtype)
                 if two_pass(options, getattr(cond.spatial, "region", None) is not None):  # what the guess hides is drawn first, from higher up
@@ -204,7 +204,7 @@ def _denoise_scales(
                 x = noise
         else:  # 5. a doubling: upsample, re-noise to an intermediate step, denoise
             up = _upsample(bundle, z, options, (lh, lw))
-            timesteps = schedule.timesteps(options.refine_steps or options.steps, options.strength)
+            timesteps = scale_timesteps(schedule, options, i)
             x = schedule.add_noise(up, noise, timesteps[0])
         denoise = stepping(bind(fn, cond), progress, f"scale {i + 1}/{len(sizes)} {w}x{h}", len(timesteps))
         z = sample(options.sampler or "ddim", denoise, x, schedule, timesteps, eta=options.eta, generator=generator)
@@ -339,6 +339,15 @@ def _decode(bundle: Bundle, z: torch.Tensor, options: SamplingOptions, progress:
                           on_batch=(lambda: progress(1)) if progress else None, whole=whole)
 
 
+def scale_timesteps(schedule, options: SamplingOptions, k: int) -> list[int]:
+    """The timesteps that scale ``k`` of the multiscale ladder denoises: the base scale
+    ``--steps`` from ``--start``, each doubling ``--refine-steps`` (else ``--steps``) from
+    its re-noising ``strength``."""
+    if k == 0:
+        return schedule.timesteps(options.steps, options.start or 1.0)
+    return schedule.timesteps(options.refine_steps or options.steps, options.strength)
+
+
 def total_units(bundle: Bundle, sizes: list[tuple[int, int]], options: SamplingOptions, *,
                 photo: bool = True, masked: bool = False) -> int:
     """Progress units of one result (its ``average`` draws): model calls over scales x
@@ -352,8 +361,7 @@ def total_units(bundle: Bundle, sizes: list[tuple[int, int]], options: SamplingO
     for k, (w, h) in enumerate(sizes):
         lh, lw = h // DOWNSAMPLE, w // DOWNSAMPLE
         mode = "full" if (lh <= p and lw <= p) else options.patch_mode
-        steps = len(schedule.timesteps(options.steps, options.start or 1.0)) + (options.init == "estimate") if k == 0 \
-            else len(schedule.timesteps(options.refine_steps or options.steps, options.strength))
+        steps = len(scale_timesteps(schedule, options, k)) + (k == 0 and options.init == "estimate")
         if k == 0 and two_pass(options, masked):
             steps += len(schedule.timesteps(options.steps, options.inpaint_start))
         units += steps * count_batches(lh, lw, p, mode, options.max_batch)

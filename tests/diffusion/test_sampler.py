@@ -135,5 +135,7 @@ def test_a_model_recommends_its_sampler_with_its_steps():
     assert (o.sampler, o.steps, o.refine_steps) == ("dpm", 12, 6)
     o = model_defaults(SamplingOptions(sampler="ddim"), bundle)
     assert (o.sampler, o.steps, o.refine_steps) == ("ddim", 50, None)
+    o = model_defaults(SamplingOptions(), bundle, photo=False)  # measured on captures: a generation keeps its steps
+    assert (o.sampler, o.steps, o.refine_steps) == ("dpm", 12, None)
     o = model_defaults(SamplingOptions(steps=20), bundle)
     assert (o.sampler, o.steps) == ("dpm", 20)

@@ -221,7 +221,8 @@ def model_defaults(options: SamplingOptions, bundle: Bundle, *, photo: bool = Tr
         options = replace(options, sampler=str(rec.get("sampler", "ddim")))
     if options.steps is None:  # the recommended steps go with the recommended sampler
         options = replace(options, steps=int(rec.get("steps", 50)) if options.sampler == rec.get("sampler", "ddim") else 50)
-    if options.refine_steps is None and rec.get("refine_steps") and options.sampler == rec.get("sampler", "ddim"):
+    # a recommended refine_steps was measured on captures, like a recommended base: a generation keeps --steps
+    if options.refine_steps is None and rec.get("refine_steps") and photo and options.sampler == rec.get("sampler", "ddim"):
         options = replace(options, refine_steps=int(rec["refine_steps"]))
     if options.colour is None:
         colour = str(rec.get("colour", "off")) if photo else "off"
