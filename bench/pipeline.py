@@ -69,7 +69,13 @@ def shipped(size: int, precision: str | None = None) -> dict:
 
     from controlmat.models.bundle import load_bundle
     from controlmat.models.shipped import default_model_dir
-    from controlmat.pipeline import SamplingOptions, capture, model_defaults, scale_timesteps, schedule_of
+    from controlmat.pipeline import (
+        SamplingOptions,
+        capture,
+        model_defaults,
+        scale_timesteps,
+        schedule_of,
+    )
 
     torch.set_grad_enabled(False)
     bundle = load_bundle(default_model_dir()).channels_last()
