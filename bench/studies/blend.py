@@ -6,6 +6,10 @@ the trivial baseline (written beside them as OUT/trivial).
 
 Run: .venv/bin/python bench/studies/blend.py MODEL OUT [--weights 0,0.25,0.5,0.75,1]
      [--config start=0.2,base=512] [--config ...] [--size 512] [--seed 0]
+     [--input-light flash] [--input-fov DEG]
+``--input-light flash``: the input photos taken by a flash at the camera instead of the
+evaluation's environment light, by a perspective camera of ``--input-fov`` degrees (default
+50, a phone's), as flash captures are; the re-render lights are the evaluation's.
 Only the validation materials (../shared/data/train_materials/val.txt): a choice made
 here becomes a default, and defaults are never chosen on the evaluation set.
 """
@@ -28,6 +32,7 @@ from controlmat.eval.report import eval_lights, input_photo, load_target, valida
 from controlmat.material.colour import match_photo_colour
 from controlmat.models.bundle import load_bundle
 from controlmat.pipeline import SamplingOptions, capture, model_defaults
+from controlmat.render.lights import FlashLight
 
 SHARED = Path(__file__).resolve().parents[3] / "shared" / "data"
 
@@ -66,6 +71,8 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--config", action="append", default=None, help="sampling options, key=value,...")
     ap.add_argument("--size", type=int, default=512)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--input-light", choices=["eval", "flash"], default="eval")
+    ap.add_argument("--input-fov", type=float, default=None, help="default: orthographic; 50 with a flash")
     validation_args(ap)
     args = ap.parse_args(argv)
     folders = validation_or_exit(args)
@@ -74,16 +81,20 @@ def main(argv: list[str]) -> int:
     colours = list(dict.fromkeys([model_defaults(SamplingOptions(), bundle).colour, "off"]))
     configs = [parse_config(c) for c in (args.config or ["init=estimator,start=0.2,base=512"])]
     input_light, setups, names = eval_lights()
+    fov = args.input_fov
+    if args.input_light == "flash":
+        input_light, fov = [FlashLight()], 50.0 if fov is None else fov
     runs: dict[str, dict] = {}
 
     def record(name: str, material: str, s: dict) -> None:
         runs.setdefault(name, {"method": name, "size": args.size, "lights": names, "self_occlusion": True,
-                               "input_fov": None, "materials": {}})["materials"][material] = s
+                               "input_light": args.input_light, "input_fov": fov,
+                               "materials": {}})["materials"][material] = s
 
     for folder in folders:
         t0 = time.perf_counter()
         target = load_target(folder, args.size)
-        photo = input_photo(target, input_light)
+        photo = input_photo(target, input_light, fov=fov)
         record("trivial", folder.name, scores(trivial(photo), target, setups))
         estimate = estimate_at(bundle.estimator, photo, args.size, args.size)
         record("estimator", folder.name, scores(estimate, target, setups))
