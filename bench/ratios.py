@@ -19,7 +19,8 @@ MAPS = ("renderings", "basecolor", "normal", "height", "roughness", "metallic")
 def load(folder: str) -> dict:
     doc = json.loads((Path(folder) / "metrics.json").read_text())
     return {"method": doc.get("method", folder), "materials": doc["materials"], "protocol":
-            (doc.get("size"), doc.get("lights"), doc.get("self_occlusion"), doc.get("input_fov"))}
+            (doc.get("size"), doc.get("lights"), doc.get("self_occlusion"), doc.get("input_fov"),
+             doc.get("input_light", "eval"))}
 
 
 def main(argv: list[str]) -> int:
