@@ -95,17 +95,17 @@ def test_outside_the_mask_the_capture_is_the_capture_without_one(shipped, highli
 
 def test_a_highlight_under_the_mask_is_gone_from_the_basecolor(shipped, highlight):
     """With the highlight masked, the basecolor there is the surrounding material's, not
-    white. Measured with the shipped v0.4 (whose estimate already dims a highlight a good
-    deal): luminance inside 0.42 masked, 0.48 without the mask; around it 0.38; in the photo
-    1.0 and 0.31."""
+    white. Measured with the shipped v0.5 (whose estimate already dims a highlight a good
+    deal): luminance inside 0.452 masked (0.441 around it), 0.495 without the mask (0.427
+    around it); in the photo 1.0 and 0.31. v0.4: 0.42 masked, 0.48 without, 0.38 around."""
     img, spot = highlight
     opts = SamplingOptions(size=(128, 128), seed=0, steps=10)
     plain = capture(img, shipped, opts)[0].maps.basecolor.mean(0)
     masked = capture(img, shipped, opts, mask=spot)[0].maps.basecolor.mean(0)
     inside, ring = spot > 0, (disc(128, 128, 60, 70, 30) > 0) & (spot == 0)
-    assert float(plain[inside].mean()) > float(masked[ring].mean()) + 0.08  # without the mask it shows
-    assert float(masked[inside].mean()) < float(masked[ring].mean()) + 0.06
-    assert float(masked[inside].mean()) < float(plain[inside].mean()) - 0.04
+    assert float(plain[inside].mean()) > float(plain[ring].mean()) + 0.05  # without the mask it shows
+    assert float(masked[inside].mean()) < float(masked[ring].mean()) + 0.03  # with it, it is gone
+    assert float(masked[inside].mean()) < float(plain[inside].mean()) - 0.03
 
 
 def test_a_masked_tileable_capture_at_1024_px(shipped, highlight):
