@@ -28,7 +28,7 @@ from blend import scores, validation_args, validation_or_exit  # noqa: E402
 
 from controlmat.baselines import trivial  # noqa: E402
 from controlmat.data.augment import flip_horizontal, rot90  # noqa: E402
-from controlmat.eval.metrics import correlation  # noqa: E402
+from controlmat.eval.metrics import correlation, ratio_ci95  # noqa: E402
 from controlmat.eval.report import eval_lights, input_photo, load_target  # noqa: E402
 from controlmat.material.maps import MaterialMaps, renormalize  # noqa: E402
 from controlmat.models.bundle import load_bundle  # noqa: E402
@@ -56,8 +56,8 @@ def averaged(maps: list[MaterialMaps]) -> MaterialMaps:
 
 
 def ratio(runs: dict, name: str, key: str) -> str:
-    base = sum(s[key] for s in runs["trivial"])
-    return f"{sum(s[key] for s in runs[name]) / base:.3f}" if base > 0 else "-"
+    r = ratio_ci95([s[key] for s in runs[name]], [s[key] for s in runs["trivial"]])
+    return f"{r['ratio']:.3f}" if r else "-"
 
 
 def main(argv: list[str]) -> int:

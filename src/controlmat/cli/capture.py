@@ -37,8 +37,7 @@ def cmd_capture(args: argparse.Namespace) -> int:
     parse_size(args.size)
     out = Path(args.output)
     check_output(out)
-    ignored = [flag for flag, given in (("--border-fill", args.border_fill is not None), ("--mend-seams", args.mend_seams))
-               if given]
+    ignored = [flag for flag, value in (("--border-fill", args.border_fill), ("--mend-seams", args.mend_seams)) if value]
     if ignored and not args.tileable:
         raise InputError(f"{' and '.join(ignored)} shape the tile border of a --tileable capture, and this capture "
                          "does not tile: add --tileable, or leave them out")
