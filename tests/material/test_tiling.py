@@ -166,6 +166,46 @@ def test_the_mend_keeps_the_inside_and_makes_the_material_tile():
     assert FEATHER <= 2
 
 
+def _smooth_material(seed: int, h: int = 128, w: int = 160) -> MaterialMaps:
+    """Noise smooth over 16 pixels with a little fine grain (a capture upscaled from a
+    smaller photo): neighbours differ little and lines far apart a lot, so a band mixed
+    differently at the two ends of the other axis steps at the border."""
+    g = torch.Generator().manual_seed(seed)
+    coarse = torch.rand(1, 9, h // 16, w // 16, generator=g)
+    x = torch.nn.functional.interpolate(coarse, size=(h, w), mode="bicubic", align_corners=False)[0]
+    return MaterialMaps.from_tensor((x + 0.02 * torch.rand(9, h, w, generator=g)).clamp(0, 1) * 2 - 1)
+
+
+def test_the_mends_cuts_meet_themselves_across_the_wrap():
+    # each pass's path switches at the same line at both ends of the band (the cut is a
+    # closed path on the torus), so the other pass's border sees the same mix on its two
+    # sides and steps as the material does; a path that ends elsewhere than it started
+    # draws a step at the border of every line of the band between the two
+    # (seeds 1-4 stepped 1.19-1.50x an ordinary neighbour at some border when they did not)
+    for seed in range(1, 5):
+        mended = mend_seams(_smooth_material(seed))
+        for name in ("basecolor", "normal", "height"):
+            t = getattr(mended, name)
+            for dim in (-1, -2):
+                border = (t.select(dim, 0) - t.select(dim, -1)).abs().mean()
+                inner = (t.narrow(dim, 1, t.shape[dim] - 1) - t.narrow(dim, 0, t.shape[dim] - 1)).abs().mean()
+                assert border < 1.1 * inner, (seed, name, dim, float(border / inner))
+
+
+def test_the_cyclic_min_cut_ends_where_it_starts_and_is_the_cheapest_such_path():
+    cost = torch.rand(5, 4, generator=torch.Generator().manual_seed(2))
+    got = _min_cut(cost, cyclic=True)
+    assert got[0] == got[-1] and (got[1:] - got[:-1]).abs().max() <= 1
+    import itertools
+
+    best = min(float(cost[torch.arange(5), torch.tensor(p)].sum()) for p in itertools.product(range(4), repeat=5)
+               if p[0] == p[-1] and all(abs(a - b) <= 1 for a, b in itertools.pairwise(p)))
+    assert float(cost[torch.arange(5), got].sum()) == pytest.approx(best)
+    # columns the cost forbids (inf) are never a start
+    cost[:, :2] = float("inf")
+    assert (_min_cut(cost, cyclic=True) >= 2).all()
+
+
 def test_the_mend_takes_the_band_from_the_material_itself():
     # away from the feathered lines each pixel of the band is either the material's own
     # or the one the roll brings there

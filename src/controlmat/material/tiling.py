@@ -200,27 +200,48 @@ def quiet_cut_maps(maps, fraction: float = 1 / 16) -> tuple[int, int]:
     return out[0], out[1]
 
 
-def _min_cut(cost: torch.Tensor) -> torch.Tensor:
+#: A closed cut (:func:`_min_cut` with ``cyclic``) tries at most this many switch columns as
+#: its start and end: every allowed one up to a 1K material's band (64 lines), evenly spaced
+#: ones beyond (the back-pointers take rows x starts x columns bytes).
+MAX_CUT_STARTS = 64
+
+
+def _min_cut(cost: torch.Tensor, cyclic: bool = False) -> torch.Tensor:
     """(H, B) cost of switching at each column of each row -> (H,) the switch column per row
     on the path of least total cost whose column moves by at most 1 from row to row
-    (dynamic programming, as image quilting's minimum-error boundary cut)."""
+    (dynamic programming, as image quilting's minimum-error boundary cut). ``cyclic``: the
+    path ends in the column it starts in, so that it closes across the wrap of the rows (a
+    tile's band is a ring: a path that ended elsewhere would mix the band differently on
+    the two sides of the other axis's border, and step there); starts among the columns
+    whose first-row cost is finite, at most MAX_CUT_STARTS of them."""
     h, b = cost.shape
-    inf = torch.tensor(float("inf"), dtype=cost.dtype)
-    acc = cost.clone()
-    came = torch.zeros(h, b, dtype=torch.long)
-    cols = torch.arange(b)
+    inf = torch.full((1,), float("inf"), dtype=cost.dtype)
+    if cyclic:
+        starts = torch.isfinite(cost[0]).nonzero().flatten()
+        if starts.numel() == 0:
+            raise ValueError("no finite column to start a closed cut in")
+        if starts.numel() > MAX_CUT_STARTS:
+            starts = starts[torch.linspace(0, starts.numel() - 1, MAX_CUT_STARTS).round().long()]
+        acc = torch.full((starts.numel(), b), float("inf"), dtype=cost.dtype)
+        acc[torch.arange(starts.numel()), starts] = cost[0, starts]
+    else:
+        acc = cost[:1].clone()
+    came = torch.zeros(h, *acc.shape, dtype=torch.int8)  # 0, 1, 2: from column j - 1, j, j + 1
     for r in range(1, h):
-        prev = acc[r - 1]
-        left = torch.cat([inf[None], prev[:-1]])
-        right = torch.cat([prev[1:], inf[None]])
-        options = torch.stack([left, prev, right])  # from column j - 1, j, j + 1
-        best, which = options.min(0)
-        acc[r] += best
-        came[r] = cols + which - 1
+        left = torch.cat([inf.expand(acc.shape[0], 1), acc[:, :-1]], 1)
+        right = torch.cat([acc[:, 1:], inf.expand(acc.shape[0], 1)], 1)
+        acc, which = torch.stack([left, acc, right]).min(0)
+        acc += cost[r]
+        came[r] = which
+    if cyclic:
+        i = int(acc[torch.arange(starts.numel()), starts].argmin())
+        end = int(starts[i])
+    else:
+        i, end = 0, int(acc[0].argmin())
     path = torch.empty(h, dtype=torch.long)
-    path[-1] = int(acc[-1].argmin())
+    path[-1] = end
     for r in range(h - 1, 0, -1):
-        path[r - 1] = came[r, path[r]]
+        path[r - 1] = path[r] + int(came[r, i, path[r]]) - 1
     return path
 
 
@@ -266,7 +287,7 @@ def _cut_weights(maps, band: int, dim: int, cut: int) -> torch.Tensor:
             allowed = torch.zeros(band, dtype=torch.bool)
             allowed[1 + radius : band - radius] = True
             switch[:, ~allowed] = float("inf")
-            k = _min_cut(switch)
+            k = _min_cut(switch, cyclic=True)  # closed: the same mix at both ends of the other axis
             take = torch.arange(band)[None, :] < k[:, None]  # lines before the switch: rolled
         weight = _feather(take, radius)
         sides.append(weight if outer_first else weight.flip(1))
