@@ -6,6 +6,9 @@ from controlmat.errors import InputError
 
 #: Capture colour anchoring (material.colour).
 COLOUR_MODES = ("off", "mean", "local", "detail", "photo")
+#: Evening a photo's broad lighting before a capture (material.lighting): never, always, or
+#: only for a photo lit as unevenly as by a flash.
+EVEN_LIGHT_MODES = ("off", "on", "auto")
 #: Samplers (diffusion.sampler): DDIM (the paper's), DPM-Solver++ 2M, UniPC.
 SAMPLERS = ("ddim", "dpm", "unipc")
 #: The denoiser's arithmetic (pipeline): float32, or bfloat16 autocast (for CPUs and GPUs

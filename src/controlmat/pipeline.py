@@ -66,6 +66,7 @@ from controlmat.diffusion.sampler import sample
 from controlmat.diffusion.schedule import NoiseSchedule
 from controlmat.errors import InputError
 from controlmat.material.colour import match_photo_colour
+from controlmat.material.lighting import even_light
 from controlmat.material.maps import MaterialMaps, MaterialMean, resize_image, snap_opacity
 from controlmat.material.seams import tiling_scores
 from controlmat.material.tiling import mend_seams, offset_fill
@@ -419,6 +420,7 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
     photo = photo.to(device=device, dtype=torch.float32)
     if photo.min() < 0 or photo.max() > 1:  # a copy only when needed: at 4K a photo is 200 MB
         photo = photo.clamp(0, 1)
+    photo, light = even_light(photo, options.even_light)  # what follows, colour anchoring too, sees it evened
     region = region.to(device) if region is not None else None
     # 2. sizes: the target rounded to the patch grid, and the multiscale ladder
     target = target_size((photo.shape[-1], photo.shape[-2]), options)
@@ -464,6 +466,7 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
             r.meta["mask"] = {"share": round(float(region.float().mean()), 4)}
         r.maps = replace(r.maps, basecolor=match_photo_colour(r.maps.basecolor, ref, options.colour,
                                                               tileable=options.tileable))
+        r.meta["light"] = light
         if options.tileable and options.mend_seams:
             r.maps = mend_seams(r.maps, options.border, inplace=True)
         if options.tileable:

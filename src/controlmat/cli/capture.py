@@ -15,6 +15,7 @@ from controlmat.choices import (
     SAMPLERS,
 )
 from controlmat.choices import COLOUR_MODES as COLOUR_CHOICES
+from controlmat.choices import EVEN_LIGHT_MODES
 from controlmat.cli.common import (
     EXIT_INPUT,
     EXIT_OK,
@@ -265,6 +266,11 @@ def register(sub) -> None:
     p.add_argument("--mask", default=None, metavar="MASK.png",
                    help="inpainting (the paper's): white marks a region to regenerate from the surrounding material "
                         "(a highlight, a stain, a cable); any size of the photo's shape; one photo")
+    p.add_argument("--even-light", choices=EVEN_LIGHT_MODES, default=None,
+                   help="divide out the photo's broad lighting first (not in the paper): a flash's falloff "
+                        "and highlight, a window's gradient; the texture and the mean brightness are kept, a "
+                        "colour change over the whole photo is taken for light; auto: only for a photo lit as "
+                        "unevenly as by a flash (default: the model's recommended, else off)")
     p.add_argument("--colour", choices=COLOUR_CHOICES, default=None,
                    help="anchor the basecolor to the photo (a post-process, not in the paper): its colour, by "
                         "one gain per channel (mean) or a smooth gain field (local); or its pixels, at the "

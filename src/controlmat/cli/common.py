@@ -83,7 +83,7 @@ def sampling_options(args: argparse.Namespace):
         start=args.start, init=args.init, control_scale=getattr(args, "control_scale", None),
         colour=getattr(args, "colour", None), estimate_blend=getattr(args, "estimate_blend", None),
         inpaint_start=getattr(args, "inpaint_start", None), border_fill=getattr(args, "border_fill", None),
-        mend_seams=getattr(args, "mend_seams", None),
+        mend_seams=getattr(args, "mend_seams", None), even_light=getattr(args, "even_light", None),
         precision=getattr(args, "precision", None),
     ).check()
 

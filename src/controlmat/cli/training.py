@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from controlmat.choices import COLOUR_MODES as COLOUR_CHOICES
-from controlmat.choices import INIT_MODES, SAMPLERS, STAGES
+from controlmat.choices import EVEN_LIGHT_MODES, INIT_MODES, SAMPLERS, STAGES
 from controlmat.cli.common import EXIT_OK
 from controlmat.errors import InputError
 
@@ -85,7 +85,8 @@ def boolean(text: str) -> bool:
 #: and how each is read
 SAMPLING_KEYS = {"start": float, "inpaint_start": float, "estimate_blend": float, "guidance": float,
                  "control_scale": float, "init": str, "sampler": str, "colour": str, "base": int, "steps": int,
-                 "refine_steps": int, "border_fill": str, "precision": str, "mend_seams": boolean}
+                 "refine_steps": int, "border_fill": str, "precision": str, "mend_seams": boolean,
+                 "even_light": str}
 
 
 def parse_sampling(text: str, flag: str = "--tileable-sampling") -> dict:
@@ -115,7 +116,7 @@ def cmd_export_model(args: argparse.Namespace) -> int:
                                   ("control_scale", args.control_scale), ("colour", args.colour), ("sampler", args.sampler),
                                   ("steps", args.steps), ("refine_steps", args.refine_steps),
                                   ("base", args.base), ("estimate_blend", args.estimate_blend),
-                                  ("inpaint_start", args.inpaint_start),
+                                  ("inpaint_start", args.inpaint_start), ("even_light", args.even_light),
                                   ("tileable", parse_sampling(args.tileable_sampling) if args.tileable_sampling else None))
                 if v is not None} or None
     if args.start is not None and not 0 < args.start <= 1:
@@ -233,6 +234,8 @@ def register(sub) -> None:
                    help="recommendations for tileable captures over the others, e.g. start=0.6,estimate_blend=0")
     p.add_argument("--estimate-blend", type=float, default=None, metavar="W",
                    help="the direct estimate's share in a capture's maps to recommend (bench/studies/blend.py measures it)")
+    p.add_argument("--even-light", choices=list(EVEN_LIGHT_MODES), default=None,
+                   help="the photo lighting evening to recommend for captures (bench/studies/even_light.py measures it)")
     p.add_argument("--vae", default=None, help="a decoder fine-tuning run whose decoder replaces the runs' own")
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--quiet", action="store_true")

@@ -9,7 +9,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
-from controlmat.choices import BORDER_FILLS, INIT_MODES, MAX_SIZE, MIN_SIZE, PRECISIONS, SAMPLERS
+from controlmat.choices import BORDER_FILLS, EVEN_LIGHT_MODES, INIT_MODES, MAX_SIZE, MIN_SIZE, PRECISIONS, SAMPLERS
 from controlmat.diffusion.decode import DECODE_MODES
 from controlmat.diffusion.patching import PATCH_MODES
 from controlmat.errors import ControlmatError, InputError
@@ -74,6 +74,7 @@ class SamplingOptions:
     border_fill: str | None = None  # tileable capture: mean | offset | photo, what the border band starts from (BORDER_FILLS); None: the model's recommended (mean if none)
     mend_seams: bool | None = None  # tileable capture: the finished maps made to tile once more, the band cut in from them rolled to a line chosen in them (material.tiling.mend_seams; controlmat's); None: the model's recommended (off if none)
     precision: str | None = None  # fp32 | bf16 (PRECISIONS): the U-Net and ControlNet under bfloat16 autocast; None: the model's recommended (fp32 if none)
+    even_light: str | None = None  # capture: off | on | auto (EVEN_LIGHT_MODES), the photo's broad lighting divided out first (material.lighting; controlmat's); None: the model's recommended (off if none)
     colour: str | None = None  # capture: anchor the basecolor to the photo, off | mean | local | detail | photo (material.colour); None: the model's recommended (off if none; local for a tileable capture when it is detail or photo)
 
     def check(self) -> SamplingOptions:
@@ -118,6 +119,8 @@ class SamplingOptions:
             raise InputError(f"--precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
         if self.colour is not None and self.colour not in COLOUR_MODES:
             raise InputError(f"--colour must be one of {', '.join(COLOUR_MODES)}, got {self.colour!r}")
+        if self.even_light is not None and self.even_light not in EVEN_LIGHT_MODES:
+            raise InputError(f"--even-light must be one of {', '.join(EVEN_LIGHT_MODES)}, got {self.even_light!r}")
         check_tileable(self.colour, self.tileable)
         if self.init == "noise" and self.start not in (None, 1.0):
             raise InputError("--init noise starts at t = T: it takes no --start below 1")
@@ -243,6 +246,8 @@ def model_defaults(options: SamplingOptions, bundle: Bundle, *, photo: bool = Tr
         options = replace(options, border_fill=str(rec.get("border_fill", "mean")))
     if options.mend_seams is None:
         options = replace(options, mend_seams=bool(rec.get("mend_seams", False)) and photo)
+    if options.even_light is None:
+        options = replace(options, even_light=str(rec.get("even_light", "off")) if photo else "off")
     if options.estimate_blend is None:
         options = replace(options, estimate_blend=float(rec.get("estimate_blend", 0.0)) if photo else 0.0)
     for need, flag in ((options.init == "estimator", "--init estimator"), (options.estimate_blend > 0, "--estimate-blend")):
