@@ -10,6 +10,10 @@ Run: .venv/bin/python bench/studies/blend.py MODEL OUT [--weights 0,0.25,0.5,0.7
 ``--input-light flash``: the input photos taken by a flash at the camera instead of the
 evaluation's environment light, by a perspective camera of ``--input-fov`` degrees (default
 50, a phone's), as flash captures are; the re-render lights are the evaluation's.
+The capture itself blends nothing in (estimate_blend 0, whatever the model recommends), so
+each weight is the estimate's whole share in the maps; until 2026-12-24 the capture also
+blended in the model's recommended share, and a weight W on a model recommending 0.5 was a
+share of 0.5 + 0.5 W.
 Only the validation materials (../shared/data/train_materials/val.txt): a choice made
 here becomes a default, and defaults are never chosen on the evaluation set.
 """
@@ -80,6 +84,8 @@ def main(argv: list[str]) -> int:
     weights = [float(w) for w in args.weights.split(",")]
     colours = list(dict.fromkeys([model_defaults(SamplingOptions(), bundle).colour, "off"]))
     configs = [parse_config(c) for c in (args.config or ["init=estimator,start=0.2,base=512"])]
+    if any("estimate_blend" in c for c in configs):
+        ap.error("--config estimate_blend: the estimate's share is what --weights gives")
     input_light, setups, names = eval_lights()
     fov = args.input_fov
     if args.input_light == "flash":
@@ -100,7 +106,9 @@ def main(argv: list[str]) -> int:
         record("estimator", folder.name, scores(estimate, target, setups))
         for cfg in configs:
             label = ",".join(f"{k}={v}" for k, v in cfg.items())
-            opts = replace(SamplingOptions(size=(args.size, args.size), seed=args.seed, colour="off"), **cfg)
+            # the capture blends nothing in itself, whatever the model recommends: the weights are the whole share
+            opts = replace(SamplingOptions(size=(args.size, args.size), seed=args.seed, colour="off",
+                                           estimate_blend=0.0), **cfg)
             maps = capture(photo, bundle, opts)[0].maps
             for w in weights:
                 blended = blend_estimate(maps, estimate, w)
