@@ -30,8 +30,14 @@ SMALL = 64
 #: The most the evening brightens or darkens a pixel.
 MAX_GAIN = 8.0
 #: ``auto`` evens a photo whose broad log-luminance has at least this standard deviation.
-#: Chosen on the validation materials' photos (bench/studies/even_light.py): under the
-#: evaluation's environment lights they measure 0.02-0.2, under a flash 0.3-0.6.
+#: Chosen on the 24 validation materials' photos (bench/studies/even_light.py,
+#: bench/studies/blend.py): under the evaluation's environment light they measure
+#: 0.005-0.136 (evening them all cost 2% on renderings), under a flash at a 50-degree
+#: camera 0.095-0.850 (median 0.158); evening the flash photos at or above 0.25 gave
+#: 0.980 / 0.962 / 1.002 / 0.974 / 0.979 of the unevened capture's RMSE (renderings,
+#: basecolor, normal, height, roughness), at 0.2 0.980 / 0.966 / 1.001 / 0.979 / 0.990,
+#: and all of them 0.975 / 0.915 / 1.003 / 0.962 / 1.031 (roughness, which a flash's
+#: highlight shows, lost).
 AUTO_UNEVENNESS = 0.25
 _LUMA = (0.2126, 0.7152, 0.0722)
 
@@ -69,7 +75,8 @@ def broad_log_luminance(photo: torch.Tensor) -> torch.Tensor:
 
 def light_unevenness(photo: torch.Tensor) -> float:
     """The standard deviation of the photo's broad log luminance (:func:`broad_log_luminance`):
-    about 0.02-0.2 for a flat material under an even light, 0.3 and more under a flash."""
+    at most about 0.15 for a flat material under an environment light, 0.1-0.9 under a
+    flash at the camera (AUTO_UNEVENNESS)."""
     return float(broad_log_luminance(photo).std(unbiased=False))
 
 
