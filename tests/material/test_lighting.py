@@ -7,7 +7,12 @@ from __future__ import annotations
 import pytest
 import torch
 
-from controlmat.material.lighting import AUTO_UNEVENNESS, even_light, even_lighting, light_unevenness
+from controlmat.material.lighting import (
+    AUTO_UNEVENNESS,
+    even_light,
+    even_lighting,
+    light_unevenness,
+)
 from controlmat.material.maps import linear_to_srgb, srgb_to_linear
 
 

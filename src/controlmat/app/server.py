@@ -7,6 +7,7 @@ Endpoints (JSON unless said; errors are ``{"error": message}`` with a 4xx/5xx st
   capture or as generate's reference image), ``prompt``, ``size``, ``tileable``, ``seed``,
   ``samples``, ``average`` (draws averaged into each result, 1-8), ``steps``, ``guidance``,
   ``colour`` (capture colour anchoring: off | mean | local | detail | photo, empty for the model's choice),
+  ``even_light`` (capture: the photo's broad lighting evened first, off | on | auto, empty for the model's choice),
   ``mask`` (capture: an image of the photo's shape, white = regenerate, the paper's inpainting) and
   ``source`` (a job id: take that job's photo instead of an upload; "Regenerate region"). Returns the job
   with its queue position.
@@ -30,6 +31,7 @@ import re
 from pathlib import Path
 
 from controlmat.app.jobs import Job, JobStore, valid_id
+from controlmat.choices import EVEN_LIGHT_MODES
 from controlmat.errors import InputError
 from controlmat.material.colour import COLOUR_MODES, check_tileable
 
@@ -79,6 +81,9 @@ def parse_options(form: dict) -> dict:
     colour = form.get("colour") or None  # None: the model's recommended
     if colour is not None and colour not in COLOUR_MODES:
         raise InputError(f"colour must be one of {', '.join(COLOUR_MODES)}, or empty for the model's choice")
+    even = form.get("even_light") or None  # None: the model's recommended
+    if even is not None and even not in EVEN_LIGHT_MODES:
+        raise InputError(f"even_light must be one of {', '.join(EVEN_LIGHT_MODES)}, or empty for the model's choice")
     tileable = str(form.get("tileable", "false")).lower() in ("1", "true", "on", "yes")
     check_tileable(colour, tileable)
     return {
@@ -90,6 +95,7 @@ def parse_options(form: dict) -> dict:
         "steps": _int(form.get("steps"), "steps", 1, 200, 50),
         "guidance": guidance,
         "colour": colour,
+        "even_light": even,
     }
 
 
@@ -175,7 +181,7 @@ class Runner:
         o = job.options
         opts = SamplingOptions(size=(o["size"], o["size"]), steps=o["steps"], guidance=o["guidance"], seed=o["seed"],
                                samples=o["samples"], average=o.get("average", 1), tileable=o["tileable"],
-                               colour=o.get("colour")).check()
+                               colour=o.get("colour"), even_light=o.get("even_light")).check()
         bundle = self.bundle
         photo = load_photo(folder / job.photo) if job.photo else None
         mask = None
@@ -289,6 +295,7 @@ def create_app(data_dir: str | os.PathLike, *, model_dir: str | os.PathLike | No
                      prompt: str | None = Form(None), size: str | None = Form(None), tileable: str | None = Form(None),
                      seed: str | None = Form(None), samples: str | None = Form(None), steps: str | None = Form(None),
                      guidance: str | None = Form(None), colour: str | None = Form(None),
+                     even_light: str | None = Form(None),
                      average: str | None = Form(None), mask: UploadFile | None = File(None),  # noqa: B008
                      source: str | None = Form(None)):
         length = request.headers.get("content-length")
@@ -297,7 +304,8 @@ def create_app(data_dir: str | os.PathLike, *, model_dir: str | os.PathLike | No
         if task not in ("capture", "generate"):
             raise InputError("task must be capture or generate")
         options = parse_options({"size": size, "tileable": tileable, "seed": seed, "samples": samples,
-                                 "average": average, "steps": steps, "guidance": guidance, "colour": colour})
+                                 "average": average, "steps": steps, "guidance": guidance, "colour": colour,
+                                 "even_light": even_light})
         upload = None
         if source:  # "Regenerate region": the photo of a finished job
             src = store.get(valid_id(source))

@@ -9,13 +9,13 @@ from pathlib import Path
 from controlmat.choices import (
     BORDER_FILLS,
     DECODE_MODES,
+    EVEN_LIGHT_MODES,
     INIT_MODES,
     PATCH_MODES,
     PRECISIONS,
     SAMPLERS,
 )
 from controlmat.choices import COLOUR_MODES as COLOUR_CHOICES
-from controlmat.choices import EVEN_LIGHT_MODES
 from controlmat.cli.common import (
     EXIT_INPUT,
     EXIT_OK,

@@ -9,7 +9,15 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
-from controlmat.choices import BORDER_FILLS, EVEN_LIGHT_MODES, INIT_MODES, MAX_SIZE, MIN_SIZE, PRECISIONS, SAMPLERS
+from controlmat.choices import (
+    BORDER_FILLS,
+    EVEN_LIGHT_MODES,
+    INIT_MODES,
+    MAX_SIZE,
+    MIN_SIZE,
+    PRECISIONS,
+    SAMPLERS,
+)
 from controlmat.diffusion.decode import DECODE_MODES
 from controlmat.diffusion.patching import PATCH_MODES
 from controlmat.errors import ControlmatError, InputError

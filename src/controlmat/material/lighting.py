@@ -23,6 +23,7 @@ import torch.nn.functional as F
 
 from controlmat.choices import EVEN_LIGHT_MODES
 from controlmat.material.maps import linear_to_srgb, srgb_to_linear
+
 #: The Gaussian's standard deviation, as a fraction of the photo's shorter side.
 SIGMA = 1 / 8
 #: The small copy the broad brightness is measured on (its longer side, pixels).
