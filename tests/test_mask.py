@@ -95,9 +95,10 @@ def test_outside_the_mask_the_capture_is_the_capture_without_one(shipped, highli
 
 def test_a_highlight_under_the_mask_is_gone_from_the_basecolor(shipped, highlight):
     """With the highlight masked, the basecolor there is the surrounding material's, not
-    white. Measured with the shipped v0.5 (whose estimate already dims a highlight a good
-    deal): luminance inside 0.452 masked (0.441 around it), 0.495 without the mask (0.427
-    around it); in the photo 1.0 and 0.31. v0.4: 0.42 masked, 0.48 without, 0.38 around."""
+    white. Measured with the shipped v0.5.1 (whose estimate already dims a highlight a good
+    deal; the photo is not evened): luminance inside 0.452 masked (0.425 around it), 0.490
+    without the mask (0.414 around it); in the photo 1.0 and 0.31. v0.5: 0.452 masked (0.441
+    around), 0.495 without (0.427); v0.4: 0.42 masked, 0.48 without, 0.38 around."""
     img, spot = highlight
     opts = SamplingOptions(size=(128, 128), seed=0, steps=10)
     plain = capture(img, shipped, opts)[0].maps.basecolor.mean(0)
