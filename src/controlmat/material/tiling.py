@@ -19,7 +19,8 @@ band is softer than the rest: the material rolled to bring to the border a line 
 all of its maps step as ordinary neighbours do, and about which they hold the whole's
 detail (:func:`quiet_cut_maps`), and its band taken from that copy up to the path along
 which the two differ least (image quilting's minimum-error boundary cut, Efros and Freeman
-2001), not cross-faded: two copies of a directional texture out of phase would cancel.
+2001), closed on itself across the wrap so that the other border sees the same mix on both
+sides, and not cross-faded: two copies of a directional texture out of phase would cancel.
 Every pixel but a line either side of the path is one of the material's own, so the band
 is as sharp as the rest, and the tile border steps as the maps do across that line.
 """
