@@ -44,6 +44,20 @@ def test_info_warns_about_a_blurred_tile_border(tmp_path, capsys):
     assert "basecolor: the band along the tile border is blurred" in out and "border band" in out
 
 
+def test_info_scores_no_tiling_on_a_map_one_step_from_constant(tmp_path, capsys):
+    # an opacity of 255 with a few pixels at 254 (as a capture's snapped opacity can be): its
+    # band "sharpness" would be quantisation noise, and no warning may come of it
+    m = random_material(size=(64, 64))
+    opacity = torch.ones(1, 64, 64)
+    opacity[0, 30, 2:5] = 254 / 255
+    m.opacity = opacity
+    write_material(m, tmp_path / "m")
+    assert main(["info", "--json", str(tmp_path / "m")]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert "opacity" not in d["band_sharpness"] and "opacity" not in d["seam_scores"]
+    assert "basecolor" in d["band_sharpness"] and not any(w.startswith("opacity") for w in d["warnings"])
+
+
 def test_info_warns_about_edges_that_do_not_tile(tmp_path, capsys):
     import torch
 

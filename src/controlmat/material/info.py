@@ -99,16 +99,22 @@ def _has_normal_file(source: dict) -> bool:
     return any(r.startswith("normal") for r in source["files"])
 
 
+#: A map whose values span at most this (two steps of an 8-bit file) is constant for the
+#: tiling scores: a few pixels one step off (an opacity of 255 with a handful at 254) would
+#: make a seam or band ratio of quantisation noise.
+CONSTANT_RANGE = 2 / 255
+
+
 def _tiling_scores(maps: MaterialMaps, source: dict) -> tuple[dict[str, float], dict[str, float]]:
     """The 2x2-tiling seam score and the border-band sharpness of each map that came from a
-    file and is not constant."""
+    file and is not constant (CONSTANT_RANGE)."""
     roles = set(source["files"])
     out, bands = {}, {}
     for name in MAP_NAMES:
         from_file = name in roles or (name == "normal" and _has_normal_file(source)) or (
             name in ("roughness", "metallic") and "arm" in roles)
         value = maps.maps()[name]
-        if from_file and float(value.max() - value.min()) > 1e-6:
+        if from_file and float(value.max() - value.min()) > CONSTANT_RANGE + 1e-6:
             out[name] = round(seam_score(value), 3)
             bands[name] = round(band_sharpness(value), 3)
     return out, bands
