@@ -81,13 +81,14 @@ def light_unevenness(photo: torch.Tensor) -> float:
     return float(broad_log_luminance(photo).std(unbiased=False))
 
 
-def even_lighting(photo: torch.Tensor) -> torch.Tensor:
+def even_lighting(photo: torch.Tensor, broad: torch.Tensor | None = None) -> torch.Tensor:
     """(3, H, W) sRGB photo -> the same with its broad brightness divided out, in linear light:
     each pixel times exp(mean - broad log luminance), at most MAX_GAIN either way, so that
-    the mean brightness is kept and the material's own detail with it."""
+    the mean brightness is kept and the material's own detail with it. ``broad``: the
+    photo's :func:`broad_log_luminance`, where the caller has it already."""
     if photo.dim() != 3 or photo.shape[0] != 3:
         raise ValueError(f"a photo must be (3, H, W), got {tuple(photo.shape)}")
-    broad = broad_log_luminance(photo)
+    broad = broad_log_luminance(photo) if broad is None else broad
     gain = torch.exp(broad.mean() - broad).clamp(1 / MAX_GAIN, MAX_GAIN)
     gain = F.interpolate(gain, size=photo.shape[-2:], mode="bilinear", align_corners=False)[0]
     lin = srgb_to_linear(photo.to(torch.float32).clamp(0, 1))
@@ -96,10 +97,12 @@ def even_lighting(photo: torch.Tensor) -> torch.Tensor:
 
 def even_light(photo: torch.Tensor, mode: str) -> tuple[torch.Tensor, dict]:
     """``--even-light mode`` on a (3, H, W) sRGB photo: (the photo, evened or not; what was
-    measured and done, for the result's record)."""
+    measured and done, for the result's record). The broad brightness is read once, for the
+    measure and the evening both."""
     if mode not in EVEN_LIGHT_MODES:
         raise ValueError(f"even-light mode must be one of {', '.join(EVEN_LIGHT_MODES)}, not {mode!r}")
-    unevenness = light_unevenness(photo)
+    broad = broad_log_luminance(photo)
+    unevenness = float(broad.std(unbiased=False))  # light_unevenness's
     evened = mode == "on" or (mode == "auto" and unevenness >= AUTO_UNEVENNESS)
     info = {"mode": mode, "unevenness": round(unevenness, 3), "evened": evened}
-    return (even_lighting(photo) if evened else photo), info
+    return (even_lighting(photo, broad) if evened else photo), info
