@@ -69,6 +69,7 @@ from controlmat.material.colour import match_photo_colour
 from controlmat.material.lighting import even_light
 from controlmat.material.maps import MaterialMaps, MaterialMean, resize_image, snap_opacity
 from controlmat.material.seams import tiling_scores
+from controlmat.material.strength import with_strength
 from controlmat.material.tiling import mend_seams, offset_fill
 from controlmat.models.bundle import Bundle
 from controlmat.models.controlnet import predict_noise
@@ -467,6 +468,7 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
         r.maps = replace(r.maps, basecolor=match_photo_colour(r.maps.basecolor, ref, options.colour,
                                                               tileable=options.tileable))
         r.meta["light"] = light
+        r.maps = with_strength(r.maps, relief=options.relief, roughness=options.roughness_strength)
         if options.tileable and options.mend_seams:
             r.maps = mend_seams(r.maps, options.border, inplace=True)
         if options.tileable:
@@ -516,6 +518,7 @@ def generate(bundle: Bundle, options: SamplingOptions | None = None, *, prompt: 
     results = [mean_of_draws(bundle, sizes, cond_at, options, k, False, progress, meta, guess_at)
                for k in range(options.samples)]
     for r in results:  # a generation always tiles
+        r.maps = with_strength(r.maps, relief=options.relief, roughness=options.roughness_strength)
         r.meta["tiling"] = tiling_scores(r.maps)
     return results
 

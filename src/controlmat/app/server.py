@@ -8,6 +8,7 @@ Endpoints (JSON unless said; errors are ``{"error": message}`` with a 4xx/5xx st
   ``samples``, ``average`` (draws averaged into each result, 1-8), ``steps``, ``guidance``,
   ``colour`` (capture colour anchoring: off | mean | local | detail | photo, empty for the model's choice),
   ``even_light`` (capture: the photo's broad lighting evened first, off | on | auto, empty for the model's choice),
+  ``relief`` (the relief's strength, 0 flat to 1 as drawn, empty for the model's choice),
   ``mask`` (capture: an image of the photo's shape, white = regenerate, the paper's inpainting) and
   ``source`` (a job id: take that job's photo instead of an upload; "Regenerate region"). Returns the job
   with its queue position.
@@ -34,6 +35,7 @@ from controlmat.app.jobs import Job, JobStore, valid_id
 from controlmat.choices import EVEN_LIGHT_MODES
 from controlmat.errors import InputError
 from controlmat.material.colour import COLOUR_MODES, check_tileable
+from controlmat.material.strength import check_strength
 
 STATIC = Path(__file__).resolve().parent / "static"
 REPO_NODE_MODULES = Path(__file__).resolve().parents[3] / "node_modules"
@@ -84,6 +86,12 @@ def parse_options(form: dict) -> dict:
     even = form.get("even_light") or None  # None: the model's recommended
     if even is not None and even not in EVEN_LIGHT_MODES:
         raise InputError(f"even_light must be one of {', '.join(EVEN_LIGHT_MODES)}, or empty for the model's choice")
+    relief = form.get("relief")
+    try:
+        relief = None if relief in (None, "") else float(relief)
+    except ValueError:
+        raise InputError(f"relief must be a number, got {relief!r}") from None
+    check_strength("relief", relief)
     tileable = str(form.get("tileable", "false")).lower() in ("1", "true", "on", "yes")
     check_tileable(colour, tileable)
     return {
@@ -96,6 +104,7 @@ def parse_options(form: dict) -> dict:
         "guidance": guidance,
         "colour": colour,
         "even_light": even,
+        "relief": relief,
     }
 
 
@@ -181,7 +190,8 @@ class Runner:
         o = job.options
         opts = SamplingOptions(size=(o["size"], o["size"]), steps=o["steps"], guidance=o["guidance"], seed=o["seed"],
                                samples=o["samples"], average=o.get("average", 1), tileable=o["tileable"],
-                               colour=o.get("colour"), even_light=o.get("even_light")).check()
+                               colour=o.get("colour"), even_light=o.get("even_light"),
+                               relief=o.get("relief")).check()
         bundle = self.bundle
         photo = load_photo(folder / job.photo) if job.photo else None
         mask = None
@@ -295,7 +305,7 @@ def create_app(data_dir: str | os.PathLike, *, model_dir: str | os.PathLike | No
                      prompt: str | None = Form(None), size: str | None = Form(None), tileable: str | None = Form(None),
                      seed: str | None = Form(None), samples: str | None = Form(None), steps: str | None = Form(None),
                      guidance: str | None = Form(None), colour: str | None = Form(None),
-                     even_light: str | None = Form(None),
+                     even_light: str | None = Form(None), relief: str | None = Form(None),
                      average: str | None = Form(None), mask: UploadFile | None = File(None),  # noqa: B008
                      source: str | None = Form(None)):
         length = request.headers.get("content-length")
@@ -305,7 +315,7 @@ def create_app(data_dir: str | os.PathLike, *, model_dir: str | os.PathLike | No
             raise InputError("task must be capture or generate")
         options = parse_options({"size": size, "tileable": tileable, "seed": seed, "samples": samples,
                                  "average": average, "steps": steps, "guidance": guidance, "colour": colour,
-                                 "even_light": even_light})
+                                 "even_light": even_light, "relief": relief})
         upload = None
         if source:  # "Regenerate region": the photo of a finished job
             src = store.get(valid_id(source))

@@ -218,6 +218,13 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
                    help="capture: blend the model's direct estimate into the final maps at W (0-1): lower "
                         "error, less detail; never in the tile border or the --mask region (default: the "
                         "model's recommended, else 0)")
+    p.add_argument("--relief", type=float, default=None, metavar="A",
+                   help="draw the relief at A (0-1) of its depth, the normals' slopes and the height's spread "
+                        "scaled alike: 1 as the model draws it, 0 flat (not in the paper; default: the model's "
+                        "recommended for a capture, else 1)")
+    p.add_argument("--roughness-strength", type=float, default=None, metavar="B",
+                   help="pull the roughness towards 0.5: r -> 0.5 + B (r - 0.5), 1 as the model draws it, 0 the "
+                        "constant (not in the paper; default: the model's recommended for a capture, else 1)")
     p.add_argument("--seed", type=int, default=None, help="random seed (same seed, same result)")
     p.add_argument("--samples", type=int, default=1, help="number of variations")
     p.add_argument("--average", type=int, default=1, metavar="N",

@@ -23,6 +23,7 @@ from controlmat.diffusion.patching import PATCH_MODES
 from controlmat.errors import ControlmatError, InputError
 from controlmat.material.colour import COLOUR_MODES, PHOTO_MODES, check_tileable
 from controlmat.material.maps import MaterialMaps
+from controlmat.material.strength import check_strength
 from controlmat.models.presets import DOWNSAMPLE
 
 if TYPE_CHECKING:
@@ -83,6 +84,8 @@ class SamplingOptions:
     mend_seams: bool | None = None  # tileable capture: the finished maps made to tile once more, the band cut in from them rolled to a line chosen in them (material.tiling.mend_seams; controlmat's); None: the model's recommended (off if none)
     precision: str | None = None  # fp32 | bf16 (PRECISIONS): the U-Net and ControlNet under bfloat16 autocast; None: the model's recommended (fp32 if none)
     even_light: str | None = None  # capture: off | on | auto (EVEN_LIGHT_MODES), the photo's broad lighting divided out first (material.lighting; controlmat's); None: the model's recommended (off if none)
+    relief: float | None = None  # capture: the relief drawn at this share of its depth, 1 as drawn, 0 flat (material.strength; controlmat's); None: the model's recommended (1 if none)
+    roughness_strength: float | None = None  # capture: the roughness pulled towards 0.5, 1 as drawn, 0 the constant (material.strength); None: the model's recommended (1 if none)
     colour: str | None = None  # capture: anchor the basecolor to the photo, off | mean | local | detail | photo (material.colour); None: the model's recommended (off if none; local for a tileable capture when it is detail or photo)
 
     def check(self) -> SamplingOptions:
@@ -129,6 +132,8 @@ class SamplingOptions:
             raise InputError(f"--colour must be one of {', '.join(COLOUR_MODES)}, got {self.colour!r}")
         if self.even_light is not None and self.even_light not in EVEN_LIGHT_MODES:
             raise InputError(f"--even-light must be one of {', '.join(EVEN_LIGHT_MODES)}, got {self.even_light!r}")
+        check_strength("--relief", self.relief)
+        check_strength("--roughness-strength", self.roughness_strength)
         check_tileable(self.colour, self.tileable)
         if self.init == "noise" and self.start not in (None, 1.0):
             raise InputError("--init noise starts at t = T: it takes no --start below 1")
@@ -258,6 +263,10 @@ def model_defaults(options: SamplingOptions, bundle: Bundle, *, photo: bool = Tr
         options = replace(options, even_light=str(rec.get("even_light", "off")) if photo else "off")
     if options.estimate_blend is None:
         options = replace(options, estimate_blend=float(rec.get("estimate_blend", 0.0)) if photo else 0.0)
+    if options.relief is None:
+        options = replace(options, relief=float(rec.get("relief", 1.0)) if photo else 1.0)
+    if options.roughness_strength is None:
+        options = replace(options, roughness_strength=float(rec.get("roughness_strength", 1.0)) if photo else 1.0)
     for need, flag in ((options.init == "estimator", "--init estimator"), (options.estimate_blend > 0, "--estimate-blend")):
         if need and bundle.estimator is None:
             raise InputError(f"{flag} needs a model with a map estimator (estimator/), and this one has none: "

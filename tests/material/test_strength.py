@@ -1,0 +1,99 @@
+"""material.strength and `--relief` / `--roughness-strength`: a relief scaled by a is the
+relief of the height scaled by a (its normals those of that height), the roughness is pulled
+to 0.5 and no further, 1 changes nothing, a capture at a strength is the full capture scaled,
+the factors are the model's recommendation for captures only, and bad values are refused."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import pytest
+import torch
+
+from controlmat.errors import InputError
+from controlmat.material.maps import MaterialMaps
+from controlmat.material.relief import normal_from_height
+from controlmat.material.strength import NEUTRAL_ROUGHNESS, scale_relief, with_strength
+from controlmat.models.bundle import build_bundle, load_bundle, save_bundle
+from controlmat.pipeline import SamplingOptions, capture, generate, model_defaults
+
+
+def _material(seed: int = 0, s: int = 48) -> MaterialMaps:
+    g = torch.Generator().manual_seed(seed)
+    height = torch.nn.functional.avg_pool2d(torch.rand(1, 1, s, s, generator=g), 5, 1, 2, count_include_pad=False)[0]
+    height = (height - height.min()) / (height.max() - height.min())
+    return MaterialMaps.from_maps(torch.rand(3, s, s, generator=g), normal=normal_from_height(height, 0.05),
+                                  height=height, roughness=torch.rand(1, s, s, generator=g))
+
+
+@pytest.mark.parametrize("a", [0.0, 0.3, 0.75])
+def test_a_scaled_relief_is_the_relief_of_the_scaled_height(a):
+    m = _material()
+    normal, height = scale_relief(m.normal, m.height, a)
+    mean = m.height.mean()
+    torch.testing.assert_close(height, mean + a * (m.height - mean))
+    # normals from heights are linear in their slopes: the normals of the scaled height
+    torch.testing.assert_close(normal, normal_from_height(height, 0.05), atol=1e-5, rtol=0)
+    torch.testing.assert_close(height.mean(), mean)  # the mean level is kept
+    if a == 0:
+        assert torch.equal(normal[:2], torch.zeros_like(normal[:2])) and float(height.std()) < 1e-6
+
+
+def test_the_roughness_is_pulled_to_the_constant_and_one_changes_nothing():
+    m = _material(1)
+    assert with_strength(m) is m and with_strength(m, relief=1.0, roughness=1.0) is m
+    half = with_strength(m, roughness=0.5)
+    torch.testing.assert_close(half.roughness - NEUTRAL_ROUGHNESS, 0.5 * (m.roughness - NEUTRAL_ROUGHNESS))
+    assert torch.equal(half.normal, m.normal) and torch.equal(half.height, m.height)
+    flat = with_strength(m, relief=0.0, roughness=0.0)
+    assert torch.equal(flat.roughness, torch.full_like(m.roughness, NEUTRAL_ROUGHNESS))
+    assert flat.meta["strength"] == {"relief": 0.0, "roughness": 0.0}
+    assert torch.equal(flat.basecolor, m.basecolor)  # only relief and roughness change
+    assert torch.equal(m.roughness, _material(1).roughness)  # the original is not changed
+
+
+@pytest.mark.parametrize("bad", [-0.1, 1.5, float("nan")])
+def test_bad_strengths_are_refused(bad):
+    with pytest.raises(InputError, match="between 0"):
+        with_strength(_material(), relief=bad)
+    with pytest.raises(InputError, match="--roughness-strength"):
+        SamplingOptions(roughness_strength=bad).check()
+    with pytest.raises(InputError, match="--relief"):
+        SamplingOptions(relief=bad).check()
+
+
+@pytest.fixture(scope="module")
+def bundle():
+    return build_bundle("tiny", seed=0).eval()
+
+
+def test_a_capture_at_a_strength_is_the_full_capture_scaled(bundle):
+    photo = torch.rand(3, 64, 64, generator=torch.Generator().manual_seed(2))
+    opts = SamplingOptions(size=(64, 64), steps=2, seed=0, guidance=1.0)
+    full = capture(photo, bundle, opts)[0]
+    weak = capture(photo, bundle, replace(opts, relief=0.4, roughness_strength=0.6))[0]
+    want = with_strength(full.maps, relief=0.4, roughness=0.6)
+    torch.testing.assert_close(weak.maps.to_tensor(), want.to_tensor())
+    assert weak.meta["options"]["relief"] == 0.4 and weak.meta["options"]["roughness_strength"] == 0.6
+    assert full.meta["options"]["relief"] == 1.0  # the tiny model recommends nothing: as drawn
+
+
+def test_the_strengths_are_a_recommendation_for_captures(bundle, tmp_path):
+    from controlmat.cli import main
+
+    save_bundle(bundle, tmp_path / "m")
+    doc = json.loads((tmp_path / "m" / "bundle.json").read_text())
+    doc.setdefault("sampling", {}).update(relief=0.5, roughness_strength=0.25)
+    (tmp_path / "m" / "bundle.json").write_text(json.dumps(doc))
+    b = load_bundle(tmp_path / "m")
+    o = model_defaults(SamplingOptions(), b)
+    assert (o.relief, o.roughness_strength) == (0.5, 0.25)
+    g = model_defaults(SamplingOptions(), b, photo=False)  # a generation draws its own relief in full
+    assert (g.relief, g.roughness_strength) == (1.0, 1.0)
+    assert model_defaults(SamplingOptions(relief=1.0), b).relief == 1.0
+    gen = generate(b, SamplingOptions(size=(64, 64), steps=1, seed=0, relief=0.0))[0]
+    assert float(gen.maps.normal[:2].abs().max()) == 0.0  # asked for, a generation is flattened too
+    assert main(["generate", "--model", str(tmp_path / "m"), "--size", "64", "--steps", "1", "--relief", "2",
+                 "-o", str(tmp_path / "bad")]) == 2
+    assert not (tmp_path / "bad").exists()
