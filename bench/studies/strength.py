@@ -26,6 +26,7 @@ import json
 import statistics
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -39,7 +40,7 @@ from controlmat.baselines import trivial  # noqa: E402
 from controlmat.eval.metrics import correlation, height_correlation_needed  # noqa: E402
 from controlmat.eval.report import eval_lights, input_photo, load_target  # noqa: E402
 from controlmat.material.maps import MaterialMaps  # noqa: E402
-from controlmat.material.strength import with_strength  # noqa: E402
+from controlmat.material.strength import photo_height, with_strength  # noqa: E402
 from controlmat.models.bundle import load_bundle  # noqa: E402
 from controlmat.pipeline import SamplingOptions, capture  # noqa: E402
 from controlmat.render.lights import FlashLight  # noqa: E402
@@ -63,6 +64,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("out")
     ap.add_argument("--relief", default="1,0.75,0.5,0.25")
     ap.add_argument("--roughness", default="1,0.75,0.5,0.25")
+    ap.add_argument("--photo-height", default="0", help="weights of the photo's brightness in the height")
     ap.add_argument("--size", type=int, default=512)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--input-light", choices=["eval", "flash"], default="eval")
@@ -72,6 +74,7 @@ def main(argv: list[str]) -> int:
     bundle = load_bundle(Path(args.model)).channels_last()
     reliefs = [float(x) for x in args.relief.split(",")]
     roughs = [float(x) for x in args.roughness.split(",")]
+    lums = [float(x) for x in args.photo_height.split(",")]
     input_light, setups, names = eval_lights()
     fov = None
     if args.input_light == "flash":
@@ -94,10 +97,12 @@ def main(argv: list[str]) -> int:
                               photo, bundle, args.size, args.seed)
         heights.append((correlation(maps.height, target.height),
                         height_correlation_needed(maps.height, target.height)))
-        for a in reliefs:
-            for b in roughs:
-                record(f"relief={a};roughness={b}", folder.name,
-                       scores(with_strength(maps, relief=a, roughness=b), target, setups))
+        for w in lums:
+            lifted = replace(maps, height=photo_height(maps.height, photo, w))
+            for a in reliefs:
+                for b in roughs:
+                    name = f"relief={a};roughness={b}" + (f";photo_height={w}" if len(lums) > 1 or w else "")
+                    record(name, folder.name, scores(with_strength(lifted, relief=a, roughness=b), target, setups))
         print(f"{folder.name}: {time.perf_counter() - t0:.0f} s; height correlation {heights[-1][0]:.2f}, "
               f"needed {heights[-1][1]:.2f}", flush=True)
     for name, doc in runs.items():

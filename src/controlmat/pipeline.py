@@ -69,7 +69,7 @@ from controlmat.material.colour import match_photo_colour
 from controlmat.material.lighting import even_light
 from controlmat.material.maps import MaterialMaps, MaterialMean, resize_image, snap_opacity
 from controlmat.material.seams import tiling_scores
-from controlmat.material.strength import with_strength
+from controlmat.material.strength import photo_height, with_strength
 from controlmat.material.tiling import mend_seams, offset_fill
 from controlmat.models.bundle import Bundle
 from controlmat.models.controlnet import predict_noise
@@ -468,6 +468,8 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
         r.maps = replace(r.maps, basecolor=match_photo_colour(r.maps.basecolor, ref, options.colour,
                                                               tileable=options.tileable))
         r.meta["light"] = light
+        if options.photo_height:  # the photo as the global condition saw it: a masked region shows nothing
+            r.maps = replace(r.maps, height=photo_height(r.maps.height, seen.cpu(), options.photo_height))
         r.maps = with_strength(r.maps, relief=options.relief, roughness=options.roughness_strength)
         if options.tileable and options.mend_seams:
             r.maps = mend_seams(r.maps, options.border, inplace=True)

@@ -97,3 +97,69 @@ def test_the_strengths_are_a_recommendation_for_captures(bundle, tmp_path):
     assert main(["generate", "--model", str(tmp_path / "m"), "--size", "64", "--steps", "1", "--relief", "2",
                  "-o", str(tmp_path / "bad")]) == 2
     assert not (tmp_path / "bad").exists()
+
+
+def test_the_photo_height_adds_the_photos_brightness_at_a_share_of_the_heights_spread():
+    from controlmat.material.maps import srgb_to_linear
+    from controlmat.material.strength import photo_height
+
+    m = _material(3)
+    photo = torch.rand(3, 24, 24, generator=torch.Generator().manual_seed(4))  # resized to the height's 48 px
+    assert photo_height(m.height, photo, 0.0) is m.height
+    h = photo_height(m.height, photo, 0.5)
+    assert h.shape == m.height.shape and float(h.min()) >= 0 and float(h.max()) <= 1
+    lum = srgb_to_linear(torch.nn.functional.interpolate(photo[None], size=(48, 48), mode="bilinear",
+                                                         align_corners=False, antialias=True)[0])
+    lum = (0.2126 * lum[0] + 0.7152 * lum[1] + 0.0722 * lum[2]).flatten()
+
+    def corr(a, b):
+        return float(torch.corrcoef(torch.stack([a.flatten(), b.flatten()]))[0, 1])
+
+    assert corr(h, lum) > corr(m.height, lum) + 0.2
+    # what was added is the luminance at half the height's spread (up to the move back into [0, 1])
+    added = photo_height(m.height * 0.5 + 0.25, photo, 0.5) - (m.height * 0.5 + 0.25)
+    assert abs(float(added.std()) - 0.5 * float((m.height * 0.5).std())) < 0.01
+    flat = torch.full((3, 24, 24), 0.4)
+    torch.testing.assert_close(photo_height(m.height, flat, 0.5), m.height)
+
+
+def test_a_capture_with_the_photo_height_is_the_capture_lifted_and_a_tileable_one_takes_none(bundle, tmp_path):
+    from controlmat.material.strength import photo_height
+
+    photo = torch.rand(3, 64, 64, generator=torch.Generator().manual_seed(5))
+    opts = SamplingOptions(size=(64, 64), steps=2, seed=0, guidance=1.0)
+    plain = capture(photo, bundle, opts)[0]
+    lifted = capture(photo, bundle, replace(opts, photo_height=0.4))[0]
+    torch.testing.assert_close(lifted.maps.height, photo_height(plain.maps.height, photo, 0.4))
+    assert torch.equal(lifted.maps.normal, plain.maps.normal)
+    with pytest.raises(InputError, match="does not tile"):
+        SamplingOptions(tileable=True, photo_height=0.4).check()
+    with pytest.raises(InputError, match="--photo-height"):
+        SamplingOptions(photo_height=1.5).check()
+    save_bundle(bundle, tmp_path / "m")
+    doc = json.loads((tmp_path / "m" / "bundle.json").read_text())
+    doc.setdefault("sampling", {})["photo_height"] = 0.4
+    (tmp_path / "m" / "bundle.json").write_text(json.dumps(doc))
+    b = load_bundle(tmp_path / "m")
+    assert model_defaults(SamplingOptions(), b).photo_height == 0.4
+    assert model_defaults(SamplingOptions(tileable=True), b).photo_height == 0.0  # the photo does not tile
+    assert model_defaults(SamplingOptions(), b, photo=False).photo_height == 0.0
+
+
+def test_a_masked_capture_takes_no_brightness_from_under_the_mask(bundle):
+    from controlmat.material.strength import photo_height
+
+    photo = torch.rand(3, 64, 64, generator=torch.Generator().manual_seed(6)) * 0.3
+    photo[:, 20:40, 20:40] = 0.6 + 0.4 * torch.rand(3, 20, 20, generator=torch.Generator().manual_seed(7))  # masked
+    mask = torch.zeros(64, 64)
+    mask[18:42, 18:42] = 1
+    opts = SamplingOptions(size=(64, 64), steps=2, seed=0, guidance=1.0)
+    plain = capture(photo, bundle, opts, mask=mask)[0]
+    lifted = capture(photo, bundle, replace(opts, photo_height=0.5), mask=mask)[0]
+    region = mask > 0.5
+    seen = torch.where(region, photo[:, ~region].mean(1)[:, None, None], photo)
+    torch.testing.assert_close(lifted.maps.height, photo_height(plain.maps.height, seen, 0.5))
+    # the highlight drew no relief: inside the mask the height is the plain one, shifted (and
+    # scaled, where the whole moved back into [0, 1])
+    a, b = lifted.maps.height[0, 22:38, 22:38].flatten(), plain.maps.height[0, 22:38, 22:38].flatten()
+    assert float(torch.corrcoef(torch.stack([a, b]))[0, 1]) > 0.9999

@@ -273,6 +273,10 @@ def register(sub) -> None:
     p.add_argument("--mask", default=None, metavar="MASK.png",
                    help="inpainting (the paper's): white marks a region to regenerate from the surrounding material "
                         "(a highlight, a stain, a cable); any size of the photo's shape; one photo")
+    p.add_argument("--photo-height", type=float, default=None, metavar="W",
+                   help="add the photo's brightness to the height, at W (0-1) of the height's own spread: on "
+                        "real materials cavities and grooves are darker (not in the paper; not with --tileable, "
+                        "the photo does not tile; default: the model's recommended, else 0)")
     p.add_argument("--even-light", choices=EVEN_LIGHT_MODES, default=None,
                    help="divide out the photo's broad lighting first (not in the paper): a flash's falloff "
                         "and highlight, a window's gradient; the texture and the mean brightness are kept, a "

@@ -85,7 +85,7 @@ def sampling_options(args: argparse.Namespace):
         inpaint_start=getattr(args, "inpaint_start", None), border_fill=getattr(args, "border_fill", None),
         mend_seams=getattr(args, "mend_seams", None), even_light=getattr(args, "even_light", None),
         precision=getattr(args, "precision", None), relief=getattr(args, "relief", None),
-        roughness_strength=getattr(args, "roughness_strength", None),
+        roughness_strength=getattr(args, "roughness_strength", None), photo_height=getattr(args, "photo_height", None),
     ).check()
 
 

@@ -86,7 +86,8 @@ def boolean(text: str) -> bool:
 SAMPLING_KEYS = {"start": float, "inpaint_start": float, "estimate_blend": float, "guidance": float,
                  "control_scale": float, "init": str, "sampler": str, "colour": str, "base": int, "steps": int,
                  "refine_steps": int, "border_fill": str, "precision": str, "mend_seams": boolean,
-                 "even_light": str, "relief": float, "roughness_strength": float}
+                 "even_light": str, "relief": float, "roughness_strength": float,
+                 "photo_height": float}
 
 
 def parse_sampling(text: str, flag: str = "--tileable-sampling") -> dict:
@@ -119,12 +120,14 @@ def cmd_export_model(args: argparse.Namespace) -> int:
                                   ("base", args.base), ("estimate_blend", args.estimate_blend),
                                   ("inpaint_start", args.inpaint_start), ("even_light", args.even_light),
                                   ("relief", args.relief), ("roughness_strength", args.roughness_strength),
+                                  ("photo_height", args.photo_height),
                                   ("tileable", parse_sampling(args.tileable_sampling) if args.tileable_sampling else None))
                 if v is not None} or None
     if args.start is not None and not 0 < args.start <= 1:
         raise InputError(f"--start must be in (0, 1], got {args.start}")
     check_strength("--relief", args.relief)
     check_strength("--roughness-strength", args.roughness_strength)
+    check_strength("--photo-height", args.photo_height)
     if len(args.runs) == 1 and (Path(args.runs[0]) / "bundle.json").is_file() and not args.vae:
         # an exported model alone: the same networks, other recommendations or card
         if sampling is None and card is None:
@@ -244,6 +247,9 @@ def register(sub) -> None:
                    help="the relief strength to recommend for captures (bench/studies/strength.py measures it)")
     p.add_argument("--roughness-strength", type=float, default=None, metavar="B",
                    help="the roughness strength to recommend for captures (bench/studies/strength.py measures it)")
+    p.add_argument("--photo-height", type=float, default=None, metavar="W",
+                   help="the photo's brightness in the height to recommend for captures that do not tile "
+                        "(bench/studies/strength.py measures it)")
     p.add_argument("--vae", default=None, help="a decoder fine-tuning run whose decoder replaces the runs' own")
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--quiet", action="store_true")

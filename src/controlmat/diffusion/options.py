@@ -86,6 +86,7 @@ class SamplingOptions:
     even_light: str | None = None  # capture: off | on | auto (EVEN_LIGHT_MODES), the photo's broad lighting divided out first (material.lighting; controlmat's); None: the model's recommended (off if none)
     relief: float | None = None  # capture: the relief drawn at this share of its depth, 1 as drawn, 0 flat (material.strength; controlmat's); None: the model's recommended (1 if none)
     roughness_strength: float | None = None  # capture: the roughness pulled towards 0.5, 1 as drawn, 0 the constant (material.strength); None: the model's recommended (1 if none)
+    photo_height: float | None = None  # capture, not tileable: the photo's brightness added to the height at this share of its spread (material.strength.photo_height; controlmat's); None: the model's recommended (0 if none)
     colour: str | None = None  # capture: anchor the basecolor to the photo, off | mean | local | detail | photo (material.colour); None: the model's recommended (off if none; local for a tileable capture when it is detail or photo)
 
     def check(self) -> SamplingOptions:
@@ -135,6 +136,11 @@ class SamplingOptions:
         check_strength("--relief", self.relief)
         check_strength("--roughness-strength", self.roughness_strength)
         check_tileable(self.colour, self.tileable)
+        if self.photo_height is not None and not 0 <= self.photo_height <= 1:
+            raise InputError(f"--photo-height must be between 0 and 1, got {self.photo_height}")
+        if self.photo_height and self.tileable:
+            raise InputError("--photo-height adds the photo's brightness to the height, and the photo does not tile: "
+                             "leave it out (or 0) for a tileable material")
         if self.init == "noise" and self.start not in (None, 1.0):
             raise InputError("--init noise starts at t = T: it takes no --start below 1")
         if self.size is not None:
@@ -263,6 +269,9 @@ def model_defaults(options: SamplingOptions, bundle: Bundle, *, photo: bool = Tr
         options = replace(options, even_light=str(rec.get("even_light", "off")) if photo else "off")
     if options.estimate_blend is None:
         options = replace(options, estimate_blend=float(rec.get("estimate_blend", 0.0)) if photo else 0.0)
+    if options.photo_height is None:  # the photo's pixels do not tile: a tileable capture takes none
+        options = replace(options, photo_height=float(rec.get("photo_height", 0.0)) if photo and not options.tileable
+                          else 0.0)
     if options.relief is None:
         options = replace(options, relief=float(rec.get("relief", 1.0)) if photo else 1.0)
     if options.roughness_strength is None:

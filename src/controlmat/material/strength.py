@@ -1,7 +1,9 @@
-"""How strongly a material draws its relief and its roughness (controlmat's, not the paper's).
+"""How strongly a material draws its relief and its roughness, and how much of its height
+it reads from the photo's brightness (controlmat's, not the paper's).
 
-:func:`with_strength` scales a capture's relief and pulls its roughness towards a neutral
-constant:
+:func:`photo_height` adds the photo's luminance to a capture's height (a capture that does
+not tile; see its docstring). :func:`with_strength` scales a capture's relief and pulls its
+roughness towards a neutral constant:
 
 - relief ``a``: the height's spread about its mean and the normals' slopes both scaled by
   ``a`` (a normal (x, y, z) has slopes -(x, y) / z, so it becomes (a x, a y, z),
@@ -46,6 +48,32 @@ def scale_relief(normal: torch.Tensor, height: torch.Tensor, factor: float) -> t
     normal = normal.clone()
     normal[..., :2, :, :] *= factor
     return renormalize(normal), height
+
+
+def photo_height(height: torch.Tensor, photo: torch.Tensor, weight: float) -> torch.Tensor:
+    """``height`` (1, H, W) with the photo's linear luminance added at ``weight`` of the
+    height's own spread: h + weight x std(h) / std(L) x (L - mean L), moved back into [0, 1]
+    (the lowest to 0, the highest to 1) where it leaves it. The photo (3, h, w) sRGB is
+    resized to the height's size. On real materials a photo's brightness follows the relief
+    (cavities are darker, and so, more often than not, are the grooves' colours: the
+    training materials' albedo and height correlate at a median of 0.16), more than a weak
+    model's height does: bench/studies/strength.py measures it."""
+    from controlmat.material.maps import resize_image, srgb_to_linear
+
+    if weight == 0:
+        return height
+    ph = resize_image(photo.to(height.dtype), height.shape[-1], height.shape[-2])
+    lum = srgb_to_linear(ph.clamp(0, 1))
+    lum = (0.2126 * lum[0] + 0.7152 * lum[1] + 0.0722 * lum[2])[None]
+    lum = lum - lum.mean()
+    sl, sh = float(lum.std()), float(height.std())
+    if sl < 1e-8 or sh < 1e-8:  # a flat photo or a flat height: nothing to scale by
+        return height
+    out = height + (weight * sh / sl) * lum
+    lo, hi = float(out.min()), float(out.max())
+    if lo < 0 or hi > 1:
+        out = (out - lo) / max(hi - lo, 1e-8)
+    return out
 
 
 def with_strength(maps: MaterialMaps, *, relief: float = 1.0, roughness: float = 1.0) -> MaterialMaps:
