@@ -61,6 +61,26 @@ def validation_or_exit(args: argparse.Namespace) -> list[Path]:
         sys.exit(2)
 
 
+class Runs(dict):
+    """The studies' runs by name, each a metrics.json document for bench/ratios.py: ``meta``
+    (size, lights, input light...) and per material its scores."""
+
+    def __init__(self, **meta) -> None:
+        super().__init__()
+        self.meta = meta
+
+    def record(self, name: str, material: str, s: dict) -> None:
+        self.setdefault(name, {"method": name, **self.meta, "materials": {}})["materials"][material] = s
+
+    def write(self, out: Path) -> None:
+        """OUT/NAME/metrics.json for each run (a "/" in a name made "_"), and their folders printed."""
+        for name, doc in self.items():
+            d = out / name.replace("/", "_")
+            d.mkdir(parents=True, exist_ok=True)
+            (d / "metrics.json").write_text(json.dumps(doc, indent=2) + "\n")
+        print("\n".join(str(out / n.replace("/", "_")) for n in self))
+
+
 def scores(pred, target, setups) -> dict:
     s = map_rmse(pred, target)
     s["renderings"] = rerender_rmse(pred, target, setups)["mean"]
@@ -90,12 +110,8 @@ def main(argv: list[str]) -> int:
     fov = args.input_fov
     if args.input_light == "flash":
         input_light, fov = [FlashLight()], 50.0 if fov is None else fov
-    runs: dict[str, dict] = {}
-
-    def record(name: str, material: str, s: dict) -> None:
-        runs.setdefault(name, {"method": name, "size": args.size, "lights": names, "self_occlusion": True,
-                               "input_light": args.input_light, "input_fov": fov,
-                               "materials": {}})["materials"][material] = s
+    runs = Runs(size=args.size, lights=names, self_occlusion=True, input_light=args.input_light, input_fov=fov)
+    record = runs.record
 
     for folder in folders:
         t0 = time.perf_counter()
@@ -116,12 +132,7 @@ def main(argv: list[str]) -> int:
                     anchored = replace(blended, basecolor=match_photo_colour(blended.basecolor, photo, colour))
                     record(f"{label};blend={w};colour={colour}", folder.name, scores(anchored, target, setups))
         print(f"{folder.name}: {time.perf_counter() - t0:.0f} s", flush=True)
-    out = Path(args.out)
-    for name, doc in runs.items():
-        d = out / name.replace("/", "_")
-        d.mkdir(parents=True, exist_ok=True)
-        (d / "metrics.json").write_text(json.dumps(doc, indent=2) + "\n")
-    print("\n".join(str(out / n) for n in runs))
+    runs.write(Path(args.out))
     return 0
 
 

@@ -22,7 +22,6 @@ becomes a default, and defaults are never chosen on the evaluation set.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import time
@@ -34,7 +33,7 @@ from safetensors.torch import load_file, save_file
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from blend import scores, validation_args, validation_or_exit  # noqa: E402
+from blend import Runs, scores, validation_args, validation_or_exit  # noqa: E402
 
 from controlmat.baselines import trivial  # noqa: E402
 from controlmat.eval.metrics import correlation, height_correlation_needed  # noqa: E402
@@ -80,13 +79,9 @@ def main(argv: list[str]) -> int:
     if args.input_light == "flash":
         input_light, fov = [FlashLight()], 50.0
     out = Path(args.out)
-    runs: dict[str, dict] = {}
+    runs = Runs(size=args.size, lights=names, self_occlusion=True, input_light=args.input_light, input_fov=fov)
+    record = runs.record
     heights: list[tuple[float, float]] = []
-
-    def record(name: str, material: str, s: dict) -> None:
-        runs.setdefault(name, {"method": name, "size": args.size, "lights": names, "self_occlusion": True,
-                               "input_light": args.input_light, "input_fov": fov,
-                               "materials": {}})["materials"][material] = s
 
     for folder in folders:
         t0 = time.perf_counter()
@@ -105,11 +100,7 @@ def main(argv: list[str]) -> int:
                     record(name, folder.name, scores(with_strength(lifted, relief=a, roughness=b), target, setups))
         print(f"{folder.name}: {time.perf_counter() - t0:.0f} s; height correlation {heights[-1][0]:.2f}, "
               f"needed {heights[-1][1]:.2f}", flush=True)
-    for name, doc in runs.items():
-        d = out / name
-        d.mkdir(parents=True, exist_ok=True)
-        (d / "metrics.json").write_text(json.dumps(doc, indent=2) + "\n")
-    print("\n".join(str(out / n) for n in runs))
+    runs.write(out)
     r = [h[0] for h in heights]
     need = [h[1] for h in heights if h[1] != float("inf")]
     print(f"height correlation with the truth: median {statistics.median(r):.2f}; needed to tie the "

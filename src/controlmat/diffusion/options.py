@@ -136,8 +136,7 @@ class SamplingOptions:
         check_strength("--relief", self.relief)
         check_strength("--roughness-strength", self.roughness_strength)
         check_tileable(self.colour, self.tileable)
-        if self.photo_height is not None and not 0 <= self.photo_height <= 1:
-            raise InputError(f"--photo-height must be between 0 and 1, got {self.photo_height}")
+        check_strength("--photo-height", self.photo_height)
         if self.photo_height and self.tileable:
             raise InputError("--photo-height adds the photo's brightness to the height, and the photo does not tile: "
                              "leave it out (or 0) for a tileable material")

@@ -35,9 +35,9 @@ NEUTRAL_ROUGHNESS = 0.5
 
 
 def check_strength(name: str, value: float | None) -> None:
-    """InputError unless ``value`` (a relief or roughness factor) is None or in [0, 1]."""
+    """InputError unless ``value`` (a relief or roughness factor, a photo height weight) is None or in [0, 1]."""
     if value is not None and not 0 <= value <= 1:
-        raise InputError(f"{name} must be between 0 (flat / constant) and 1 (as drawn), got {value}")
+        raise InputError(f"{name} must be between 0 and 1, got {value}")
 
 
 def scale_relief(normal: torch.Tensor, height: torch.Tensor, factor: float) -> tuple[torch.Tensor, torch.Tensor]:
