@@ -5,8 +5,9 @@ variant is written as OUT/NAME/metrics.json, so that bench/ratios.py compares th
 the trivial baseline (written beside them as OUT/trivial).
 
 Run: .venv/bin/python bench/studies/blend.py MODEL OUT [--weights 0,0.25,0.5,0.75,1]
-     [--config start=0.2,base=512] [--config ...] [--size 512] [--seed 0]
-     [--input-light flash] [--input-fov DEG]
+     [--maps height=1,metallic=0] [--maps ...] [--config start=0.2,base=512] [--config ...]
+     [--size 512] [--seed 0] [--input-light flash] [--input-fov DEG]
+``--maps``: each weight again with those maps at shares of their own (``--estimate-maps``).
 ``--input-light flash``: the input photos taken by a flash at the camera instead of the
 evaluation's environment light, by a perspective camera of ``--input-fov`` degrees (default
 50, a phone's), as flash captures are; the re-render lights are the evaluation's.
@@ -30,6 +31,7 @@ from pathlib import Path
 from controlmat.baselines import trivial
 from controlmat.cli.training import parse_sampling
 from controlmat.diffusion.blend import blend_estimate, estimate_at
+from controlmat.diffusion.options import parse_estimate_maps
 from controlmat.errors import InputError
 from controlmat.eval.metrics import map_rmse, rerender_rmse
 from controlmat.eval.report import eval_lights, input_photo, load_target, validation_folders
@@ -92,6 +94,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("model")
     ap.add_argument("out")
     ap.add_argument("--weights", default="0,0.25,0.5,0.75")
+    ap.add_argument("--maps", action="append", default=[], help="per-map shares over each weight, map=w,...")
     ap.add_argument("--config", action="append", default=None, help="sampling options, key=value,...")
     ap.add_argument("--size", type=int, default=512)
     ap.add_argument("--seed", type=int, default=0)
@@ -102,10 +105,11 @@ def main(argv: list[str]) -> int:
     folders = validation_or_exit(args)
     bundle = load_bundle(Path(args.model)).channels_last()
     weights = [float(w) for w in args.weights.split(",")]
+    shares = [None] + [parse_estimate_maps(m, "--maps") for m in args.maps]
     colours = list(dict.fromkeys([model_defaults(SamplingOptions(), bundle).colour, "off"]))
     configs = [parse_config(c) for c in (args.config or ["init=estimator,start=0.2,base=512"])]
-    if any("estimate_blend" in c for c in configs):
-        ap.error("--config estimate_blend: the estimate's share is what --weights gives")
+    if any("estimate_blend" in c or "estimate_maps" in c for c in configs):
+        ap.error("--config estimate_blend, estimate_maps: the estimate's shares are what --weights and --maps give")
     input_light, setups, names = eval_lights()
     fov = args.input_fov
     if args.input_light == "flash":
@@ -124,13 +128,16 @@ def main(argv: list[str]) -> int:
             label = ",".join(f"{k}={v}" for k, v in cfg.items())
             # the capture blends nothing in itself, whatever the model recommends: the weights are the whole share
             opts = replace(SamplingOptions(size=(args.size, args.size), seed=args.seed, colour="off",
-                                           estimate_blend=0.0), **cfg)
+                                           estimate_blend=0.0, estimate_maps={}), **cfg)
             maps = capture(photo, bundle, opts)[0].maps
             for w in weights:
-                blended = blend_estimate(maps, estimate, w)
-                for colour in colours:
-                    anchored = replace(blended, basecolor=match_photo_colour(blended.basecolor, photo, colour))
-                    record(f"{label};blend={w};colour={colour}", folder.name, scores(anchored, target, setups))
+                for own in shares:
+                    blended = blend_estimate(maps, estimate, w, shares=own)
+                    name = f"{label};blend={w}" + ("" if own is None else ";maps=" + "/".join(
+                        f"{k}:{v:g}" for k, v in own.items()))
+                    for colour in colours:
+                        anchored = replace(blended, basecolor=match_photo_colour(blended.basecolor, photo, colour))
+                        record(f"{name};colour={colour}", folder.name, scores(anchored, target, setups))
         print(f"{folder.name}: {time.perf_counter() - t0:.0f} s", flush=True)
     runs.write(Path(args.out))
     return 0

@@ -46,6 +46,7 @@ from controlmat.diffusion.options import (  # noqa: F401 (re-exported: the pipel
     Progress,
     Result,
     SamplingOptions,
+    blends_estimate,
     decode_batch,
     model_defaults,
     recommended,
@@ -444,7 +445,7 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
     guesses: dict[tuple[int, int], torch.Tensor] = {}  # one guess for all samples
     # one estimate to blend in, for all samples; the guess of that size reads it too
     estimate = (estimate_at(bundle.estimator, photo.cpu(), *sizes[-1], options, upsample=False, cut=cut)
-                if options.estimate_blend > 0 else None)
+                if blends_estimate(options) else None)
 
     def guess_at(w: int, h: int) -> torch.Tensor:
         if (w, h) not in guesses:
@@ -457,7 +458,8 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
     results = [mean_of_draws(bundle, sizes, cond_at, options, k, True, progress, {"task": "capture"}, guess_at)
                for k in range(options.samples)]
     for r in results:  # the estimate blended in and the colour anchoring, as the options say
-        r.maps = blend_estimate(r.maps, estimate, options.estimate_blend, border=options.border, region=region,
+        r.maps = blend_estimate(r.maps, estimate, options.estimate_blend, shares=options.estimate_maps or None,
+                                border=options.border, region=region,
                                 hide_band=hides_band(options), wrap=fills_border(options),
                                 inplace=True)
         ref = photo.cpu()

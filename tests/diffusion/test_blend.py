@@ -54,6 +54,40 @@ def test_weight_zero_is_the_capture_and_one_the_estimate(bundle):
     assert half.meta["estimate_blend"] == 0.5
 
 
+def test_a_map_with_a_share_of_its_own_takes_it_and_the_others_the_blends(bundle):
+    photo, maps = torch.rand(3, 64, 64), _maps(2)
+    est = estimate_at(bundle.estimator, photo, 64, 64)
+    mixed = blend_estimate(maps, est, 0.5, shares={"height": 1.0, "metallic": 0.0})
+    torch.testing.assert_close(mixed.height, est.height)  # the estimate's alone
+    assert torch.equal(mixed.metallic, maps.metallic)  # the diffusion's alone
+    torch.testing.assert_close(mixed.roughness, (maps.roughness + est.roughness) / 2)  # the blend's share
+    half = blend_estimate(maps, est, 0.5)
+    torch.testing.assert_close(mixed.normal, half.normal)
+    assert mixed.meta["estimate_blend"]["height"] == 1.0 and mixed.meta["estimate_blend"]["basecolor"] == 0.5
+    # shares that repeat the blend are the blend; all shares 0 is the capture itself
+    same = blend_estimate(maps, est, 0.5, shares={"roughness": 0.5})
+    assert torch.equal(same.to_tensor(), half.to_tensor())
+    assert blend_estimate(maps, est, 0.0, shares={"height": 0.0}) is maps
+    # a share of its own with no blend: only that map moves
+    only = blend_estimate(maps, est, 0.0, shares={"height": 1.0})
+    torch.testing.assert_close(only.height, est.height)
+    assert torch.equal(only.basecolor, maps.basecolor) and torch.equal(only.normal, maps.normal)
+
+
+def test_estimate_maps_are_read_and_checked():
+    from controlmat.diffusion.options import parse_estimate_maps
+
+    assert parse_estimate_maps("height=1,metallic=0") == {"height": 1.0, "metallic": 0.0}
+    assert parse_estimate_maps("height:1;metallic:0") == {"height": 1.0, "metallic": 0.0}
+    assert parse_estimate_maps("none") == {} and parse_estimate_maps("") == {}
+    for bad, message in (("hieght=1", "not a map; give MAP=W with MAP one of basecolor"),
+                         ("height=1.5", "between 0 and 1"), ("height", "give MAP=W"), ("height=much", "give MAP=W")):
+        with pytest.raises(InputError, match=message):
+            parse_estimate_maps(bad)
+    with pytest.raises(InputError, match="not a map"):
+        SamplingOptions(estimate_maps={"shine": 0.5}).check()
+
+
 def test_the_inpainted_pixels_stay_the_diffusions_with_a_ramp_around_them():
     hidden = hidden_pixels(64, 64, True, 1 / 16, None)
     assert hidden[:4].all() and hidden[:, -4:].all() and not hidden[4:-4, 4:-4].any()
@@ -123,6 +157,34 @@ def test_the_option_is_checked_and_needs_an_estimator(bundle, tmp_path):
     assert model_defaults(SamplingOptions(), b, photo=False).estimate_blend == 0.0
 
 
+def test_a_capture_takes_estimate_maps_from_the_model_or_a_flag(bundle, tmp_path):
+    from controlmat.cli.training import parse_sampling
+    from controlmat.models.bundle import load_bundle
+    from controlmat.pipeline import model_defaults
+
+    photo = torch.rand(3, 64, 64, generator=torch.Generator().manual_seed(4))
+    opts = SamplingOptions(size=(64, 64), steps=2, seed=0, guidance=1.0, colour="off", estimate_blend=0.0)
+    plain = capture(photo, bundle, replace(opts, estimate_maps={}))[0]
+    height = capture(photo, bundle, replace(opts, estimate_maps={"height": 1.0}))[0]
+    est = estimate_at(bundle.estimator, photo, 64, 64)
+    torch.testing.assert_close(height.maps.height, est.height)
+    assert torch.equal(height.maps.basecolor, plain.maps.basecolor)
+    assert height.meta["options"]["estimate_maps"] == {"height": 1.0}
+    with pytest.raises(InputError, match="--estimate-maps needs a model with a map estimator"):
+        capture(photo, build_bundle("tiny", seed=0).eval(), replace(opts, estimate_maps={"height": 1.0}))
+    # recommended by the model; a tileable capture takes its tileable recommendation ("none": no map of its own)
+    save_bundle(bundle, tmp_path / "m")
+    doc = json.loads((tmp_path / "m" / "bundle.json").read_text())
+    doc.setdefault("sampling", {}).update(estimate_maps={"height": 1.0},
+                                          tileable=parse_sampling("estimate_maps=none"))
+    (tmp_path / "m" / "bundle.json").write_text(json.dumps(doc))
+    b = load_bundle(tmp_path / "m")
+    assert model_defaults(SamplingOptions(), b).estimate_maps == {"height": 1.0}
+    assert model_defaults(SamplingOptions(tileable=True), b).estimate_maps == {}
+    assert model_defaults(SamplingOptions(), b, photo=False).estimate_maps == {}
+    assert model_defaults(SamplingOptions(estimate_maps={"metallic": 0.0}), b).estimate_maps == {"metallic": 0.0}
+
+
 def test_the_cli_takes_the_flag(tmp_path, bundle):
     import numpy as np
     from PIL import Image
@@ -138,6 +200,13 @@ def test_the_cli_takes_the_flag(tmp_path, bundle):
     assert json.dumps(doc).count('"estimate_blend": 0.5') >= 1
     assert main(["capture", str(tmp_path / "p.png"), "-o", str(tmp_path / "out2"), "--model", str(tmp_path / "m"),
                  "--estimate-blend", "2"]) == 2
+    assert main(["capture", str(tmp_path / "p.png"), "-o", str(tmp_path / "out3"), "--model", str(tmp_path / "m"),
+                 "--estimate-maps", "hieght=1"]) == 2
+    assert not (tmp_path / "out2").exists() and not (tmp_path / "out3").exists()
+    assert main(["capture", str(tmp_path / "p.png"), "-o", str(tmp_path / "out4"), "--model", str(tmp_path / "m"),
+                 "--size", "64", "--steps", "1", "--estimate-maps", "height=1,metallic=0", "--seed", "0"]) == 0
+    doc = json.loads(next((tmp_path / "out4").glob("*/material.json")).read_text())
+    assert doc["options"]["estimate_maps"] == {"height": 1.0, "metallic": 0.0}
 
 
 def test_the_inpainting_pass_draws_the_hidden_pixels_from_higher_up(bundle, monkeypatch):

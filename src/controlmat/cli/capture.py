@@ -218,6 +218,10 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
                    help="capture: blend the model's direct estimate into the final maps at W (0-1): lower "
                         "error, less detail; never in the tile border or the --mask region (default: the "
                         "model's recommended, else 0)")
+    p.add_argument("--estimate-maps", default=None, metavar="MAP=W,...",
+                   help="capture: shares of their own for some maps over --estimate-blend, e.g. height=1,metallic=0 "
+                        "(maps: basecolor, normal, height, roughness, metallic, opacity; none: no map of its own; "
+                        "default: the model's recommended)")
     p.add_argument("--relief", type=float, default=None, metavar="A",
                    help="draw the relief at A (0-1) of its depth, the normals' slopes and the height's spread "
                         "scaled alike: 1 as the model draws it, 0 flat (not in the paper; default: the model's "

@@ -72,6 +72,14 @@ def load_model(args: argparse.Namespace):
     return load_bundle(folder, device=device).channels_last()
 
 
+def estimate_maps_arg(args: argparse.Namespace) -> dict[str, float] | None:
+    """--estimate-maps read (diffusion.options.parse_estimate_maps), or None where not given."""
+    from controlmat.diffusion.options import parse_estimate_maps
+
+    text = getattr(args, "estimate_maps", None)
+    return None if text is None else parse_estimate_maps(text)
+
+
 def sampling_options(args: argparse.Namespace):
     from controlmat.pipeline import SamplingOptions
 
@@ -82,6 +90,7 @@ def sampling_options(args: argparse.Namespace):
         upsample=args.upsample, decode_mode=args.decode_mode, square=getattr(args, "square", False),
         start=args.start, init=args.init, control_scale=getattr(args, "control_scale", None),
         colour=getattr(args, "colour", None), estimate_blend=getattr(args, "estimate_blend", None),
+        estimate_maps=estimate_maps_arg(args),
         inpaint_start=getattr(args, "inpaint_start", None), border_fill=getattr(args, "border_fill", None),
         mend_seams=getattr(args, "mend_seams", None), even_light=getattr(args, "even_light", None),
         precision=getattr(args, "precision", None), relief=getattr(args, "relief", None),

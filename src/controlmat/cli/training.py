@@ -8,7 +8,7 @@ from pathlib import Path
 
 from controlmat.choices import COLOUR_MODES as COLOUR_CHOICES
 from controlmat.choices import EVEN_LIGHT_MODES, INIT_MODES, SAMPLERS, STAGES
-from controlmat.cli.common import EXIT_OK
+from controlmat.cli.common import EXIT_OK, estimate_maps_arg
 from controlmat.errors import InputError
 
 #: The training augmentations, each a share of the samples (0-1): flag -> help.
@@ -83,7 +83,15 @@ def boolean(text: str) -> bool:
 
 #: the sampling options a KEY=VALUE list may set (--tileable-sampling; the studies' --config),
 #: and how each is read
-SAMPLING_KEYS = {"start": float, "inpaint_start": float, "estimate_blend": float, "guidance": float,
+def estimate_maps(text: str) -> dict[str, float]:
+    """``height:1;metallic:0`` or ``none``: per-map estimate shares inside a KEY=VALUE list."""
+    from controlmat.diffusion.options import parse_estimate_maps
+
+    return parse_estimate_maps(text, "estimate_maps=")
+
+
+SAMPLING_KEYS = {"start": float, "inpaint_start": float, "estimate_blend": float, "estimate_maps": estimate_maps,
+                 "guidance": float,
                  "control_scale": float, "init": str, "sampler": str, "colour": str, "base": int, "steps": int,
                  "refine_steps": int, "border_fill": str, "precision": str, "mend_seams": boolean,
                  "even_light": str, "relief": float, "roughness_strength": float,
@@ -118,6 +126,7 @@ def cmd_export_model(args: argparse.Namespace) -> int:
                                   ("control_scale", args.control_scale), ("colour", args.colour), ("sampler", args.sampler),
                                   ("steps", args.steps), ("refine_steps", args.refine_steps),
                                   ("base", args.base), ("estimate_blend", args.estimate_blend),
+                                  ("estimate_maps", estimate_maps_arg(args)),
                                   ("inpaint_start", args.inpaint_start), ("even_light", args.even_light),
                                   ("relief", args.relief), ("roughness_strength", args.roughness_strength),
                                   ("photo_height", args.photo_height),
@@ -241,6 +250,9 @@ def register(sub) -> None:
                    help="recommendations for tileable captures over the others, e.g. start=0.6,estimate_blend=0")
     p.add_argument("--estimate-blend", type=float, default=None, metavar="W",
                    help="the direct estimate's share in a capture's maps to recommend (bench/studies/blend.py measures it)")
+    p.add_argument("--estimate-maps", default=None, metavar="MAP=W,...",
+                   help="per-map estimate shares over --estimate-blend to recommend, e.g. height=1,metallic=0 "
+                        "(bench/studies/blend.py --maps measures them)")
     p.add_argument("--even-light", choices=list(EVEN_LIGHT_MODES), default=None,
                    help="the photo lighting evening to recommend for captures (bench/studies/even_light.py measures it)")
     p.add_argument("--relief", type=float, default=None, metavar="A",

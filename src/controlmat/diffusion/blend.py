@@ -15,7 +15,9 @@ it is unsure of towards the mean. What the model inpaints is the diffusion's alo
 tile border band of a tileable capture (so that it still tiles: the estimate, read from a
 photo that does not tile, would put the seam back) and the user's mask (where the estimate
 would copy the highlight or the stain that the mask removes). Between them and the rest the
-weight ramps over a few pixels, so the join leaves no step.
+weight ramps over a few pixels, so the join leaves no step. ``--estimate-maps height=1,metallic=0``
+gives some maps a share of their own (:data:`MAP_NAMES`): the estimate and the diffusion
+are not the better one on every map alike (bench/studies/blend.py ``--maps``).
 """
 
 from __future__ import annotations
@@ -24,6 +26,9 @@ import torch
 import torch.nn.functional as F
 
 from controlmat.material.maps import MaterialMaps, renormalize, resize_image, resize_wrapped
+
+#: The maps that ``--estimate-maps`` may give a share of their own.
+MAP_NAMES = ("basecolor", "normal", "height", "roughness", "metallic", "opacity")
 
 #: The long side at which the estimator runs for the blend: at a larger output its estimate
 #: is upsampled (the diffusion adds the detail; at 4K the estimator's activations would
@@ -155,39 +160,56 @@ def fit_to(t: torch.Tensor, w: int, h: int, wrap: bool) -> torch.Tensor:
     return resize_wrapped(t, h, w) if wrap else resize_image(t, w, h)
 
 
+def map_shares(weight: float, shares: dict[str, float] | None) -> dict[str, float]:
+    """Each map's share of the estimate: ``shares`` (--estimate-maps) where it names the
+    map, ``weight`` (--estimate-blend) elsewhere."""
+    return {n: float((shares or {}).get(n, weight)) for n in MAP_NAMES}
+
+
 def blend_maps(maps: MaterialMaps, estimate: MaterialMaps, weight: torch.Tensor, *, wrap: bool = False,
-               inplace: bool = False) -> MaterialMaps:
-    """Per pixel ``weight`` ((1, H, W) in [0, 1]) x ``estimate`` + (1 - weight) x ``maps``;
-    the normals renormalised, the heights (each in [0, 1]) blended as they are. An estimate
-    of another size is upsampled one map at a time (:func:`fit_to`), and ``inplace`` mixes
-    it into ``maps``' own tensors: at 4K a whole upsampled estimate and a second set of maps
-    would be gigabytes."""
+               inplace: bool = False, shares: dict[str, float] | None = None) -> MaterialMaps:
+    """Per pixel ``weight`` ((1, H, W) in [0, 1]) x ``estimate`` + (1 - weight) x ``maps``,
+    each map's weight scaled by its entry in ``shares`` (all 1 when unset); the normals
+    renormalised, the heights (each in [0, 1]) blended as they are. A map whose share is 0
+    is ``maps``' own. An estimate of another size is upsampled one map at a time
+    (:func:`fit_to`), and ``inplace`` mixes it into ``maps``' own tensors: at 4K a whole
+    upsampled estimate and a second set of maps would be gigabytes."""
     import dataclasses
 
     h, w = maps.shape
+    scale = {n: 1.0 for n in MAP_NAMES} if shares is None else map_shares(0.0, shares)
 
-    def mix(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-        b, wt = fit_to(b, w, h, wrap).to(a.dtype), weight.to(a.dtype)
+    def mix(a: torch.Tensor, b: torch.Tensor, share: float) -> torch.Tensor:
+        b, wt = fit_to(b, w, h, wrap).to(a.dtype), (weight * share).to(a.dtype)
         return a.lerp_(b, wt) if inplace else torch.lerp(a, b, wt)
 
-    names = ("basecolor", "height", "roughness", "metallic", "opacity")
-    out = {n: mix(getattr(maps, n), getattr(estimate, n)) for n in names}
-    normal = estimate.normal if estimate.shape == (h, w) else renormalize(fit_to(estimate.normal, w, h, wrap))
-    out["normal"] = renormalize(mix(maps.normal, normal))
-    meta = {**maps.meta, "estimate_blend": round(float(weight.max()), 4)}
+    out = {n: mix(getattr(maps, n), getattr(estimate, n), scale[n])
+           for n in MAP_NAMES if n != "normal" and scale[n] > 0}
+    if scale["normal"] > 0:
+        normal = estimate.normal if estimate.shape == (h, w) else renormalize(fit_to(estimate.normal, w, h, wrap))
+        out["normal"] = renormalize(mix(maps.normal, normal, scale["normal"]))
+    top = float(weight.max())
+    meta = {**maps.meta, "estimate_blend": round(top, 4)}
+    if shares is not None:
+        meta["estimate_blend"] = {n: round(top * v, 4) for n, v in scale.items()}
     return dataclasses.replace(maps, **out, meta=meta)
 
 
 def blend_estimate(maps: MaterialMaps, estimate: MaterialMaps | None, weight: float, *, hide_band: bool = False,
                    border: float = 1 / 16, region: torch.Tensor | None = None, wrap: bool = False,
-                   inplace: bool = False) -> MaterialMaps:
+                   inplace: bool = False, shares: dict[str, float] | None = None) -> MaterialMaps:
     """A capture's ``maps`` with ``estimate`` (:func:`estimate_at`, at the maps' size or read
-    smaller) blended in at ``weight`` outside what was inpainted (see the module: the tile
-    border band when ``hide_band``, :func:`hides_band`; the ``region``), through
-    :func:`blend_maps` (``wrap``, ``inplace``); ``maps`` itself at weight 0."""
-    if weight <= 0:
+    smaller) blended in at ``weight`` (or, per map, at its entry in ``shares``,
+    :func:`map_shares`) outside what was inpainted (see the module: the tile border band when
+    ``hide_band``, :func:`hides_band`; the ``region``), through :func:`blend_maps` (``wrap``,
+    ``inplace``); ``maps`` itself where every share is 0."""
+    per_map = map_shares(weight, shares)
+    if max(per_map.values()) <= 0:
         return maps
     w, h = maps.shape[::-1]
     ramp = max(2, round(max(w, h) / 128))
-    return blend_maps(maps, estimate, blend_weight(w, h, weight, hidden_pixels(w, h, hide_band, border, region), ramp),
-                      wrap=wrap, inplace=inplace)
+    hidden = hidden_pixels(w, h, hide_band, border, region)
+    if shares is None:
+        return blend_maps(maps, estimate, blend_weight(w, h, weight, hidden, ramp), wrap=wrap, inplace=inplace)
+    return blend_maps(maps, estimate, blend_weight(w, h, 1.0, hidden, ramp), wrap=wrap, inplace=inplace,
+                      shares=per_map)

@@ -18,6 +18,7 @@ from controlmat.choices import (
     PRECISIONS,
     SAMPLERS,
 )
+from controlmat.diffusion.blend import MAP_NAMES, map_shares
 from controlmat.diffusion.decode import DECODE_MODES
 from controlmat.diffusion.patching import PATCH_MODES
 from controlmat.errors import ControlmatError, InputError
@@ -80,6 +81,7 @@ class SamplingOptions:
     square: bool = False  # centre-crop non-square photos instead of keeping the aspect
     inpaint_start: float | None = None  # capture from a guess (GUESS_INITS): what it inpaints (tile border, mask) is first drawn from t = inpaint_start x T, then all goes on from start; None: the model's recommended (else one pass)
     estimate_blend: float | None = None  # capture: the direct estimate's share in the final maps (diffusion/blend.py; controlmat's); None: the model's recommended (0 if none)
+    estimate_maps: dict[str, float] | None = None  # capture: shares of their own for some maps, over estimate_blend ({"height": 1.0}; diffusion/blend.py MAP_NAMES); None: the model's recommended ({} if none)
     border_fill: str | None = None  # tileable capture: mean | offset | photo, what the border band starts from (BORDER_FILLS); None: the model's recommended (mean if none)
     mend_seams: bool | None = None  # tileable capture: the finished maps made to tile once more, the band cut in from them rolled to a line chosen in them (material.tiling.mend_seams; controlmat's); None: the model's recommended (off if none)
     precision: str | None = None  # fp32 | bf16 (PRECISIONS): the U-Net and ControlNet under bfloat16 autocast; None: the model's recommended (fp32 if none)
@@ -117,6 +119,7 @@ class SamplingOptions:
             raise InputError(f"--inpaint-start must be in (0, 1], got {self.inpaint_start}")
         if self.estimate_blend is not None and not 0 <= self.estimate_blend <= 1:
             raise InputError(f"--estimate-blend must be between 0 and 1, got {self.estimate_blend}")
+        check_estimate_maps(self.estimate_maps)
         if self.control_scale is not None and not 0 <= self.control_scale <= 10:
             raise InputError(f"--control-scale must be between 0 and 10, got {self.control_scale}")
         if self.sampler is not None and self.sampler not in SAMPLERS:
@@ -207,6 +210,39 @@ def decode_batch(options: SamplingOptions, device) -> int:
     return max(1, min(2, n) if device.type == "cpu" else n // 2)
 
 
+def check_estimate_maps(shares: dict[str, float] | None) -> None:
+    """InputError unless every key of ``shares`` (--estimate-maps) names a map and every share is 0-1."""
+    for name, share in (shares or {}).items():
+        if name not in MAP_NAMES:
+            raise InputError(f"--estimate-maps {name!r}: not a map; give MAP=W with MAP one of {', '.join(MAP_NAMES)}")
+        if not 0 <= share <= 1:
+            raise InputError(f"--estimate-maps {name}={share}: the share must be between 0 and 1")
+
+
+def parse_estimate_maps(text: str, flag: str = "--estimate-maps") -> dict[str, float]:
+    """``height=1,metallic=0`` (or, inside a KEY=VALUE list, ``height:1;metallic:0``; ``none``
+    for no map of its own) -> {"height": 1.0, "metallic": 0.0}, checked; InputError naming
+    ``flag`` on anything else."""
+    out = {}
+    if text.strip().lower() == "none":
+        return out
+    for part in filter(None, (p.strip() for p in text.replace(";", ",").split(","))):
+        name, eq, value = part.replace(":", "=").partition("=")
+        try:
+            if not eq:
+                raise ValueError
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise InputError(f"{flag} {part!r}: give MAP=W, e.g. height=1,metallic=0 (or none)") from None
+    check_estimate_maps(out)
+    return out
+
+
+def blends_estimate(options: SamplingOptions) -> bool:
+    """Whether a capture blends its estimate into any map (--estimate-blend, --estimate-maps)."""
+    return max(map_shares(options.estimate_blend or 0.0, options.estimate_maps).values()) > 0
+
+
 def recommended(bundle: Bundle) -> dict:
     """The model's bundle.json "sampling": recommended settings and the latents' channel means."""
     return bundle.info.get("sampling") or {}
@@ -268,6 +304,8 @@ def model_defaults(options: SamplingOptions, bundle: Bundle, *, photo: bool = Tr
         options = replace(options, even_light=str(rec.get("even_light", "off")) if photo else "off")
     if options.estimate_blend is None:
         options = replace(options, estimate_blend=float(rec.get("estimate_blend", 0.0)) if photo else 0.0)
+    if options.estimate_maps is None:
+        options = replace(options, estimate_maps=dict(rec.get("estimate_maps") or {}) if photo else {})
     if options.photo_height is None:  # the photo's pixels do not tile: a tileable capture takes none
         options = replace(options, photo_height=float(rec.get("photo_height", 0.0)) if photo and not options.tileable
                           else 0.0)
@@ -275,7 +313,8 @@ def model_defaults(options: SamplingOptions, bundle: Bundle, *, photo: bool = Tr
         options = replace(options, relief=float(rec.get("relief", 1.0)) if photo else 1.0)
     if options.roughness_strength is None:
         options = replace(options, roughness_strength=float(rec.get("roughness_strength", 1.0)) if photo else 1.0)
-    for need, flag in ((options.init == "estimator", "--init estimator"), (options.estimate_blend > 0, "--estimate-blend")):
+    for need, flag in ((options.init == "estimator", "--init estimator"), (options.estimate_blend > 0, "--estimate-blend"),
+                       (blends_estimate(options) and options.estimate_blend == 0, "--estimate-maps")):
         if need and bundle.estimator is None:
             raise InputError(f"{flag} needs a model with a map estimator (estimator/), and this one has none: "
                              "use the model's defaults, or export the model with an estimator run")
