@@ -12,7 +12,9 @@ Run: .venv/bin/python bench/studies/blend.py MODEL OUT [--weights 0,0.25,0.5,0.7
 evaluation's environment light, by a perspective camera of ``--input-fov`` degrees (default
 50, a phone's), as flash captures are; the re-render lights are the evaluation's.
 The capture itself blends nothing in (estimate_blend 0, whatever the model recommends), so
-each weight is the estimate's whole share in the maps; until 2026-12-24 the capture also
+each weight is the estimate's whole share in the maps, and the photo's brightness
+(``--photo-height``: the model's recommended, or the configuration's) is added to the
+blended height, as a capture adds it; until 2026-12-24 the capture also
 blended in the model's recommended share, and a weight W on a model recommending 0.5 was a
 share of 0.5 + 0.5 W.
 Only the validation materials (../shared/data/train_materials/val.txt): a choice made
@@ -36,6 +38,7 @@ from controlmat.errors import InputError
 from controlmat.eval.metrics import map_rmse, rerender_rmse
 from controlmat.eval.report import eval_lights, input_photo, load_target, validation_folders
 from controlmat.material.colour import match_photo_colour
+from controlmat.material.strength import photo_height
 from controlmat.models.bundle import load_bundle
 from controlmat.pipeline import SamplingOptions, capture, model_defaults
 from controlmat.render.lights import FlashLight
@@ -106,7 +109,9 @@ def main(argv: list[str]) -> int:
     bundle = load_bundle(Path(args.model)).channels_last()
     weights = [float(w) for w in args.weights.split(",")]
     shares = [None] + [parse_estimate_maps(m, "--maps") for m in args.maps]
-    colours = list(dict.fromkeys([model_defaults(SamplingOptions(), bundle).colour, "off"]))
+    defaults = model_defaults(SamplingOptions(), bundle)
+    colours = list(dict.fromkeys([defaults.colour, "off"]))
+    default_lum = defaults.photo_height
     configs = [parse_config(c) for c in (args.config or ["init=estimator,start=0.2,base=512"])]
     if any("estimate_blend" in c or "estimate_maps" in c for c in configs):
         ap.error("--config estimate_blend, estimate_maps: the estimate's shares are what --weights and --maps give")
@@ -127,12 +132,15 @@ def main(argv: list[str]) -> int:
         for cfg in configs:
             label = ",".join(f"{k}={v}" for k, v in cfg.items())
             # the capture blends nothing in itself, whatever the model recommends: the weights are the whole share
+            # nor adds the photo's brightness to its height, which the pipeline adds after the blend
             opts = replace(SamplingOptions(size=(args.size, args.size), seed=args.seed, colour="off",
-                                           estimate_blend=0.0, estimate_maps={}), **cfg)
+                                           estimate_blend=0.0, estimate_maps={}), **{**cfg, "photo_height": 0.0})
+            lum = cfg.get("photo_height", default_lum)
             maps = capture(photo, bundle, opts)[0].maps
             for w in weights:
                 for own in shares:
                     blended = blend_estimate(maps, estimate, w, shares=own)
+                    blended = replace(blended, height=photo_height(blended.height, photo, lum))
                     name = f"{label};blend={w}" + ("" if own is None else ";maps=" + "/".join(
                         f"{k}:{v:g}" for k, v in own.items()))
                     for colour in colours:
