@@ -78,7 +78,8 @@ def highlight():
 
 def test_outside_the_mask_the_capture_is_the_capture_without_one(shipped, highlight):
     """Same seed, with and without the mask: the maps differ inside the mask and hardly
-    beyond it dilated by 24 px (3 latent pixels). Measured with v0.6: outside 0.008 / 0.001 /
+    beyond it dilated by 24 px (3 latent pixels). Measured with v0.6 (v0.6.1 draws the same
+    basecolor, normal and roughness): outside 0.008 / 0.001 /
     0.005 against inside 0.115 / 0.024 / 0.164 (basecolor / normal / roughness); the height is
     stretched to [0, 1] per material, so a highlight's removal moves it everywhere."""
     img, spot = highlight
@@ -95,8 +96,8 @@ def test_outside_the_mask_the_capture_is_the_capture_without_one(shipped, highli
 
 def test_a_highlight_under_the_mask_is_gone_from_the_basecolor(shipped, highlight):
     """With the highlight masked, the basecolor there is the surrounding material's, not
-    white. Measured with the shipped v0.6 (whose estimate already dims a highlight a good
-    deal; the photo is not evened): luminance inside 0.466 masked (0.442 around it), 0.542
+    white. Measured with v0.6 (the shipped v0.6.1 draws the same basecolor; its estimate
+    already dims a highlight a good deal; the photo is not evened): luminance inside 0.466 masked (0.442 around it), 0.542
     without the mask (0.431 around it); in the photo 1.0 and 0.31. v0.5.1: 0.452 masked
     (0.425 around), 0.490 without (0.414). v0.5: 0.452 masked (0.441
     around), 0.495 without (0.427); v0.4: 0.42 masked, 0.48 without, 0.38 around."""
