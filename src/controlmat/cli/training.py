@@ -81,8 +81,6 @@ def boolean(text: str) -> bool:
     raise ValueError(text)
 
 
-#: the sampling options a KEY=VALUE list may set (--tileable-sampling; the studies' --config),
-#: and how each is read
 def estimate_maps(text: str) -> dict[str, float]:
     """``height:1;metallic:0`` or ``none``: per-map estimate shares inside a KEY=VALUE list."""
     from controlmat.diffusion.options import parse_estimate_maps
@@ -90,9 +88,10 @@ def estimate_maps(text: str) -> dict[str, float]:
     return parse_estimate_maps(text, "estimate_maps=")
 
 
+#: the sampling options a KEY=VALUE list may set (--tileable-sampling; the studies' --config),
+#: and how each is read
 SAMPLING_KEYS = {"start": float, "inpaint_start": float, "estimate_blend": float, "estimate_maps": estimate_maps,
-                 "guidance": float,
-                 "control_scale": float, "init": str, "sampler": str, "colour": str, "base": int, "steps": int,
+                 "guidance": float, "control_scale": float, "init": str, "sampler": str, "colour": str, "base": int, "steps": int,
                  "refine_steps": int, "border_fill": str, "precision": str, "mend_seams": boolean,
                  "even_light": str, "relief": float, "roughness_strength": float,
                  "photo_height": float}
