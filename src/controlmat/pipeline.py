@@ -458,7 +458,7 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
     results = [mean_of_draws(bundle, sizes, cond_at, options, k, True, progress, {"task": "capture"}, guess_at)
                for k in range(options.samples)]
     for r in results:  # the estimate blended in and the colour anchoring, as the options say
-        r.maps = blend_estimate(r.maps, estimate, options.estimate_blend, shares=options.estimate_maps or None,
+        r.maps = blend_estimate(r.maps, estimate, options.estimate_blend, shares=options.estimate_maps,
                                 border=options.border, region=region,
                                 hide_band=hides_band(options), wrap=fills_border(options),
                                 inplace=True)

@@ -169,7 +169,7 @@ def map_shares(weight: float, shares: dict[str, float] | None) -> dict[str, floa
 def blend_maps(maps: MaterialMaps, estimate: MaterialMaps, weight: torch.Tensor, *, wrap: bool = False,
                inplace: bool = False, shares: dict[str, float] | None = None) -> MaterialMaps:
     """Per pixel ``weight`` ((1, H, W) in [0, 1]) x ``estimate`` + (1 - weight) x ``maps``,
-    each map's weight scaled by its entry in ``shares`` (all 1 when unset); the normals
+    each map's weight scaled by its entry in ``shares`` (1 where it names none); the normals
     renormalised, the heights (each in [0, 1]) blended as they are. A map whose share is 0
     is ``maps``' own. An estimate of another size is upsampled one map at a time
     (:func:`fit_to`), and ``inplace`` mixes it into ``maps``' own tensors: at 4K a whole
@@ -177,7 +177,7 @@ def blend_maps(maps: MaterialMaps, estimate: MaterialMaps, weight: torch.Tensor,
     import dataclasses
 
     h, w = maps.shape
-    scale = {n: 1.0 for n in MAP_NAMES} if shares is None else map_shares(0.0, shares)
+    scale = map_shares(1.0, shares)
 
     def mix(a: torch.Tensor, b: torch.Tensor, share: float) -> torch.Tensor:
         b, wt = fit_to(b, w, h, wrap).to(a.dtype), (weight * share).to(a.dtype)
@@ -190,7 +190,7 @@ def blend_maps(maps: MaterialMaps, estimate: MaterialMaps, weight: torch.Tensor,
         out["normal"] = renormalize(mix(maps.normal, normal, scale["normal"]))
     top = float(weight.max())
     meta = {**maps.meta, "estimate_blend": round(top, 4)}
-    if shares is not None:
+    if shares:
         meta["estimate_blend"] = {n: round(top * v, 4) for n, v in scale.items()}
     return dataclasses.replace(maps, **out, meta=meta)
 
@@ -202,14 +202,15 @@ def blend_estimate(maps: MaterialMaps, estimate: MaterialMaps | None, weight: fl
     smaller) blended in at ``weight`` (or, per map, at its entry in ``shares``,
     :func:`map_shares`) outside what was inpainted (see the module: the tile border band when
     ``hide_band``, :func:`hides_band`; the ``region``), through :func:`blend_maps` (``wrap``,
-    ``inplace``); ``maps`` itself where every share is 0."""
+    ``inplace``); ``maps`` itself where every share is 0. No ``shares`` (None or empty): every
+    map at ``weight``."""
     per_map = map_shares(weight, shares)
     if max(per_map.values()) <= 0:
         return maps
     w, h = maps.shape[::-1]
     ramp = max(2, round(max(w, h) / 128))
     hidden = hidden_pixels(w, h, hide_band, border, region)
-    if shares is None:
+    if not shares:  # one share for every map: the weight itself
         return blend_maps(maps, estimate, blend_weight(w, h, weight, hidden, ramp), wrap=wrap, inplace=inplace)
     return blend_maps(maps, estimate, blend_weight(w, h, 1.0, hidden, ramp), wrap=wrap, inplace=inplace,
                       shares=per_map)
