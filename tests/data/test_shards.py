@@ -83,6 +83,18 @@ def test_parallel_jobs_write_the_same_shards_as_one(tmp_path):
         synth(tmp_path / "none", count=2, size=32, jobs=0)
 
 
+def test_parallel_jobs_end_quietly_under_the_cli(tmp_path, capfd):
+    """The CLI turns SIGTERM into an exception, and forked workers inherit that handler; a
+    finished pool must let its workers end on their own, not end them by SIGTERM (which
+    printed a traceback from every idle worker after each dataset)."""
+    assert main(["dataset", "synth", "--out", str(tmp_path / "d"), "--count", "2", "--per-shard", "1",
+                 "--size", "32", "--jobs", "2"]) == 0
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and "Terminated" not in err, err
+    assert sorted(p.name for p in (tmp_path / "d").iterdir()) == ["dataset.json", "shard-000000.tar",
+                                                                  "shard-000001.tar"]
+
+
 def test_interrupted_shard_leaves_no_file(tmp_path, monkeypatch):
     import controlmat.data.shards as shards
 

@@ -14,6 +14,7 @@ Each sample (WebDataset convention: files ``{key}.{ext}`` in order) holds
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import json
@@ -265,17 +266,30 @@ def real(materials: str | os.PathLike, out: str | os.PathLike, count: int, size:
                          progress=progress, jobs=jobs)
 
 
+@contextlib.contextmanager
 def _shard_pool(workers: int):
     """A pool of ``workers`` one-thread processes, or (for one) no pool: the caller maps in
-    this process."""
-    import contextlib
+    this process. Finished, the pool is closed and joined, so its workers end on their own:
+    a terminated pool ends them by SIGTERM, which the CLI's handler (inherited) raises in
+    each, and their tracebacks were printed after every dataset. Interrupted, it is
+    terminated: a worker then removes its unfinished shard as it unwinds."""
     import multiprocessing
 
     if workers <= 1:
-        return contextlib.nullcontext(None)
+        yield None
+        return
     # fork where there is one: the workers inherit the environments prefiltered before
     ctx = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
-    return ctx.Pool(workers, initializer=_one_thread)
+    pool = ctx.Pool(workers, initializer=_one_thread)
+    try:
+        yield pool
+    except BaseException:
+        pool.terminate()
+        raise
+    else:
+        pool.close()
+    finally:
+        pool.join()
 
 
 def _one_thread() -> None:
