@@ -65,6 +65,40 @@ def test_the_loss_is_zero_for_the_truth_and_blind_to_the_heights_offset_and_scal
     assert estimator_loss(pred, flat)[1]["height"] < 1e-12
 
 
+def test_the_stretched_height_loss_compares_the_output_as_the_metric_does():
+    """A faint copy of the truth's relief is only its anchor term away under the stretched
+    loss (the metric stretches it to the truth), and a full-range wrong relief is not."""
+    from controlmat.models.estimator import STRETCHED_ANCHOR
+
+    t = _material(4)
+    faint = t.clone()
+    faint[:, 5:6] = t[:, 5:6] * 0.2 - 0.3  # the same layout, a fifth of the range, lowered
+    absolute = estimator_loss(faint, t)[1]["height"]
+    stretched = estimator_loss(faint, t, "stretched")[1]["height"]
+    assert absolute > 1e-3
+    assert stretched == pytest.approx(STRETCHED_ANCHOR * absolute, rel=1e-4)
+    other = _material(5)
+    assert estimator_loss(other, t, "stretched")[1]["height"] > 10 * stretched
+    # the other maps' terms do not depend on the height loss
+    a, b = estimator_loss(other, t)[1], estimator_loss(other, t, "stretched")[1]
+    assert {k: v for k, v in a.items() if k != "height"} == {k: v for k, v in b.items() if k != "height"}
+    pred = t.clone().requires_grad_()
+    estimator_loss(pred * 0.5, t, "stretched")[0].backward()
+    assert torch.isfinite(pred.grad).all()
+    with pytest.raises(ValueError, match="height loss"):
+        estimator_loss(t, t, "relative")
+
+
+def test_only_the_estimator_takes_a_height_loss():
+    from controlmat.train.config import TrainConfig
+
+    assert TrainConfig(stage="estimator", data="d", out="o", height_loss="stretched").check().height_loss == "stretched"
+    with pytest.raises(InputError, match="estimator setting"):
+        TrainConfig(stage="vae", data="d", out="o", height_loss="stretched").check()
+    with pytest.raises(InputError, match="height_loss must be one of"):
+        TrainConfig(stage="estimator", data="d", out="o", height_loss="relative").check()
+
+
 def test_the_normal_term_is_the_cosine_distance_and_has_gradients_off_the_unit_disc():
     t = _material(2)
     flat = t.clone()

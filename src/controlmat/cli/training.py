@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from controlmat.choices import COLOUR_MODES as COLOUR_CHOICES
-from controlmat.choices import EVEN_LIGHT_MODES, INIT_MODES, SAMPLERS, STAGES
+from controlmat.choices import EVEN_LIGHT_MODES, HEIGHT_LOSSES, INIT_MODES, SAMPLERS, STAGES
 from controlmat.cli.common import EXIT_OK, estimate_maps_arg
 from controlmat.errors import InputError
 
@@ -35,7 +35,7 @@ AUGMENTATION_FLAGS = {
 
 TRAIN_FLAGS = ("preset", "init", "val_data", "max_steps", "max_minutes", "batch_size", "grad_accum", "lr", "warmup", "size",
                "mixed_precision", "seed", "save_every", "val_every", "log_every", "ema_decay", "gan_start",
-               "lpips", "perceptual", "num_workers", "warm_start", "noise_offset", "level_swap", "map_weight",
+               "lpips", "perceptual", "num_workers", "warm_start", "noise_offset", "level_swap", "map_weight", "height_loss",
                "schedule", "prediction", *(flag.replace("-", "_") for flag in AUGMENTATION_FLAGS))
 
 
@@ -194,6 +194,9 @@ def register(sub) -> None:
     p.add_argument("--map-weight", type=float, default=None,
                    help="controlnet: weight of a loss on the maps decoded from the x_0 estimate (the metrics' "
                         "terms: basecolor, roughness, metallic L1, normal cosine, height correlation; 0 = off)")
+    p.add_argument("--height-loss", choices=HEIGHT_LOSSES, default=None,
+                   help="estimator: absolute (the height's squared error as output, the default) or stretched "
+                        "(its output stretched to [0, 1] first, as the evaluation compares heights)")
     p.add_argument("--val-data", default=None, help="held-out shards for validation")
     p.add_argument("--max-steps", type=int, default=None)
     p.add_argument("--max-minutes", type=float, default=None, metavar="MIN",

@@ -131,11 +131,28 @@ def estimate_maps(estimator: MapEstimator, photo: torch.Tensor):
     return MaterialMaps.from_tensor(x.cpu(), meta={"method": "estimator"})
 
 
-def estimator_loss(pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+def _stretch(h: torch.Tensor) -> torch.Tensor:
+    """(B, 1, H, W) heights each stretched to [0, 1] (a flat one to 0.5), as the metrics do."""
+    lo, hi = h.amin(dim=(-2, -1), keepdim=True), h.amax(dim=(-2, -1), keepdim=True)
+    return torch.where(hi - lo > 1e-6, (h - lo) / (hi - lo).clamp_min(1e-6), torch.full_like(h, 0.5))
+
+
+#: The absolute term's share in the stretched height loss: enough to keep the output's
+#: offset and scale (which stretching cancels) from drifting.
+STRETCHED_ANCHOR = 0.1
+
+
+def estimator_loss(pred: torch.Tensor, target: torch.Tensor, height_loss: str = "absolute",
+                   ) -> tuple[torch.Tensor, dict[str, float]]:
     """Direct loss of an estimate (B, 9, H, W) on the truth (both MaterialMaps.to_tensor's
     layout): cosine distance of the unit normals (x 4, so that a typical relief weighs about
     as much as the colour), squared error of each of the other maps in [0, 1] (the height
-    after stretching the truth's to [0, 1] per sample, as the evaluation compares them)."""
+    against the truth's stretched to [0, 1] per sample).
+
+    ``height_loss``: ``absolute`` compares the height as output, which rewards a faint,
+    hedging map that the evaluation then stretches to [0, 1] like any other; ``stretched``
+    stretches the output too, as the evaluation compares them (map_rmse), plus
+    :data:`STRETCHED_ANCHOR` times the absolute term."""
     from controlmat.material.maps import CHANNELS, unit_normal_from_xy
 
     names = list(CHANNELS)
@@ -144,10 +161,14 @@ def estimator_loss(pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tens
     terms = {}
     n_p, n_t = unit_normal_from_xy(p["normal"]), unit_normal_from_xy(t["normal"])
     terms["normal"] = 4 * (1 - (n_p * n_t).sum(dim=1)).mean()
-    h = t["height"]
-    lo, hi = h.amin(dim=(-2, -1), keepdim=True), h.amax(dim=(-2, -1), keepdim=True)
-    h01 = torch.where(hi - lo > 1e-6, (h - lo) / (hi - lo).clamp_min(1e-6), torch.full_like(h, 0.5))
-    terms["height"] = F.mse_loss((p["height"] + 1) / 2, h01)
+    h01, hp = _stretch(t["height"]), (p["height"] + 1) / 2
+    absolute = F.mse_loss(hp, h01)
+    if height_loss == "stretched":
+        terms["height"] = F.mse_loss(_stretch(hp), h01) + STRETCHED_ANCHOR * absolute
+    elif height_loss == "absolute":
+        terms["height"] = absolute
+    else:
+        raise ValueError(f"unknown height loss {height_loss!r}")
     for name in ("basecolor", "roughness", "metallic", "opacity"):
         terms[name] = F.mse_loss((p[name] + 1) / 2, (t[name] + 1) / 2)
     loss = sum(terms.values())

@@ -8,7 +8,7 @@ import os
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
-from controlmat.choices import PREDICTIONS, SCHEDULES, STAGES
+from controlmat.choices import HEIGHT_LOSSES, PREDICTIONS, SCHEDULES, STAGES
 from controlmat.errors import InputError
 
 #: The components each stage trains (the rest it takes from its parent, frozen).
@@ -115,6 +115,10 @@ class TrainConfig:
     #                          means' levels (as sampling starts) and the target is still the sample's x_0,
     #                          so the levels must come from the photo (not in the paper; 0 = off)
     map_weight: float = 0.0  # ControlNet: add this times a loss on the maps decoded from the x_0 estimate
+    height_loss: str = "absolute"  # estimator: absolute (squared error of the height as output, against the
+    #                                truth stretched to [0, 1]) | stretched (the output stretched to [0, 1]
+    #                                too, as the evaluation compares them, plus a tenth of the absolute term
+    #                                to keep the output's range anchored; models.estimator.estimator_loss)
     #                          (train.stages.map_loss: the metrics' own terms; not in the paper, 0 = off)
     # Prior
     text_encoder: str | None = None  # a local sentence-transformers folder (default: MiniLM)
@@ -165,6 +169,10 @@ class TrainConfig:
         for name in ("level_swap", "map_weight"):
             if getattr(self, name) > 0 and self.stage != "controlnet":
                 raise InputError(f"{name} is a controlnet setting; the {self.stage} stage does not take it")
+        if self.height_loss not in HEIGHT_LOSSES:
+            raise InputError(f"height_loss must be one of {', '.join(HEIGHT_LOSSES)}, not {self.height_loss!r}")
+        if self.height_loss != "absolute" and self.stage != "estimator":
+            raise InputError(f"height_loss is an estimator setting; the {self.stage} stage does not take it")
         if self.map_weight < 0:
             raise InputError(f"map_weight must be at least 0, not {self.map_weight}")
         return self

@@ -544,7 +544,7 @@ class EstimatorStage(nn.Module):
         from controlmat.models.estimator import estimator_loss
 
         pred = self.estimator(degrade(batch["photo"], g, self.cfg.p_degrade))
-        return estimator_loss(pred, batch["material"])
+        return estimator_loss(pred, batch["material"], self.cfg.height_loss)
 
 
 STAGE_CLASSES = {"vae": VAEStage, "matgen": MatGenStage, "controlnet": ControlNetStage, "prior": PriorStage,
