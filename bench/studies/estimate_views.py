@@ -10,6 +10,13 @@ under `controlmat eval`'s photos, lights and metrics:
    estimate, of the estimate moved to the truth's mean (an oracle level, the estimate's
    pattern kept) and of the truth's mean as a constant.
 
+And, as a check that a lower height RMSE is not a hedge: the medians over the materials of
+the stretched height's spread (standard deviation, the estimate's and the truth's) and of
+its correlation with the truth. The metric stretches every height to [0, 1] by its minimum
+and maximum, so a few steep pixels that set them squeeze the rest towards mid-grey, which
+lowers the RMSE of a relief that barely follows the truth's; such a hedge shows as a spread
+well below the truth's with no gain in correlation.
+
 Run: .venv/bin/python bench/studies/estimate_views.py MODEL [--views 1,2,4,8] [--size 512] [--limit N]
 Only the validation materials (../shared/data/train_materials/val.txt).
 """
@@ -79,7 +86,7 @@ def main(argv: list[str]) -> int:
     light, setups, _ = eval_lights()
     runs: dict[str, list[dict]] = {"trivial": [], **{f"{n} views": [] for n in counts}, "oracle level": [],
                                    "truth's mean": []}
-    levels = []
+    levels, reliefs = [], []
     torch.set_grad_enabled(False)
     for folder in folders:
         target = load_target(folder, args.size)
@@ -94,6 +101,8 @@ def main(argv: list[str]) -> int:
         runs["truth's mean"].append(scores(dataclasses.replace(
             est, roughness=torch.full_like(est.roughness, truth)), target, setups))
         levels.append((folder.name, truth, float(est.roughness.mean())))
+        h, h_true = est.normalized_height().height, target.normalized_height().height
+        reliefs.append((float(h.std()), float(h_true.std()), correlation(h, h_true)))
         print(f"{folder.name}: roughness {truth:.2f}, estimate {levels[-1][2]:.2f}", flush=True)
     print(f"\nratios to trivial, {len(folders)} validation materials at {args.size} px\n")
     print("| estimate | " + " | ".join(MAPS) + " |")
@@ -106,6 +115,9 @@ def main(argv: list[str]) -> int:
     truths, guesses = torch.tensor([t for _, t, _ in levels]), torch.tensor([g for _, _, g in levels])
     print(f"\nmean roughness: truths {truths.mean():.2f} (sd {truths.std():.2f}), estimates {guesses.mean():.2f} "
           f"(sd {guesses.std():.2f}), correlation {correlation(truths, guesses):+.2f}")
+    spread, spread_true, corr = torch.tensor(reliefs).median(dim=0).values.tolist()
+    print(f"stretched height (medians, 1 view): spread {spread:.3f} (the truths' {spread_true:.3f}), "
+          f"correlation with the truth {corr:+.3f}")
     return 0
 
 
