@@ -115,11 +115,11 @@ class TrainConfig:
     #                          means' levels (as sampling starts) and the target is still the sample's x_0,
     #                          so the levels must come from the photo (not in the paper; 0 = off)
     map_weight: float = 0.0  # ControlNet: add this times a loss on the maps decoded from the x_0 estimate
+    #                          (train.stages.map_loss: the metrics' own terms; not in the paper, 0 = off)
     height_loss: str = "absolute"  # estimator: absolute (squared error of the height as output, against the
     #                                truth stretched to [0, 1]) | stretched (the output stretched to [0, 1]
     #                                too, as the evaluation compares them, plus a tenth of the absolute term
     #                                to keep the output's range anchored; models.estimator.estimator_loss)
-    #                          (train.stages.map_loss: the metrics' own terms; not in the paper, 0 = off)
     # Prior
     text_encoder: str | None = None  # a local sentence-transformers folder (default: MiniLM)
 
