@@ -7,7 +7,10 @@ how much of it comes back (about 1 for a texture). Goal: seam at most 1.1, band 
 0.85 on basecolor, normal and height.
 Run: .venv/bin/python bench/studies/inpaint_start.py MODEL [--starts none,0.6,1.0] [--limit N]
      [--config key=value,... ...] (other sampling options for every start, as bench/studies/blend.py
-     takes them; one row per configuration and start)
+     takes them; one row per configuration and start) [--per-material] (each material's seams and
+     bands too, to find the ones that fall short) [--input-light env|flash] (the photos lit as
+     `controlmat eval` lights them, or by a phone's flash: a point light at a perspective camera
+     of 45 degrees, whose hot spot at the photo's centre is where a photo fill puts the border)
 The validation photos (rendered as `controlmat eval` renders them), never the evaluation set's.
 """
 
@@ -23,12 +26,14 @@ from controlmat.eval.metrics import map_rmse
 from controlmat.eval.report import eval_lights, input_photo, load_target
 from controlmat.models.bundle import load_bundle
 from controlmat.pipeline import SamplingOptions, capture
+from controlmat.render.lights import FlashLight
 
 sys.path.insert(0, str(Path(__file__).parent))
 from blend import parse_config, validation_args, validation_or_exit  # noqa: E402 (the studies' shared pieces)
 
 MAPS = ("basecolor", "normal", "height")
 RMSE_MAPS = ("basecolor", "normal", "height", "roughness")
+FLASH_FOV = 45.0  # degrees: --input-light flash, a phone's camera
 ONE_PASS = 1e-6  # an inpaint start at or below --start: one pass
 
 
@@ -39,17 +44,20 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--config", action="append", default=None,
                     help="other sampling options, key=value,...; again for another configuration")
     ap.add_argument("--size", type=int, default=512)
+    ap.add_argument("--per-material", action="store_true",
+                    help="print each material's seams and bands as it is captured")
+    ap.add_argument("--input-light", choices=("env", "flash"), default="env")
     validation_args(ap)
     args = ap.parse_args(argv)
     folders = validation_or_exit(args)
     configs = [parse_config(c) for c in (args.config or [""])]
     bundle = load_bundle(Path(args.model)).channels_last()
-    input_light, _, _ = eval_lights()
+    input_light, fov = (eval_lights()[0], None) if args.input_light == "env" else ([FlashLight()], FLASH_FOV)
     starts = [None if s == "none" else float(s) for s in args.starts.split(",")]
     rows: dict = {}
     for folder in folders:
         target = load_target(folder, args.size)
-        photo = input_photo(target, input_light)
+        photo = input_photo(target, input_light, fov=fov)
         for cfg in configs:
             for s in starts:
                 named = {"inpaint_start": s if s is not None else "none", **cfg}
@@ -67,9 +75,13 @@ def main(argv: list[str]) -> int:
                 for m in RMSE_MAPS:
                     r["rmse"][m].append(err[m])
                 r["s"].append(time.perf_counter() - t0)
+                if args.per_material:
+                    t = result.meta["tiling"]
+                    print(f"{folder.name} [{label}]: seams " + " / ".join(f"{t['seam'][m]:.2f}" for m in MAPS)
+                          + ", bands " + " / ".join(f"{t['band'][m]:.2f}" for m in MAPS), flush=True)
         print(folder.name, flush=True)
     print(f"\nModel: {args.model}; `capture --tileable` at {args.size} px, seed 0, the model's defaults but "
-          f"what each row names; {len(folders)} validation materials. Seams and bands: means (worst); RMSE "
+          f"what each row names; {len(folders)} validation materials, lit by {args.input_light}. Seams and bands: means (worst); RMSE "
           "against the material's maps (the whole map, the band included): means.\n")
     print("| configuration | " + " | ".join(f"seam {m}" for m in MAPS) + " | "
           + " | ".join(f"band {m}" for m in MAPS) + " | " + " | ".join(f"RMSE {m}" for m in RMSE_MAPS) + " | s |")
