@@ -286,10 +286,11 @@ def guess_latent(bundle: Bundle, photo: torch.Tensor, w: int, h: int, options: S
                  region: torch.Tensor | None = None, estimate: MaterialMaps | None = None,
                  cut: tuple[float, float] | None = None) -> torch.Tensor:
     """(1, C, h/8, w/8): the latent of the first guess that ``options.init`` names, made
-    from the photo at (w, h). What the model inpaints is set to the latents' channel means
-    (or 0): for a tileable capture the border band, so that the photo's own borders, which
-    do not tile, are not planted there; and the user's ``region`` (an inpainting mask), so
-    that what it covers (a highlight, a stain) is not planted either. ``estimate``: the
+    from the photo at (w, h). What the model inpaints is not planted from the photo: for a
+    tileable capture the border band, whose photo borders do not tile, is set to the latents'
+    channel means (or 0); the user's ``region`` (an inpainting mask: a highlight, a stain)
+    to the mean of the guess's latent over what the capture keeps, the material's own mean
+    rather than every material's (bench/studies/mask_fill.py). ``estimate``: the
     estimator's maps for this photo (diffusion.blend.estimate_at), used when they have this size;
     ``cut``: where a border fill cuts (diffusion.blend.photo_cut; unset: found in the photo)."""
     from controlmat.baselines import heuristic, trivial
@@ -305,11 +306,20 @@ def guess_latent(bundle: Bundle, photo: torch.Tensor, w: int, h: int, options: S
     else:
         maps = tiled_guess(trivial(small) if options.init == "photo" else heuristic(small), options, small, cut)
     z = _encode(bundle, maps.to_tensor()[None].to(device), options)
-    hidden = hidden_pixels(z.shape[-1], z.shape[-2], hides_band(options), options.border, region)
-    if hidden is not None:
+    zw, zh = z.shape[-1], z.shape[-2]
+    band = hidden_pixels(zw, zh, hides_band(options), options.border, None)
+    band = None if band is None else band.to(z.device)
+    if region is not None:
+        covered = region_at(region.cpu(), zw, zh).to(z.device)
+        kept = ~covered if band is None else ~(covered | band)
+        if bool(kept.any()):
+            z = torch.where(covered, (z * kept).sum((-2, -1), keepdim=True) / kept.sum(), z)
+        else:  # nothing kept to take a mean of: every material's, as in the band
+            band = covered if band is None else band | covered
+    if band is not None:
         mean = recommended(bundle).get("latent_mean")
         fill = mean_latent(mean, z) if mean else torch.zeros_like(z[:, :, :1, :1])
-        z = torch.where(hidden.to(z.device), fill, z)
+        z = torch.where(band, fill, z)
     return z
 
 
