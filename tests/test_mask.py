@@ -78,10 +78,10 @@ def highlight():
 
 def test_outside_the_mask_the_capture_is_the_capture_without_one(shipped, highlight):
     """Same seed, with and without the mask: the maps differ inside the mask and hardly
-    beyond it dilated by 24 px (3 latent pixels). Measured with v0.6 (v0.6.1 draws the same
-    basecolor, normal and roughness): outside 0.008 / 0.001 /
-    0.005 against inside 0.115 / 0.024 / 0.164 (basecolor / normal / roughness); the height is
-    stretched to [0, 1] per material, so a highlight's removal moves it everywhere."""
+    beyond it dilated by 24 px (3 latent pixels). Measured with v0.6.2: outside 0.016 / 0.002 /
+    0.015 against inside 0.306 / 0.023 / 0.118 (basecolor / normal / roughness; v0.6 and v0.6.1
+    0.008 / 0.001 / 0.005 against 0.115 / 0.024 / 0.164); the height is stretched to [0, 1]
+    per material, so a highlight's removal moves it everywhere."""
     img, spot = highlight
     opts = SamplingOptions(size=(128, 128), seed=0, steps=10)
     plain = capture(img, shipped, opts)[0].maps
@@ -96,9 +96,12 @@ def test_outside_the_mask_the_capture_is_the_capture_without_one(shipped, highli
 
 def test_a_highlight_under_the_mask_is_gone_from_the_basecolor(shipped, highlight):
     """With the highlight masked, the basecolor there is the surrounding material's, not
-    white. Measured with v0.6 (the shipped v0.6.1 draws the same basecolor; its estimate
-    already dims a highlight a good deal; the photo is not evened): luminance inside 0.466 masked (0.442 around it), 0.542
-    without the mask (0.431 around it); in the photo 1.0 and 0.31. v0.5.1: 0.452 masked
+    white. Measured with v0.6.2, whose estimate dims a highlight less than v0.6.1's (the photo
+    is not evened): luminance inside 0.388 masked (0.366 around it), 0.674 without the mask
+    (0.361 around it); in the photo 1.0 and 0.31. The masked region starts from the mean of
+    the rest of the guess: from every material's mean, as before 2026-12-24, it was 0.407
+    masked (0.366 around), too bright by 0.04. v0.6 and v0.6.1: 0.466 masked (0.442 around
+    it), 0.542 without the mask (0.431 around it). v0.5.1: 0.452 masked
     (0.425 around), 0.490 without (0.414). v0.5: 0.452 masked (0.441
     around), 0.495 without (0.427); v0.4: 0.42 masked, 0.48 without, 0.38 around."""
     img, spot = highlight
