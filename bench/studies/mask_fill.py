@@ -6,7 +6,7 @@ around it (out to three radii), and the step in mean luminance from the ring to 
 (0 = the disc's basecolor is as bright as the material around it; the highlight itself
 steps far above it). Goal: a small step and an inside RMSE near the ring's.
 Run: .venv/bin/python bench/studies/mask_fill.py MODEL [--config key=value,... ...] [--size 256]
-     [--limit N] (one row per configuration; e.g. --config mask_fill=mean --config mask_fill=context)
+     [--limit N] (one row per configuration; e.g. --config inpaint_start=0.4 --config inpaint_start=0.8)
 The validation photos, never the evaluation set's.
 """
 
