@@ -22,6 +22,7 @@ import torch
 from controlmat.eval.report import eval_lights, input_photo, load_target
 from controlmat.models.bundle import load_bundle
 from controlmat.pipeline import SamplingOptions, capture
+from controlmat.render.tonemap import luminance
 
 sys.path.insert(0, str(Path(__file__).parent))
 from blend import parse_config, validation_args, validation_or_exit  # noqa: E402 (the studies' shared pieces)
@@ -32,10 +33,6 @@ RADIUS = 0.1  # of the side
 def disc(h: int, w: int, cy: float, cx: float, r: float) -> torch.Tensor:
     yy, xx = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
     return ((yy - cy) ** 2 + (xx - cx) ** 2) <= r * r
-
-
-def luminance(x: torch.Tensor) -> torch.Tensor:
-    return (0.2126 * x[0] + 0.7152 * x[1] + 0.0722 * x[2]) if x.shape[0] == 3 else x[0]
 
 
 def main(argv: list[str]) -> int:
@@ -53,7 +50,8 @@ def main(argv: list[str]) -> int:
     input_light, _, _ = eval_lights()
     g = torch.Generator().manual_seed(0)
     n = args.size
-    rows = {label: {"in": [], "ring": [], "step": [], "photo_step": []} for label in labels}
+    rows = {label: {"in": [], "ring": [], "step": []} for label in labels}
+    truth_steps = []
     for folder in folders:
         target = load_target(folder, n)
         photo = input_photo(target, input_light)
@@ -63,6 +61,8 @@ def main(argv: list[str]) -> int:
         ring = disc(n, n, cy, cx, 3 * r) & ~spot
         painted = torch.where(spot, torch.ones(3, 1, 1), photo)
         truth = target.basecolor
+        lum_true = luminance(truth)[0]
+        truth_steps.append(abs(float(lum_true[spot].mean() - lum_true[ring].mean())))
         for cfg, label in zip(configs, labels, strict=True):
             opts = SamplingOptions(**{"size": (n, n), "seed": 0, **cfg})
             base = capture(painted, bundle, opts, mask=spot.float())[0].maps.basecolor
@@ -70,9 +70,8 @@ def main(argv: list[str]) -> int:
             row = rows[label]
             row["in"].append(float(err[spot].mean().sqrt()))
             row["ring"].append(float(err[ring].mean().sqrt()))
-            lum = luminance(base)
+            lum = luminance(base)[0]
             row["step"].append(abs(float(lum[spot].mean() - lum[ring].mean())))
-            row["photo_step"].append(float(luminance(truth)[spot].mean() - luminance(truth)[ring].mean()))
         print(folder.name, flush=True)
     print(f"\nModel: {args.model}; `capture --mask` of a painted highlight (a disc of {RADIUS:g} of the side) at "
           f"{n} px, seed 0; {len(folders)} validation materials. Means (worst).\n")
@@ -81,7 +80,6 @@ def main(argv: list[str]) -> int:
     for label, row in rows.items():
         print(f"| {label} | {statistics.mean(row['in']):.3f} ({max(row['in']):.3f}) | "
               f"{statistics.mean(row['ring']):.3f} | {statistics.mean(row['step']):.3f} ({max(row['step']):.3f}) |")
-    truth_steps = [abs(s) for s in next(iter(rows.values()))["photo_step"]]
     print(f"\nThe truths' own step from the ring to the disc: {statistics.mean(truth_steps):.3f} "
           f"(at most {max(truth_steps):.3f}).")
     return 0
