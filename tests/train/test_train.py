@@ -1065,6 +1065,89 @@ def test_level_swap_is_a_controlnet_setting_in_0_1(chain, shards, tmp_path):
         make_config("controlnet", str(shards), str(tmp_path / "o"), None, init="x", level_swap=1.5).check()
 
 
+@pytest.mark.parametrize("prediction", ["epsilon", "v"])
+def test_estimate_noised_starts_from_the_estimate_and_keeps_the_target_x0(prediction):
+    """estimate_start: the picked samples' x_t lies around the estimator's latent (or a point
+    between it and the truth's), at t <= t_max T; their target is the output whose x_0
+    estimate is the truth's z0 itself, weighted min(SNR, 5) / SNR (/ (SNR + 1) for v); the
+    samples not picked are left as they were, weighted 1."""
+    from controlmat.diffusion.schedule import NoiseSchedule
+    from controlmat.material.maps import MaterialMaps
+    from controlmat.models.estimator import EstimatorConfig, MapEstimator
+    from controlmat.models.presets import get_preset
+    from controlmat.models.vae import build_vae
+    from controlmat.train.stages import MIN_SNR_GAMMA, Noised, estimate_noised
+
+    torch.manual_seed(0)
+    vae, estimator = build_vae(get_preset("tiny")).eval(), MapEstimator(EstimatorConfig(widths=(8, 16))).eval()
+    with torch.no_grad():
+        estimator.out[2].weight.normal_(0, 0.2)  # an estimate that is not the photo alone
+    sched = NoiseSchedule.scaled_linear(prediction=prediction)
+    g = torch.Generator().manual_seed(1)
+    b, photo = 16, torch.rand(16, 3, 128, 128, generator=g)
+    z0 = torch.randn(b, vae.config.latent_channels, 16, 16, generator=g)
+    t = torch.randint(500, 1000, (b,), generator=g)  # above t_max: a picked sample is told by its t
+    noise = torch.randn(z0.shape, generator=g)
+    a = sched.alphas_cumprod[t].float().view(-1, 1, 1, 1)
+    before = Noised(a.sqrt() * z0 + (1 - a).sqrt() * noise, t, noise, z0)
+
+    zt, t2, eps, w = estimate_noised(estimator, vae, photo, before, g, sched, 0.0, 0.25)
+    assert torch.equal(zt, before.xt) and torch.equal(t2, t) and torch.equal(w, torch.ones(b))
+
+    zt, t2, eps, w = estimate_noised(estimator, vae, photo, before, g, sched, 1.0, 0.25)
+    assert int(t2.max()) <= round(0.25 * 999)
+    torch.testing.assert_close(sched.predict_x0(zt, sched.target(z0, eps, t2), t2), z0, rtol=0, atol=1e-3)
+    snr = (sched.alphas_cumprod[t2] / (1 - sched.alphas_cumprod[t2])).float()
+    expect = snr.clamp(max=MIN_SNR_GAMMA) / (snr if prediction == "epsilon" else snr + 1)
+    torch.testing.assert_close(w, expect)
+    with torch.no_grad():
+        est = MaterialMaps.from_tensor(estimator(photo)).to_tensor()
+        z_est = vae.encode(est).latent_dist.mean * vae.config.scaling_factor
+    # the target noise is fresh noise plus sqrt(SNR) lam (z_est - z0): lam by least squares
+    d = snr.sqrt().view(-1, 1, 1, 1) * (z_est - z0)
+    lam = (eps * d).sum((1, 2, 3)) / (d * d).sum((1, 2, 3))
+    assert bool(((lam > -0.1) & (lam < 1.1)).all()), lam
+    assert int(((lam - 1).abs() < 0.1).sum()) >= 4, lam  # half start from the estimate itself
+    assert int((lam < 0.9).sum()) >= 4, lam  # the rest from points between it and the truth
+
+    zt, t2, eps, w = estimate_noised(estimator, vae, photo, before, g, sched, 0.5, 0.25)
+    kept = t2 >= 500
+    assert 0 < int(kept.sum()) < b and torch.equal(zt[kept], before.xt[kept]) and torch.equal(eps[kept], noise[kept])
+    assert bool((w[kept] == 1).all())
+
+
+def test_estimate_start_is_a_controlnet_setting_that_needs_an_estimator(chain, shards, tmp_path):
+    """--estimate-start trains a ControlNet over a model with an estimator (its samples
+    noised from the estimate, a finite loss, recorded in run.json); over a run or a model
+    without one, or on another stage, or out of [0, 1], or under zero_snr, a clear error."""
+    from controlmat.errors import InputError
+    from controlmat.train.config import make_config
+
+    est = tmp_path / "estimator"
+    r = run("train", "estimator", "--data", str(shards), "--out", str(est), "--max-steps", "1",
+            "--save-every", "1", "--val-every", "1", *TINY)
+    assert r.returncode == 0, r.stderr
+    model = tmp_path / "model"
+    assert main(["export-model", str(chain["controlnet"]), str(est), "-o", str(model), "--quiet"]) == 0
+    cn = tmp_path / "cn"
+    r = run("train", "controlnet", "--data", str(shards), "--out", str(cn), "--init", str(model), "--warm-start",
+            str(model), "--estimate-start", "1", "--max-steps", "2", "--save-every", "2", "--val-every", "2", *TINY)
+    assert r.returncode == 0, r.stderr
+    assert json.loads((cn / "run.json").read_text())["config"]["estimate_start"] == 1
+    assert all(math.isfinite(float(v)) for _, v in losses(cn))
+    r = run("train", "controlnet", "--data", str(shards), "--out", str(tmp_path / "cn2"), "--init",
+            str(chain["matgen"]), "--estimate-start", "0.5", "--max-steps", "1", *TINY)
+    assert r.returncode == 2 and "needs an estimator" in r.stderr, r.stderr
+    assert not (tmp_path / "cn2" / "state").exists()
+    with pytest.raises(InputError, match="estimate_start is a controlnet setting"):
+        make_config("matgen", str(shards), str(tmp_path / "o"), None, init="x", estimate_start=0.5).check()
+    with pytest.raises(InputError, match=r"estimate_start must be in \[0, 1\]"):
+        make_config("controlnet", str(shards), str(tmp_path / "o"), None, init="x", estimate_start=2).check()
+    with pytest.raises(InputError, match="estimate_start follows"):
+        make_config("controlnet", str(shards), str(tmp_path / "o"), None, init="x", estimate_start=0.5,
+                    schedule="zero_snr", prediction="v").check()
+
+
 def test_map_loss_is_the_metrics_terms_and_free_of_the_heights_offset_and_scale():
     """map_loss: zero on the truth; its normal term is eval.metrics' cosine distance and its
     basecolor term the mean absolute error in [0, 1]; a height moved and stretched costs

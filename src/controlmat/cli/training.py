@@ -35,7 +35,7 @@ AUGMENTATION_FLAGS = {
 
 TRAIN_FLAGS = ("preset", "init", "val_data", "max_steps", "max_minutes", "batch_size", "grad_accum", "lr", "warmup", "size",
                "mixed_precision", "seed", "save_every", "val_every", "log_every", "ema_decay", "gan_start",
-               "lpips", "perceptual", "num_workers", "warm_start", "noise_offset", "level_swap", "map_weight", "height_loss",
+               "lpips", "perceptual", "num_workers", "warm_start", "noise_offset", "level_swap", "map_weight", "estimate_start", "height_loss",
                "schedule", "prediction", *(flag.replace("-", "_") for flag in AUGMENTATION_FLAGS))
 
 
@@ -191,6 +191,10 @@ def register(sub) -> None:
     p.add_argument("--level-swap", type=float, default=None,
                    help="controlnet: share of the timesteps, from the top, where x_t is moved to the training "
                         "means' levels and the target kept, so the levels are read from the photo (0-1; 0 = off)")
+    p.add_argument("--estimate-start", type=float, default=None,
+                   help="controlnet: share of the samples noised from the --init model's estimate of their maps, "
+                        "at t up to estimate_t_max (0.25 T), as --init estimator captures start; the target stays "
+                        "the truth, so the networks learn to mend the estimate (0-1; 0 = off)")
     p.add_argument("--map-weight", type=float, default=None,
                    help="controlnet: weight of a loss on the maps decoded from the x_0 estimate (the metrics' "
                         "terms: basecolor, roughness, metallic L1, normal cosine, height correlation; 0 = off)")

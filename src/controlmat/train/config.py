@@ -114,6 +114,11 @@ class TrainConfig:
     level_swap: float = 0.0  # ControlNet: in the top share of the timesteps, x_t sits around the training
     #                          means' levels (as sampling starts) and the target is still the sample's x_0,
     #                          so the levels must come from the photo (not in the paper; 0 = off)
+    estimate_start: float = 0.0  # ControlNet: share of the samples noised, as a capture with --init estimator
+    #                              starts, from the latent of the parent model's estimator's maps for their
+    #                              photo (moved part of the way to the truth's), at t <= estimate_t_max T;
+    #                              the target is still the truth's x_0 (train.stages.estimate_noised; 0 = off)
+    estimate_t_max: float = 0.25  # the highest of those timesteps, a fraction of T (captures start at 0.2 T)
     map_weight: float = 0.0  # ControlNet: add this times a loss on the maps decoded from the x_0 estimate
     #                          (train.stages.map_loss: the metrics' own terms; not in the paper, 0 = off)
     height_loss: str = "absolute"  # estimator: absolute (squared error of the height as output, against the
@@ -152,7 +157,8 @@ class TrainConfig:
             raise InputError("gradient_weight and latent_noise must be at least 0")
         if self.noise_offset < 0:
             raise InputError("noise_offset must be at least 0")
-        for name, share in (*((n, "training samples") for n in SAMPLE_SHARES), ("level_swap", "timesteps")):
+        for name, share in (*((n, "training samples") for n in SAMPLE_SHARES), ("level_swap", "timesteps"),
+                            ("estimate_start", "training samples"), ("estimate_t_max", "timesteps")):
             if not 0 <= getattr(self, name) <= 1:
                 raise InputError(f"{name} must be in [0, 1] (a share of the {share}), not {getattr(self, name)}")
         if self.control_lr_scale <= 0:
@@ -166,7 +172,10 @@ class TrainConfig:
         if self.level_swap > 0 and self.schedule == "zero_snr":
             raise InputError("level_swap moves the levels x_t keeps of x_0; under the zero_snr schedule x_T "
                              "keeps none, and the swap is not needed")
-        for name in ("level_swap", "map_weight"):
+        if self.estimate_start > 0 and self.schedule == "zero_snr":
+            raise InputError("estimate_start follows the scaled_linear schedule's captures, which start at 0.2 T "
+                             "from the estimate; under zero_snr a capture starts from the networks' own estimate")
+        for name in ("level_swap", "map_weight", "estimate_start"):
             if getattr(self, name) > 0 and self.stage != "controlnet":
                 raise InputError(f"{name} is a controlnet setting; the {self.stage} stage does not take it")
         if self.height_loss not in HEIGHT_LOSSES:

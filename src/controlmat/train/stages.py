@@ -11,7 +11,8 @@ forward returns the loss, so that the same code runs on one CPU process and unde
 - ``controlnet``: MatGen frozen; the ControlNet initialised from MatGen's encoder; the photo
   randomly downsampled and JPEG-compressed, random inpainting masks over 0-40% of it, the
   global condition from the whole photo. Optionally (not in the paper) a loss on the maps
-  decoded from the x_0 estimate (``map_weight``, ``map_loss``).
+  decoded from the x_0 estimate (``map_weight``), and samples noised from the estimator's
+  maps as captures start (``estimate_start``, :func:`estimate_noised`).
 - ``prior``: text embedding -> image embedding (MSE + cosine), the image encoder frozen.
 - ``levels`` (not in the paper): photo -> its material's latent channel means (MSE), the
   VAE and the image encoder frozen; the photo degraded as for the ControlNet.
@@ -27,6 +28,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from controlmat.diffusion.schedule import NoiseSchedule
+from controlmat.errors import InputError
 from controlmat.material.maps import CHANNELS, MAP_NAMES, MaterialMaps, unit_normal_from_xy
 from controlmat.models.presets import Preset
 from controlmat.train.config import TRAINS, TrainConfig  # noqa: F401 (TRAINS re-exported)
@@ -267,6 +269,42 @@ MAP_LOSS_WEIGHTS = {"basecolor": 1.0, "roughness": 1.0, "metallic": 1.0, "normal
 MAP_LOSS_T_MAX = 0.75
 
 
+#: min-SNR weighting (Hang et al. 2023) of estimate-noised samples, whose noise target
+MIN_SNR_GAMMA = 5.0  # carries the estimate's error x sqrt(SNR), large at small t
+
+
+def estimate_noised(estimator, vae, photo: torch.Tensor, noised: Noised, g: torch.Generator, schedule: NoiseSchedule,
+                    share: float, t_max: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(x_t, t, noise target, per-sample loss weight) with a ``share`` of the samples noised as
+    a capture with ``--init estimator`` starts (pipeline.guess_latent): from the latent (the
+    posterior mean) of the estimator's maps for the sample's photo, at t drawn in
+    [0, ``t_max`` T]: half from the estimate itself, half from a point between it and the
+    truth, as a capture's later steps see it. The target is the noise that makes the x_0
+    estimate the truth's z0: the networks learn to mend the estimate, not to denoise it. Such
+    a sample's loss is weighted min(SNR, gamma) / SNR (/ (SNR + 1) for v); the others' 1."""
+    zt, t, noise, z0 = noised
+    b = z0.shape[0]
+    weight = torch.ones(b, device=z0.device)
+    pick = (rand(g, b) < share).to(z0.device)
+    k = int(pick.sum())
+    if k == 0:
+        return zt, t, noise, weight
+    with torch.no_grad():  # as the pipeline reads it: clamped, the normals renormalised, then encoded
+        est = MaterialMaps.from_tensor(estimator(photo[pick].to(z0.dtype)).float()).to_tensor()
+        z_est = vae.encode(est.to(z0.dtype)).latent_dist.mean * vae.config.scaling_factor
+    lam = torch.where(rand(g, k, 1, 1, 1) < 0.5, 1.0, rand(g, k, 1, 1, 1)).to(z0)  # 1: the estimate itself
+    src = z0[pick] + lam * (z_est - z0[pick])
+    tk = torch.randint(0, round(t_max * (schedule.num_train_timesteps - 1)) + 1, (k,), generator=g).to(t.device)
+    a = schedule.alphas_cumprod[tk.cpu()].to(z0).view(-1, 1, 1, 1)
+    x = a.sqrt() * src + (1 - a).sqrt() * randn_like(src, g)
+    target_noise = (x - a.sqrt() * z0[pick]) / (1 - a).sqrt()
+    snr = (a / (1 - a)).flatten()
+    w = snr.clamp(max=MIN_SNR_GAMMA) / (snr if schedule.prediction == "epsilon" else snr + 1)
+    zt, t, noise = zt.clone(), t.clone(), noise.clone()
+    zt[pick], t[pick], noise[pick], weight[pick] = x, tk, target_noise, w
+    return zt, t, noise, weight
+
+
 def map_loss(pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
     """A loss on (B, 9, H, W) network-space maps in the terms the evaluation uses: L1 of the
     basecolor, roughness and metallic in [0, 1]; the normals' cosine distance (z from x, y,
@@ -382,6 +420,12 @@ class ControlNetStage(nn.Module):
         self.encoder = parent["encoder"].requires_grad_(False).eval()
         self.controlnet = build_controlnet(self.unet, preset)
         self.schedule = stage_schedule(cfg)
+        self.estimator = parent.get("estimator")
+        if cfg.estimate_start > 0 and self.estimator is None:
+            raise InputError(f"estimate_start needs an estimator, and --init {cfg.init} has none: start from a "
+                             "model exported with one (a bundle with estimator.safetensors)")
+        if self.estimator is not None:
+            self.estimator.requires_grad_(False).eval()
 
     #: The parts that carry the photo in: E_c and the zero convolutions. They start at zero,
     #: so the photo's signal grows as a product of small factors (ControlNet's "sudden
@@ -418,8 +462,13 @@ class ControlNetStage(nn.Module):
             zt, noise = swap_levels(zt, t, noise, z0, self.schedule, torch.tensor(self.latent_mean), t_from)
         with torch.no_grad():
             tokens = dropped_tokens(self.encoder, photo, g, self.cfg.cond_drop)
+        weight = None
+        if self.cfg.estimate_start > 0:
+            zt, t, noise, weight = estimate_noised(self.estimator, self.vae, photo, Noised(zt, t, noise, z0), g,
+                                                   self.schedule, self.cfg.estimate_start, self.cfg.estimate_t_max)
         out = predict_noise(self.unet, self.controlnet, zt, t, tokens, self.condition(photo, g))
-        loss = F.mse_loss(out.float(), self.schedule.target(z0, noise, t).float())
+        err = (out.float() - self.schedule.target(z0, noise, t).float()) ** 2
+        loss = err.mean() if weight is None else (err.mean(dim=(1, 2, 3)) * weight).mean()
         if self.cfg.map_weight <= 0:
             return loss, {}
         logs = {"eps": float(loss.detach())}
