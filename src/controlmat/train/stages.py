@@ -31,6 +31,7 @@ from controlmat.diffusion.schedule import NoiseSchedule
 from controlmat.errors import InputError
 from controlmat.material.maps import CHANNELS, MAP_NAMES, MaterialMaps, unit_normal_from_xy
 from controlmat.models.presets import Preset
+from controlmat.models.vae import encode as vae_encode
 from controlmat.train.config import TRAINS, TrainConfig  # noqa: F401 (TRAINS re-exported)
 
 #: The map groups of the per-map discriminators (opacity is left out: it is 1 almost everywhere).
@@ -269,8 +270,8 @@ MAP_LOSS_WEIGHTS = {"basecolor": 1.0, "roughness": 1.0, "metallic": 1.0, "normal
 MAP_LOSS_T_MAX = 0.75
 
 
-#: min-SNR weighting (Hang et al. 2023) of estimate-noised samples, whose noise target
-MIN_SNR_GAMMA = 5.0  # carries the estimate's error x sqrt(SNR), large at small t
+#: min-SNR weighting (Hang et al. 2023) of estimate-noised samples (their targets grow as sqrt(SNR))
+MIN_SNR_GAMMA = 5.0
 
 
 def estimate_noised(estimator, vae, photo: torch.Tensor, noised: Noised, g: torch.Generator, schedule: NoiseSchedule,
@@ -283,15 +284,14 @@ def estimate_noised(estimator, vae, photo: torch.Tensor, noised: Noised, g: torc
     estimate the truth's z0: the networks learn to mend the estimate, not to denoise it. Such
     a sample's loss is weighted min(SNR, gamma) / SNR (/ (SNR + 1) for v); the others' 1."""
     zt, t, noise, z0 = noised
-    b = z0.shape[0]
-    weight = torch.ones(b, device=z0.device)
-    pick = (rand(g, b) < share).to(z0.device)
+    weight = torch.ones(len(z0), device=z0.device)
+    pick = (rand(g, len(z0)) < share).to(z0.device)
     k = int(pick.sum())
     if k == 0:
         return zt, t, noise, weight
     with torch.no_grad():  # as the pipeline reads it: clamped, the normals renormalised, then encoded
         est = MaterialMaps.from_tensor(estimator(photo[pick].to(z0.dtype)).float()).to_tensor()
-        z_est = vae.encode(est.to(z0.dtype)).latent_dist.mean * vae.config.scaling_factor
+        z_est = vae_encode(vae, est.to(z0.dtype), sample=False)
     lam = torch.where(rand(g, k, 1, 1, 1) < 0.5, 1.0, rand(g, k, 1, 1, 1)).to(z0)  # 1: the estimate itself
     src = z0[pick] + lam * (z_est - z0[pick])
     tk = torch.randint(0, round(t_max * (schedule.num_train_timesteps - 1)) + 1, (k,), generator=g).to(t.device)
