@@ -22,6 +22,18 @@ def test_zero_snr_ends_in_pure_noise_and_keeps_the_first_step():
     assert torch.equal(new.add_noise(x0, noise, 999), noise)  # nothing of x0 is left in x_T
 
 
+def test_add_noise_per_sample_is_each_sample_at_its_own_timestep():
+    """A batch noised at one timestep per sample (training) equals each sample noised alone."""
+    sch = NoiseSchedule.zero_snr()
+    g = torch.Generator().manual_seed(1)
+    x0, noise = torch.randn(4, 2, 3, 3, generator=g), torch.randn(4, 2, 3, 3, generator=g)
+    t = torch.tensor([0, 250, 998, 999])
+    got = sch.add_noise(x0, noise, t)
+    for i, ti in enumerate(t.tolist()):
+        torch.testing.assert_close(got[i], sch.add_noise(x0[i], noise[i], ti), atol=1e-6, rtol=0)
+    torch.testing.assert_close(got[3], noise[3])  # a = 0 at T
+
+
 @pytest.mark.parametrize(("schedule", "prediction"), CONVENTIONS)
 def test_split_inverts_the_training_target(schedule, prediction):
     """The x_0 and noise estimates of the exact target are x_0 and the noise, at every t

@@ -80,12 +80,12 @@ class NoiseSchedule:
         """alpha_bar at timestep t; t < 0 means the clean signal (1.0)."""
         return 1.0 if t < 0 else float(self.alphas_cumprod[t])
 
-    def add_noise(self, x0: torch.Tensor, noise: torch.Tensor, t: int) -> torch.Tensor:
-        """q(x_t | x_0) = sqrt(a) x0 + sqrt(1 - a) noise."""
-        a = self.alpha_bar(t)
+    def add_noise(self, x0: torch.Tensor, noise: torch.Tensor, t: int | torch.Tensor) -> torch.Tensor:
+        """q(x_t | x_0) = sqrt(a) x0 + sqrt(1 - a) noise, at one timestep or one per sample (B,)."""
+        a = self.alpha_at(t, x0)
         return (a**0.5) * x0 + ((1 - a) ** 0.5) * noise
 
-    def _alpha(self, t: int | torch.Tensor, like: torch.Tensor) -> float | torch.Tensor:
+    def alpha_at(self, t: int | torch.Tensor, like: torch.Tensor) -> float | torch.Tensor:
         """alpha_bar at one timestep (a float), or per sample at the timesteps ``t`` (B,),
         shaped to broadcast over ``like`` (B, ...)."""
         if isinstance(t, torch.Tensor):
@@ -98,7 +98,7 @@ class NoiseSchedule:
         ((x_t - sqrt(1 - a) eps) / sqrt(a), eps); for v, (sqrt(a) x_t - sqrt(1 - a) v,
         sqrt(1 - a) x_t + sqrt(a) v), defined at a = 0 too. ``t``: one timestep, or one per
         sample (B,) (training batches)."""
-        a = self._alpha(t, xt)
+        a = self.alpha_at(t, xt)
         if self.prediction == "v":
             return a**0.5 * xt - (1 - a) ** 0.5 * out, (1 - a) ** 0.5 * xt + a**0.5 * out
         return (xt - (1 - a) ** 0.5 * out) / a**0.5, out
@@ -112,7 +112,7 @@ class NoiseSchedule:
         ``t`` (B,): the noise, or v = sqrt(a) noise - sqrt(1 - a) x_0."""
         if self.prediction == "epsilon":
             return noise
-        a = self._alpha(t, x0)
+        a = self.alpha_at(t, x0)
         return a.sqrt() * noise - (1 - a).sqrt() * x0
 
     def timesteps(self, steps: int, strength: float = 1.0) -> list[int]:

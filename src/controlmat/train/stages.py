@@ -235,12 +235,11 @@ def _diffusion_inputs(vae, x: torch.Tensor, g: torch.Generator, schedule: NoiseS
     with torch.no_grad():
         dist = vae.encode(x).latent_dist
         z0 = (dist.mean + dist.std * randn_like(dist.mean, g)) * vae.config.scaling_factor
-    t = torch.randint(0, schedule.num_train_timesteps, (x.shape[0],), generator=g)
-    a = schedule.alphas_cumprod[t].to(device=x.device, dtype=z0.dtype).view(-1, 1, 1, 1)
+    t = torch.randint(0, schedule.num_train_timesteps, (x.shape[0],), generator=g).to(x.device)
     noise = randn_like(z0, g)
     if offset > 0:
         noise = noise + offset * randn_like(z0[:, :, :1, :1], g)
-    return Noised(a.sqrt() * z0 + (1 - a).sqrt() * noise, t.to(x.device), noise, z0)
+    return Noised(schedule.add_noise(z0, noise, t), t, noise, z0)
 
 
 def swap_levels(zt: torch.Tensor, t: torch.Tensor, noise: torch.Tensor, z0: torch.Tensor, schedule: NoiseSchedule,
@@ -255,7 +254,7 @@ def swap_levels(zt: torch.Tensor, t: torch.Tensor, noise: torch.Tensor, z0: torc
     t = T where they are 7% of it, the networks read a material's overall colour, roughness
     and metalness from x_t and not from the photo; a capture starts around the training
     means and so gets the training levels back."""
-    a = schedule.alphas_cumprod[t].to(device=zt.device, dtype=zt.dtype).view(-1, 1, 1, 1)
+    a = schedule.alpha_at(t, zt)
     shift = (mean.to(zt).view(1, -1, 1, 1) - z0.mean(dim=(2, 3), keepdim=True)) * (t >= t_from).to(zt).view(-1, 1, 1, 1)
     return zt + a.sqrt() * shift, noise + (a / (1 - a)).sqrt() * shift
 
@@ -295,8 +294,8 @@ def estimate_noised(estimator, vae, photo: torch.Tensor, noised: Noised, g: torc
     lam = torch.where(rand(g, k, 1, 1, 1) < 0.5, 1.0, rand(g, k, 1, 1, 1)).to(z0)  # 1: the estimate itself
     src = z0[pick] + lam * (z_est - z0[pick])
     tk = torch.randint(0, round(t_max * (schedule.num_train_timesteps - 1)) + 1, (k,), generator=g).to(t.device)
-    a = schedule.alphas_cumprod[tk.cpu()].to(z0).view(-1, 1, 1, 1)
-    x = a.sqrt() * src + (1 - a).sqrt() * randn_like(src, g)
+    x = schedule.add_noise(src, randn_like(src, g), tk)
+    a = schedule.alpha_at(tk, src)
     target_noise = (x - a.sqrt() * z0[pick]) / (1 - a).sqrt()
     snr = (a / (1 - a)).flatten()
     w = snr.clamp(max=MIN_SNR_GAMMA) / (snr if schedule.prediction == "epsilon" else snr + 1)
