@@ -824,15 +824,15 @@ def test_offset_noise_adds_a_constant_per_sample_and_channel():
     from controlmat.diffusion.schedule import NoiseSchedule
     from controlmat.models.presets import get_preset
     from controlmat.models.vae import build_vae
-    from controlmat.train.stages import _diffusion_inputs
+    from controlmat.train.noising import diffusion_inputs
 
     vae = build_vae(get_preset("tiny")).eval()
     x = torch.rand(128, 9, 64, 64) * 2 - 1  # 8 x 8 latents
     sched = NoiseSchedule.scaled_linear()
-    plain = _diffusion_inputs(vae, x, torch.Generator().manual_seed(0), sched).noise
-    zero = _diffusion_inputs(vae, x, torch.Generator().manual_seed(0), sched, 0.0).noise
+    plain = diffusion_inputs(vae, x, torch.Generator().manual_seed(0), sched).noise
+    zero = diffusion_inputs(vae, x, torch.Generator().manual_seed(0), sched, 0.0).noise
     assert torch.equal(plain, zero)
-    off = _diffusion_inputs(vae, x, torch.Generator().manual_seed(0), sched, 0.5).noise
+    off = diffusion_inputs(vae, x, torch.Generator().manual_seed(0), sched, 0.5).noise
     extra = off - plain  # the same white noise underneath, one constant per sample and channel on top
     assert torch.allclose(extra, extra[:, :, :1, :1].expand_as(extra), atol=1e-6)
     assert float(extra[:, :, 0, 0].std()) == pytest.approx(0.5, rel=0.1)
@@ -1025,7 +1025,7 @@ def test_level_swap_moves_x_t_to_the_training_levels_and_keeps_the_target_x0():
     the training means (where sampling starts), and the target noise is the one whose x0
     estimate from that x_t is z0 itself; below t_from nothing changes."""
     from controlmat.diffusion.schedule import NoiseSchedule
-    from controlmat.train.stages import swap_levels
+    from controlmat.train.noising import swap_levels
 
     g = torch.Generator().manual_seed(0)
     sched = NoiseSchedule.scaled_linear()
@@ -1076,7 +1076,7 @@ def test_estimate_noised_starts_from_the_estimate_and_keeps_the_target_x0(predic
     from controlmat.models.estimator import EstimatorConfig, MapEstimator
     from controlmat.models.presets import get_preset
     from controlmat.models.vae import build_vae
-    from controlmat.train.stages import MIN_SNR_GAMMA, Noised, estimate_noised
+    from controlmat.train.noising import MIN_SNR_GAMMA, Noised, estimate_noised
 
     torch.manual_seed(0)
     vae, estimator = build_vae(get_preset("tiny")).eval(), MapEstimator(EstimatorConfig(widths=(8, 16))).eval()
@@ -1114,6 +1114,18 @@ def test_estimate_noised_starts_from_the_estimate_and_keeps_the_target_x0(predic
     kept = t2 >= 500
     assert 0 < int(kept.sum()) < b and torch.equal(zt[kept], before.xt[kept]) and torch.equal(eps[kept], noise[kept])
     assert bool((w[kept] == 1).all())
+
+    # where the condition hides the photo (here the left half of the first 8 samples'), the
+    # latents start from the truth: there the target noise is the fresh noise x_t was drawn with
+    hidden = torch.zeros(b, 1, 128, 128)
+    hidden[:8, :, :, :60] = 1  # latent columns 0-7 touch it (column 7 holds pixels 56-63)
+    zt, t2, eps, w = estimate_noised(estimator, vae, photo, before, g, sched, 1.0, 0.25, hidden=hidden)
+    torch.testing.assert_close(sched.predict_x0(zt, sched.target(z0, eps, t2), t2), z0, rtol=0, atol=1e-3)
+    # hidden: x_t is the truth noised, so the target is fresh unit noise; elsewhere it carries
+    # sqrt(SNR) lam (z_est - z0) on top
+    assert abs(float(eps[:8, :, :, :8].std()) - 1) < 0.1 and abs(float(eps[:8, :, :, :8].mean())) < 0.1
+    assert float((eps[:8, :, :, 8:] - eps[:8, :, :, 8:].mean()).std()) > 1.5 * float(eps[:8, :, :, :8].std())
+    assert float(eps[8:].std()) > 1.5 * float(eps[:8, :, :, :8].std())
 
 
 def test_estimate_start_is_a_controlnet_setting_that_needs_an_estimator(chain, shards, tmp_path):

@@ -117,7 +117,7 @@ class TrainConfig:
     estimate_start: float = 0.0  # ControlNet: share of the samples noised, as a capture with --init estimator
     #                              starts, from the latent of the parent model's estimator's maps for their
     #                              photo (moved part of the way to the truth's), at t <= estimate_t_max T;
-    #                              the target is still the truth's x_0 (train.stages.estimate_noised; 0 = off)
+    #                              the target is still the truth's x_0 (train.noising.estimate_noised; 0 = off)
     estimate_t_max: float = 0.25  # the highest of those timesteps, a fraction of T (captures start at 0.2 T)
     map_weight: float = 0.0  # ControlNet: add this times a loss on the maps decoded from the x_0 estimate
     #                          (train.stages.map_loss: the metrics' own terms; not in the paper, 0 = off)

@@ -21,18 +21,24 @@ forward returns the loss, so that the same code runs on one CPU process and unde
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from controlmat.diffusion.schedule import NoiseSchedule
 from controlmat.errors import InputError
 from controlmat.material.maps import CHANNELS, MAP_NAMES, MaterialMaps, unit_normal_from_xy
 from controlmat.models.presets import Preset
-from controlmat.models.vae import encode as vae_encode
 from controlmat.train.config import TRAINS, TrainConfig  # noqa: F401 (TRAINS re-exported)
+from controlmat.train.noising import (
+    Noised,
+    diffusion_inputs,
+    estimate_noised,
+    rand,
+    randn_like,
+    stage_schedule,
+    swap_levels,
+)
 
 #: The map groups of the per-map discriminators (opacity is left out: it is 1 almost everywhere).
 GAN_MAPS = ("basecolor", "normal", "height", "roughness", "metallic")
@@ -47,14 +53,6 @@ def _slices() -> dict[str, slice]:
 
 
 MAP_SLICES = _slices()
-
-
-def rand(g: torch.Generator, *shape: int, device=None) -> torch.Tensor:
-    return torch.rand(shape, generator=g).to(device)
-
-
-def randn_like(x: torch.Tensor, g: torch.Generator) -> torch.Tensor:
-    return torch.randn(x.shape, generator=g, dtype=torch.float32).to(device=x.device, dtype=x.dtype)
 
 
 # --------------------------------------------------------------------------- losses
@@ -209,56 +207,6 @@ class VAEStage(nn.Module):
         return loss, logs
 
 
-def stage_schedule(cfg: TrainConfig) -> NoiseSchedule:
-    """The noise schedule and prediction a MatGen or ControlNet run trains with (settled by
-    ``runs.resolve_diffusion``; unset: the paper's)."""
-    return NoiseSchedule.of({k: v for k, v in (("schedule", cfg.schedule), ("prediction", cfg.prediction)) if v})
-
-
-class Noised(NamedTuple):
-    """A training batch noised: x_t = sqrt(a_t) z0 + sqrt(1 - a_t) noise."""
-
-    xt: torch.Tensor
-    t: torch.Tensor
-    noise: torch.Tensor
-    z0: torch.Tensor
-
-
-def _diffusion_inputs(vae, x: torch.Tensor, g: torch.Generator, schedule: NoiseSchedule,
-                      offset: float = 0.0) -> Noised:
-    """(x_t, t, eps, z0) of a batch of materials. ``offset`` > 0: eps gets a constant of std
-    ``offset`` per sample and channel on top of its white noise ("offset noise"). With white
-    noise alone, x_t's mean over a 16 x 16 latent keeps x_0's even at large t (its noise
-    averages out), so the networks learn to read a material's overall colour and levels off
-    x_t and never from the photo or condition (measured: the shipped model's x_0 prediction at
-    t = 800 from a neutral start carries no trace of each photo's latent means)."""
-    with torch.no_grad():
-        dist = vae.encode(x).latent_dist
-        z0 = (dist.mean + dist.std * randn_like(dist.mean, g)) * vae.config.scaling_factor
-    t = torch.randint(0, schedule.num_train_timesteps, (x.shape[0],), generator=g).to(x.device)
-    noise = randn_like(z0, g)
-    if offset > 0:
-        noise = noise + offset * randn_like(z0[:, :, :1, :1], g)
-    return Noised(schedule.add_noise(z0, noise, t), t, noise, z0)
-
-
-def swap_levels(zt: torch.Tensor, t: torch.Tensor, noise: torch.Tensor, z0: torch.Tensor, schedule: NoiseSchedule,
-                mean: torch.Tensor, t_from: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """(x_t, eps target) with the samples at t >= ``t_from`` moved to the levels sampling
-    starts from: x_t + sqrt(a) (mean - z0's channel means), where ``mean`` (C,) is the
-    latents' training means (pipeline.initial_latent, ``--init mean``). The target is the
-    noise that makes the x_0 estimate the sample's own z0, channel means and all:
-    eps + sqrt(a / (1 - a)) (mean - z0's channel means). Others are returned unchanged.
-
-    Why (bench/studies/conditioning.py, fourth table): with the sample's own levels in x_t, even at
-    t = T where they are 7% of it, the networks read a material's overall colour, roughness
-    and metalness from x_t and not from the photo; a capture starts around the training
-    means and so gets the training levels back."""
-    a = schedule.alpha_at(t, zt)
-    shift = (mean.to(zt).view(1, -1, 1, 1) - z0.mean(dim=(2, 3), keepdim=True)) * (t >= t_from).to(zt).view(-1, 1, 1, 1)
-    return zt + a.sqrt() * shift, noise + (a / (1 - a)).sqrt() * shift
-
-
 #: The map loss's weights, so that for a plausible guess every weighted term is 0.05-0.2
 #: and no map drowns the others: basecolor and roughness L1 ~0.1-0.15, normal 5 x a cosine
 #: distance of 0.02-0.1, height 0.2 x (1 - a correlation near 0).
@@ -267,41 +215,6 @@ MAP_LOSS_WEIGHTS = {"basecolor": 1.0, "roughness": 1.0, "metallic": 1.0, "normal
 #: sampling uses (captures start at 0.6 T). Near T the estimate divides the network's
 #: error by sqrt(a_T) ~ 0.07 and would only be noise.
 MAP_LOSS_T_MAX = 0.75
-
-
-#: min-SNR weighting (Hang et al. 2023) of estimate-noised samples (their targets grow as sqrt(SNR))
-MIN_SNR_GAMMA = 5.0
-
-
-def estimate_noised(estimator, vae, photo: torch.Tensor, noised: Noised, g: torch.Generator, schedule: NoiseSchedule,
-                    share: float, t_max: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(x_t, t, noise target, per-sample loss weight) with a ``share`` of the samples noised as
-    a capture with ``--init estimator`` starts (pipeline.guess_latent): from the latent (the
-    posterior mean) of the estimator's maps for the sample's photo, at t drawn in
-    [0, ``t_max`` T]: half from the estimate itself, half from a point between it and the
-    truth, as a capture's later steps see it. The target is the noise that makes the x_0
-    estimate the truth's z0: the networks learn to mend the estimate, not to denoise it. Such
-    a sample's loss is weighted min(SNR, gamma) / SNR (/ (SNR + 1) for v); the others' 1."""
-    zt, t, noise, z0 = noised
-    weight = torch.ones(len(z0), device=z0.device)
-    pick = (rand(g, len(z0)) < share).to(z0.device)
-    k = int(pick.sum())
-    if k == 0:
-        return zt, t, noise, weight
-    with torch.no_grad():  # as the pipeline reads it: clamped, the normals renormalised, then encoded
-        est = MaterialMaps.from_tensor(estimator(photo[pick].to(z0.dtype)).float()).to_tensor()
-        z_est = vae_encode(vae, est.to(z0.dtype), sample=False)
-    lam = torch.where(rand(g, k, 1, 1, 1) < 0.5, 1.0, rand(g, k, 1, 1, 1)).to(z0)  # 1: the estimate itself
-    src = z0[pick] + lam * (z_est - z0[pick])
-    tk = torch.randint(0, round(t_max * (schedule.num_train_timesteps - 1)) + 1, (k,), generator=g).to(t.device)
-    x = schedule.add_noise(src, randn_like(src, g), tk)
-    a = schedule.alpha_at(tk, src)
-    target_noise = (x - a.sqrt() * z0[pick]) / (1 - a).sqrt()
-    snr = (a / (1 - a)).flatten()
-    w = snr.clamp(max=MIN_SNR_GAMMA) / (snr if schedule.prediction == "epsilon" else snr + 1)
-    zt, t, noise = zt.clone(), t.clone(), noise.clone()
-    zt[pick], t[pick], noise[pick], weight[pick] = x, tk, target_noise, w
-    return zt, t, noise, weight
 
 
 def map_loss(pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
@@ -354,7 +267,7 @@ class MatGenStage(nn.Module):
         return dropped_tokens(self.encoder, photo, g, self.cfg.cond_drop)
 
     def forward(self, batch: dict, g: torch.Generator, step: int = 0, phase: str = "main"):
-        zt, t, noise, z0 = _diffusion_inputs(self.vae, batch["material"], g, self.schedule, self.cfg.noise_offset)
+        zt, t, noise, z0 = diffusion_inputs(self.vae, batch["material"], g, self.schedule, self.cfg.noise_offset)
         out = self.unet(zt, t, encoder_hidden_states=self.tokens(batch["photo"], g)).sample
         return F.mse_loss(out.float(), self.schedule.target(z0, noise, t).float()), {}
 
@@ -455,17 +368,18 @@ class ControlNetStage(nn.Module):
         from controlmat.models.controlnet import predict_noise
 
         photo = batch["photo"]
-        zt, t, noise, z0 = _diffusion_inputs(self.vae, batch["material"], g, self.schedule, self.cfg.noise_offset)
+        zt, t, noise, z0 = diffusion_inputs(self.vae, batch["material"], g, self.schedule, self.cfg.noise_offset)
         if self.cfg.level_swap > 0:  # x_t moves, the target x_0 stays z0 (so does v's, from the new noise)
             t_from = round((1 - self.cfg.level_swap) * (self.schedule.num_train_timesteps - 1))
             zt, noise = swap_levels(zt, t, noise, z0, self.schedule, torch.tensor(self.latent_mean), t_from)
         with torch.no_grad():
             tokens = dropped_tokens(self.encoder, photo, g, self.cfg.cond_drop)
-        weight = None
+        cond, weight = self.condition(photo, g), None
         if self.cfg.estimate_start > 0:
             zt, t, noise, weight = estimate_noised(self.estimator, self.vae, photo, Noised(zt, t, noise, z0), g,
-                                                   self.schedule, self.cfg.estimate_start, self.cfg.estimate_t_max)
-        out = predict_noise(self.unet, self.controlnet, zt, t, tokens, self.condition(photo, g))
+                                                   self.schedule, self.cfg.estimate_start, self.cfg.estimate_t_max,
+                                                   hidden=cond[:, -1:])
+        out = predict_noise(self.unet, self.controlnet, zt, t, tokens, cond)
         err = (out.float() - self.schedule.target(z0, noise, t).float()) ** 2
         loss = err.mean() if weight is None else (err.mean(dim=(1, 2, 3)) * weight).mean()
         if self.cfg.map_weight <= 0:
