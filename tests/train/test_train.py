@@ -1115,17 +1115,6 @@ def test_estimate_noised_starts_from_the_estimate_and_keeps_the_target_x0(predic
     assert 0 < int(kept.sum()) < b and torch.equal(zt[kept], before.xt[kept]) and torch.equal(eps[kept], noise[kept])
     assert bool((w[kept] == 1).all())
 
-    # where the condition hides the photo (here the left half of the first 8 samples'), the
-    # latents start from the truth: there the target noise is the fresh noise x_t was drawn with
-    hidden = torch.zeros(b, 1, 128, 128)
-    hidden[:8, :, :, :60] = 1  # latent columns 0-7 touch it (column 7 holds pixels 56-63)
-    zt, t2, eps, w = estimate_noised(estimator, vae, photo, before, g, sched, 1.0, 0.25, hidden=hidden)
-    torch.testing.assert_close(sched.predict_x0(zt, sched.target(z0, eps, t2), t2), z0, rtol=0, atol=1e-3)
-    # hidden: x_t is the truth noised, so the target is fresh unit noise; elsewhere it carries
-    # sqrt(SNR) lam (z_est - z0) on top
-    assert abs(float(eps[:8, :, :, :8].std()) - 1) < 0.1 and abs(float(eps[:8, :, :, :8].mean())) < 0.1
-    assert float((eps[:8, :, :, 8:] - eps[:8, :, :, 8:].mean()).std()) > 1.5 * float(eps[:8, :, :, :8].std())
-    assert float(eps[8:].std()) > 1.5 * float(eps[:8, :, :, :8].std())
 
 
 def test_estimate_start_is_a_controlnet_setting_that_needs_an_estimator(chain, shards, tmp_path):

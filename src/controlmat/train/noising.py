@@ -9,7 +9,6 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import torch
-import torch.nn.functional as F
 
 from controlmat.diffusion.schedule import NoiseSchedule
 from controlmat.material.maps import MaterialMaps
@@ -80,17 +79,14 @@ MIN_SNR_GAMMA = 5.0
 
 
 def estimate_noised(estimator, vae, photo: torch.Tensor, noised: Noised, g: torch.Generator, schedule: NoiseSchedule,
-                    share: float, t_max: float, hidden: torch.Tensor | None = None,
-                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+                    share: float, t_max: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """(x_t, t, noise target, per-sample loss weight) with a ``share`` of the samples noised as
     a capture with ``--init estimator`` starts (pipeline.guess_latent): from the latent (the
     posterior mean) of the estimator's maps for the sample's photo, at t drawn in
     [0, ``t_max`` T]: half from the estimate itself, half from a point between it and the
     truth, as a capture's later steps see it. The target is the noise that makes the x_0
     estimate the truth's z0: the networks learn to mend the estimate, not to denoise it. Such
-    a sample's loss is weighted min(SNR, gamma) / SNR (/ (SNR + 1) for v); the others' 1.
-    ``hidden`` (B, 1, H, W), 1 where the condition hides the photo (mask, border band): the
-    latents there start from the truth, as a capture starts them from what it inpainted."""
+    a sample's loss is weighted min(SNR, gamma) / SNR (/ (SNR + 1) for v); the others' 1."""
     zt, t, noise, z0 = noised
     weight = torch.ones(len(z0), device=z0.device)
     pick = (rand(g, len(z0)) < share).to(z0.device)
@@ -101,9 +97,6 @@ def estimate_noised(estimator, vae, photo: torch.Tensor, noised: Noised, g: torc
         est = MaterialMaps.from_tensor(estimator(photo[pick].to(z0.dtype)).float()).to_tensor()
         z_est = vae_encode(vae, est.to(z0.dtype), sample=False)
     lam = torch.where(rand(g, k, 1, 1, 1) < 0.5, 1.0, rand(g, k, 1, 1, 1)).to(z0)  # 1: the estimate itself
-    if hidden is not None:  # a latent pixel that sees any hidden pixel starts from the truth
-        near = F.adaptive_max_pool2d(hidden[pick].to(z0), z0.shape[-2:]) > 0
-        lam = lam * (~near).to(z0)
     src = z0[pick] + lam * (z_est - z0[pick])
     tk = torch.randint(0, round(t_max * (schedule.num_train_timesteps - 1)) + 1, (k,), generator=g).to(t.device)
     x = schedule.add_noise(src, randn_like(src, g), tk)

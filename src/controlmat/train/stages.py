@@ -374,12 +374,11 @@ class ControlNetStage(nn.Module):
             zt, noise = swap_levels(zt, t, noise, z0, self.schedule, torch.tensor(self.latent_mean), t_from)
         with torch.no_grad():
             tokens = dropped_tokens(self.encoder, photo, g, self.cfg.cond_drop)
-        cond, weight = self.condition(photo, g), None
+        weight = None
         if self.cfg.estimate_start > 0:
             zt, t, noise, weight = estimate_noised(self.estimator, self.vae, photo, Noised(zt, t, noise, z0), g,
-                                                   self.schedule, self.cfg.estimate_start, self.cfg.estimate_t_max,
-                                                   hidden=cond[:, -1:])
-        out = predict_noise(self.unet, self.controlnet, zt, t, tokens, cond)
+                                                   self.schedule, self.cfg.estimate_start, self.cfg.estimate_t_max)
+        out = predict_noise(self.unet, self.controlnet, zt, t, tokens, self.condition(photo, g))
         err = (out.float() - self.schedule.target(z0, noise, t).float()) ** 2
         loss = err.mean() if weight is None else (err.mean(dim=(1, 2, 3)) * weight).mean()
         if self.cfg.map_weight <= 0:
