@@ -69,42 +69,56 @@ def shipped():
 @pytest.fixture(scope="module")
 def highlight():
     """A brown texture with a white highlight painted in, the highlight's mask, and the
-    shipped model's captures of it at 128 px (same seed) without and with the mask."""
+    shipped model's captures of it at 128 px (same seed) without and with the mask; and the
+    texture without the highlight."""
     g = torch.Generator().manual_seed(0)
     base = torch.tensor([0.45, 0.30, 0.18])[:, None, None] * (0.85 + 0.3 * torch.rand(1, 128, 128, generator=g))
     spot = disc(128, 128, 60, 70, 14)
-    return torch.where(spot > 0, torch.ones(3, 1, 1), base), spot
+    return torch.where(spot > 0, torch.ones(3, 1, 1), base), spot, base
 
 
-def test_outside_the_mask_the_capture_is_the_capture_without_one(shipped, highlight):
-    """Same seed, with and without the mask: the maps differ inside the mask and hardly
-    beyond it dilated by 24 px (3 latent pixels). Measured with v0.6.2: outside 0.016 / 0.002 /
-    0.015 against inside 0.306 / 0.023 / 0.118 (basecolor / normal / roughness; v0.6 and v0.6.1
-    0.008 / 0.001 / 0.005 against 0.115 / 0.024 / 0.164); the height is stretched to [0, 1]
-    per material, so a highlight's removal moves it everywhere."""
-    img, spot = highlight
+def test_a_masked_capture_is_the_capture_of_the_photo_without_what_the_mask_hides(shipped, highlight):
+    """Same seed: the photo with a highlight captured with the highlight masked, against the
+    texture without the highlight captured plainly. Nothing the mask hides reaches the maps:
+    not the diffusion's condition, not the global condition, not the estimate blended in,
+    which reads the photo with the region filled from around it (before 2026-12-25 it read
+    the highlight, which made the whole material glossy). Measured with v0.6.2: outside the
+    mask dilated by 24 px 0.005 / 0.003 / 0.006 against the unmasked capture's 0.089 / 0.009 /
+    0.355 (basecolor / normal / roughness; the highlight read as gloss took the roughness from
+    0.61 to 0.26), inside 0.019 / 0.015 / 0.013; the height is stretched to [0, 1] per
+    material, so a highlight's removal moves it everywhere."""
+    img, spot, base = highlight
     opts = SamplingOptions(size=(128, 128), seed=0, steps=10)
+    clean = capture(base, shipped, opts)[0].maps
     plain = capture(img, shipped, opts)[0].maps
     masked = capture(img, shipped, opts, mask=spot)[0]
     assert masked.meta["mask"]["share"] == pytest.approx(float(spot.mean()), abs=1e-3)
     outside, inside = disc(128, 128, 60, 70, 38) == 0, spot > 0
+
+    def rmse(a, b, where):
+        return float((a - b).pow(2).mean(0)[where].mean().sqrt())
+
     for name in ("basecolor", "normal", "roughness"):
-        d = (getattr(masked.maps, name) - getattr(plain, name)).pow(2).mean(0)
-        rmse_out, rmse_in = float(d[outside].mean().sqrt()), float(d[inside].mean().sqrt())
-        assert rmse_out < 0.03 and rmse_out < 0.5 * rmse_in, (name, rmse_out, rmse_in)
+        got, clean_map = getattr(masked.maps, name), getattr(clean, name)
+        assert rmse(got, clean_map, outside) < 0.03, name
+        assert rmse(got, clean_map, inside) < 0.06, name
+        assert rmse(got, clean_map, outside) <= rmse(getattr(plain, name), clean_map, outside), name
+    assert rmse(masked.maps.roughness, clean.roughness, outside) < 0.25 * rmse(plain.roughness, clean.roughness, outside)
 
 
 def test_a_highlight_under_the_mask_is_gone_from_the_basecolor(shipped, highlight):
     """With the highlight masked, the basecolor there is the surrounding material's, not
-    white. Measured with v0.6.2, whose estimate dims a highlight less than v0.6.1's (the photo
-    is not evened): luminance inside 0.388 masked (0.366 around it), 0.674 without the mask
-    (0.361 around it); in the photo 1.0 and 0.31. The masked region starts from the mean of
-    the rest of the guess: from every material's mean, as before 2026-12-24, it was 0.407
-    masked (0.366 around), too bright by 0.04. v0.6 and v0.6.1: 0.466 masked (0.442 around
+    white. Measured with v0.6.2: luminance inside 0.487 masked (0.484 around it), 0.674
+    without the mask (0.361 around it); in the photo 1.0 and 0.31. Masked, the estimate reads
+    the texture without the highlight, and sets it brighter (the plain capture of the texture
+    alone: 0.48). Before the estimate read the photo with its region filled (2026-12-25):
+    0.388 masked (0.366 around it); and before the masked region started from the mean of
+    the rest of the guess (2026-12-24), from every material's mean: 0.407 masked (0.366
+    around), too bright by 0.04. v0.6 and v0.6.1: 0.466 masked (0.442 around
     it), 0.542 without the mask (0.431 around it). v0.5.1: 0.452 masked
     (0.425 around), 0.490 without (0.414). v0.5: 0.452 masked (0.441
     around), 0.495 without (0.427); v0.4: 0.42 masked, 0.48 without, 0.38 around."""
-    img, spot = highlight
+    img, spot, _ = highlight
     opts = SamplingOptions(size=(128, 128), seed=0, steps=10)
     plain = capture(img, shipped, opts)[0].maps.basecolor.mean(0)
     masked = capture(img, shipped, opts, mask=spot)[0].maps.basecolor.mean(0)
@@ -116,7 +130,7 @@ def test_a_highlight_under_the_mask_is_gone_from_the_basecolor(shipped, highligh
 
 def test_a_masked_tileable_capture_at_1024_px(shipped, highlight):
     """The mask works with --tileable and through the multiscale ladder's patches."""
-    img, spot = highlight
+    img, spot, _ = highlight
     big = torch.nn.functional.interpolate(img[None], size=(1024, 1024), mode="bilinear", align_corners=False)[0]
     r = capture(big, shipped, SamplingOptions(size=(1024, 1024), seed=0, steps=2, tileable=True), mask=spot)[0]
     assert r.maps.shape == (1024, 1024) and r.meta["tiling"] and r.meta["mask"]["share"] > 0.03

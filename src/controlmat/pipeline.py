@@ -22,6 +22,7 @@ import torch
 from controlmat.choices import INIT_MODES, MAX_SIZE, MIN_SIZE, SIZE_UNIT, round_size  # noqa: F401 (re-exported)
 from controlmat.diffusion.blend import (
     blend_estimate,
+    carried_pull,
     cut_at,
     estimate_at,
     fills_border,
@@ -454,7 +455,9 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
 
     guesses: dict[tuple[int, int], torch.Tensor] = {}  # one guess for all samples
     # one estimate to blend in, for all samples; the guess of that size reads it too
-    estimate = (estimate_at(bundle.estimator, photo.cpu(), *sizes[-1], options, upsample=False, cut=cut)
+    # (it reads the photo with the region filled from around it: a hidden highlight would bleed into its surroundings)
+    unseen = photo if region is None else torch.where(region, carried_pull(photo, ~region, bool(options.tileable)), photo)
+    estimate = (estimate_at(bundle.estimator, unseen.cpu(), *sizes[-1], options, upsample=False, cut=cut)
                 if blends_estimate(options) else None)
 
     def guess_at(w: int, h: int) -> torch.Tensor:
@@ -471,7 +474,7 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
         r.maps = blend_estimate(r.maps, estimate, options.estimate_blend, shares=options.estimate_maps,
                                 border=options.border, region=region,
                                 hide_band=hides_band(options), wrap=fills_border(options),
-                                inplace=True)
+                                inplace=True, periodic=bool(options.tileable))
         ref = photo.cpu()
         if region is not None:  # inside the mask the capture is its own reference: the photo's pixels are not kept
             ref = resize_image(ref, *r.maps.shape[::-1])
