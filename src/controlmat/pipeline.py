@@ -22,9 +22,9 @@ import torch
 from controlmat.choices import INIT_MODES, MAX_SIZE, MIN_SIZE, SIZE_UNIT, round_size  # noqa: F401 (re-exported)
 from controlmat.diffusion.blend import (
     blend_estimate,
-    carried_pull,
     cut_at,
     estimate_at,
+    fill_from_around,
     fills_border,
     fills_photo,
     hidden_latent,
@@ -442,7 +442,8 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
                       f"({target[0]}x{target[1]}): it is upscaled, so fine detail is invented", stacklevel=2)
     sizes = plan_sizes(target, options.base, options.multiscale)
     # 3. condition: global tokens from the whole photo; spatial condition per scale
-    seen = photo if region is None else torch.where(region, photo[:, ~region].mean(1)[:, None, None], photo)
+    # what the models read of a masked photo: the region filled from around it (blend.fill_from_around)
+    seen = photo if region is None else torch.where(region, fill_from_around(photo, ~region, options.tileable), photo)
     with torch.no_grad():
         emb = bundle.encoder.embed(seen[None])
         tokens, null = bundle.encoder.tokens(emb), bundle.encoder.null_tokens(1)
@@ -455,9 +456,7 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
 
     guesses: dict[tuple[int, int], torch.Tensor] = {}  # one guess for all samples
     # one estimate to blend in, for all samples; the guess of that size reads it too
-    # (it reads the photo with the region filled from around it: a hidden highlight would bleed into its surroundings)
-    unseen = photo if region is None else torch.where(region, carried_pull(photo, ~region, bool(options.tileable)), photo)
-    estimate = (estimate_at(bundle.estimator, unseen.cpu(), *sizes[-1], options, upsample=False, cut=cut)
+    estimate = (estimate_at(bundle.estimator, seen.cpu(), *sizes[-1], options, upsample=False, cut=cut)
                 if blends_estimate(options) else None)
 
     def guess_at(w: int, h: int) -> torch.Tensor:
@@ -474,7 +473,7 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
         r.maps = blend_estimate(r.maps, estimate, options.estimate_blend, shares=options.estimate_maps,
                                 border=options.border, region=region,
                                 hide_band=hides_band(options), wrap=fills_border(options),
-                                inplace=True, periodic=bool(options.tileable))
+                                inplace=True)
         ref = photo.cpu()
         if region is not None:  # inside the mask the capture is its own reference: the photo's pixels are not kept
             ref = resize_image(ref, *r.maps.shape[::-1])

@@ -14,8 +14,8 @@ from controlmat.diffusion.blend import (
     MAX_ESTIMATE_PX,
     blend_estimate,
     blend_weight,
-    carried_pull,
     estimate_at,
+    fill_from_around,
     hidden_pixels,
 )
 from controlmat.errors import InputError
@@ -101,47 +101,22 @@ def test_the_inpainted_pixels_stay_the_diffusions_with_a_ramp_around_them():
     assert both[20:28, 20:28].all() and both[:4].all() and not both[32:40, 32:40].any()
 
 
-def _roughness_of(x: torch.Tensor) -> float:
-    """Mean |4-neighbour Laplacian| of (C, H, W) ``x`` inside its edge: how much fine detail it holds."""
-    c = x[..., 1:-1, 1:-1]
-    return float((4 * c - x[..., :-2, 1:-1] - x[..., 2:, 1:-1] - x[..., 1:-1, :-2] - x[..., 1:-1, 2:]).abs().mean())
-
-
-def test_the_carried_pull_fills_a_hole_smoothly_from_around_it():
+def test_the_fill_from_around_fills_a_hole_smoothly():
     """A constant comes back as itself, a plane (not periodic) as a plane, a periodic field
-    as a field that wraps; nothing known, nothing pulled."""
+    as a field that wraps; nothing known, zeros."""
     hole = torch.zeros(128, 96, dtype=torch.bool)
     hole[30:70, 20:60] = True
     const = torch.tensor([0.3, -0.2])[:, None, None].expand(2, 128, 96)
-    torch.testing.assert_close(carried_pull(const, ~hole, False), const, atol=1e-5, rtol=0)
+    torch.testing.assert_close(fill_from_around(const, ~hole, False), const, atol=1e-5, rtol=0)
     yy, xx = torch.meshgrid(torch.linspace(0, 1, 128), torch.linspace(0, 1, 96), indexing="ij")
     plane = (0.5 * xx + 0.25 * yy)[None]
-    assert float((carried_pull(plane, ~hole, False) - plane)[:, hole].abs().max()) < 0.02
+    assert float((fill_from_around(plane, ~hole, False) - plane)[:, hole].abs().max()) < 0.02
     band = hidden_pixels(96, 128, True, 1 / 8, None)  # the whole border, across the wrap
     wave = torch.sin(2 * torch.pi * torch.arange(96) / 96)[None, None, :].expand(1, 128, 96)
-    assert float((carried_pull(wave, ~band, True)[..., 0] - carried_pull(wave, ~band, True)[..., -1]).abs().max()) < 0.1
-    assert float((carried_pull(wave, ~band, False)[..., 0] - carried_pull(wave, ~band, False)[..., -1]).abs().min()) > 1
-    assert torch.equal(carried_pull(const, torch.zeros(128, 96, dtype=torch.bool), False), torch.zeros_like(const))
-
-
-def test_an_inpainted_region_sits_at_the_blended_levels_with_the_diffusions_detail():
-    """Where the estimate is the capture's maps moved by a constant, a masked region moves
-    with the rest (no step at its edge); around it the blend is as without a mask; inside,
-    what the blend adds is smooth and the diffusion's detail is kept."""
-    maps = _maps(5)
-    region = torch.zeros(64, 64, dtype=torch.bool)
-    region[20:40, 24:44] = True
-    shifted = replace(maps, basecolor=(maps.basecolor + 0.1).clamp(0, 1), roughness=maps.roughness - 0.2)
-    out = blend_estimate(maps, shifted, 0.5, region=region)
-    moved = out.roughness - maps.roughness
-    torch.testing.assert_close(moved, torch.full_like(moved, -0.1), atol=1e-4, rtol=0)
-    other = _maps(6)
-    plain, carried = blend_estimate(maps, other, 0.5), blend_estimate(maps, other, 0.5, region=region)
-    far = ~hidden_pixels(64, 64, False, 1 / 16, torch.nn.functional.max_pool2d(
-        region[None, None].float(), 9, stride=1, padding=4)[0, 0] > 0)
-    torch.testing.assert_close(carried.basecolor[:, far], plain.basecolor[:, far])
-    added = (carried.basecolor - maps.basecolor)[:, 22:38, 26:42]
-    assert _roughness_of(added) < 0.1 * _roughness_of(maps.basecolor[:, 22:38, 26:42])
+    wrapped, edged = fill_from_around(wave, ~band, True), fill_from_around(wave, ~band, False)
+    assert float((wrapped[..., 0] - wrapped[..., -1]).abs().max()) < 0.1  # across the wrap, a neighbour's step
+    assert float((edged[..., 0] - edged[..., -1]).abs().min()) > 1  # each side from its own edge
+    assert torch.equal(fill_from_around(const, torch.zeros(128, 96, dtype=torch.bool), False), torch.zeros_like(const))
 
 
 def test_a_tileable_capture_blended_keeps_its_border_and_tiles_as_well(bundle):
@@ -150,12 +125,9 @@ def test_a_tileable_capture_blended_keeps_its_border_and_tiles_as_well(bundle):
     plain = capture(photo, bundle, replace(opts, estimate_blend=0.0))[0]
     mixed = capture(photo, bundle, replace(opts, estimate_blend=0.7))[0]
     band = hidden_pixels(64, 64, True, 1 / 16, None)
-    for name in ("basecolor", "roughness", "height"):
+    for name in ("basecolor", "roughness", "height", "normal"):
         a, b = getattr(plain.maps, name), getattr(mixed.maps, name)
-        # what tiles is the diffusion's detail: the blend adds there only the estimate's pull
-        # around it, a smooth field that wraps
-        added = torch.where(band, b - a, torch.zeros_like(a))
-        assert _roughness_of(added[..., :4, :]) < 0.25 * _roughness_of(a[..., :4, :]) + 1e-4, name
+        torch.testing.assert_close(b[:, band], a[:, band])  # what tiles is the diffusion's, to the pixel
         assert (b[:, ~band] - a[:, ~band]).abs().max() > 1e-3  # and inside the estimate is mixed in
     assert mixed.meta["options"]["estimate_blend"] == 0.7
     # no seam added (the score is the border's step over the interior's, and the blend
@@ -163,9 +135,9 @@ def test_a_tileable_capture_blended_keeps_its_border_and_tiles_as_well(bundle):
     assert max(mixed.meta["tiling"]["seam"].values()) <= max(plain.meta["tiling"]["seam"].values()) + 0.05
 
 
-def test_inside_a_mask_the_capture_is_the_diffusions_detail_at_the_levels_around_it(bundle):
-    """Inside a mask the blend adds only a smooth field (the estimate's pull around the
-    region, carried in); far from it, at weight 1, the maps are the estimate's."""
+def test_inside_a_mask_the_capture_is_the_diffusions(bundle):
+    """Inside a mask the maps are the diffusion's; far from it, at weight 1, the estimate's,
+    read from the photo with the region filled from around it."""
     photo = torch.rand(3, 64, 64, generator=torch.Generator().manual_seed(2))
     mask = torch.zeros(64, 64)
     mask[16:40, 20:44] = 1
@@ -173,12 +145,10 @@ def test_inside_a_mask_the_capture_is_the_diffusions_detail_at_the_levels_around
     plain = capture(photo, bundle, opts, mask=mask)[0].maps
     mixed = capture(photo, bundle, replace(opts, estimate_blend=1.0), mask=mask)[0].maps
     inside = mask > 0
-    added = (mixed.basecolor - plain.basecolor)[:, 18:38, 22:42]  # the estimate's pull around it, carried in
-    assert _roughness_of(added) < 0.1 * _roughness_of(plain.basecolor[:, 18:38, 22:42])
-    assert not torch.equal(mixed.basecolor[:, inside], plain.basecolor[:, inside])
+    torch.testing.assert_close(mixed.basecolor[:, inside], plain.basecolor[:, inside])
     # the estimate read the photo with the region filled from around it (a hidden highlight
     # would bleed into the estimate around the region)
-    est = estimate_maps(bundle.estimator, torch.where(inside, carried_pull(photo, ~inside, False), photo))
+    est = estimate_maps(bundle.estimator, torch.where(inside, fill_from_around(photo, ~inside, False), photo))
     far = torch.zeros(64, 64, dtype=torch.bool)
     far[50:, 50:] = True
     torch.testing.assert_close(mixed.basecolor[:, far], est.basecolor[:, far], atol=1e-5, rtol=1e-5)

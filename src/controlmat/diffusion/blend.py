@@ -166,24 +166,25 @@ def map_shares(weight: float, shares: dict[str, float] | None) -> dict[str, floa
     return {n: float((shares or {}).get(n, weight)) for n in MAP_NAMES}
 
 
-#: The long side of the grid on which :func:`carried_pull` solves for the estimate's pull
-#: inside an inpainted region (a smooth field: its detail is the diffusion's own).
-CARRY_PX = 64
+#: The long side of the grid on which :func:`fill_from_around` solves (a smooth field).
+FILL_PX = 64
 
 
-def carried_pull(diff: torch.Tensor, known: torch.Tensor, periodic: bool) -> torch.Tensor:
-    """(C, H, W) ``diff`` (the estimate minus the diffusion's maps) where ``known`` ((H, W)
-    bool) is set, carried smoothly into the rest: the membrane (harmonic) interpolant of its
-    values around the rest, as Poisson image editing (Perez et al. 2003) joins a pasted
-    region to its surroundings, solved on a grid of CARRY_PX on the long side (Jacobi
-    iterations, wrapping around where the maps tile) and upsampled. Zero if nothing is known."""
-    h, w = diff.shape[-2:]
+def fill_from_around(image: torch.Tensor, known: torch.Tensor, periodic: bool) -> torch.Tensor:
+    """(C, H, W) ``image`` where ``known`` ((H, W) bool) is set, carried smoothly into the
+    rest: the membrane (harmonic) interpolant of its values around the rest, as Poisson image
+    editing (Perez et al. 2003) fills a hole, solved on a grid of FILL_PX on the long side
+    (Jacobi iterations, wrapping around where the image tiles) and upsampled; only the
+    unknown pixels are to be taken from it. The estimator reads a masked photo filled so
+    (pipeline.capture): what the mask hides (a highlight, a stain) would otherwise bleed
+    into its estimate all around the region, and into its levels. Zero if nothing is known."""
+    h, w = image.shape[-2:]
     if not known.any():
-        return torch.zeros_like(diff)
-    scale = min(1.0, CARRY_PX / max(h, w))
+        return torch.zeros_like(image)
+    scale = min(1.0, FILL_PX / max(h, w))
     gh, gw = max(1, round(h * scale)), max(1, round(w * scale))
     k = F.adaptive_avg_pool2d(known[None, None].float(), (gh, gw))[0]
-    v = F.adaptive_avg_pool2d((diff.float() * known)[None], (gh, gw))[0] / k.clamp_min(1e-6)
+    v = F.adaptive_avg_pool2d((image.float() * known)[None], (gh, gw))[0] / k.clamp_min(1e-6)
     fixed = k >= 0.5
     if not fixed.any():
         fixed = k > 0
@@ -192,45 +193,32 @@ def carried_pull(diff: torch.Tensor, known: torch.Tensor, periodic: bool) -> tor
         p = F.pad(x[None], (1, 1, 1, 1), mode="circular" if periodic else "replicate")[0]
         avg = (p[:, :-2, 1:-1] + p[:, 2:, 1:-1] + p[:, 1:-1, :-2] + p[:, 1:-1, 2:]) / 4
         x = torch.where(fixed, v, avg)
-    return (resize_wrapped(x, h, w) if periodic else resize_image(x, w, h)).to(diff.dtype)
+    return (resize_wrapped(x, h, w) if periodic else resize_image(x, w, h)).to(image.dtype)
 
 
 def blend_maps(maps: MaterialMaps, estimate: MaterialMaps, weight: torch.Tensor, *, wrap: bool = False,
-               inplace: bool = False, shares: dict[str, float] | None = None, carry: bool = False,
-               periodic: bool = False) -> MaterialMaps:
+               inplace: bool = False, shares: dict[str, float] | None = None) -> MaterialMaps:
     """Per pixel ``weight`` ((1, H, W) in [0, 1]) x ``estimate`` + (1 - weight) x ``maps``,
     each map's weight scaled by its entry in ``shares`` (1 where it names none); the normals
     renormalised, the heights (each in [0, 1]) blended as they are. A map whose share is 0
     is ``maps``' own. An estimate of another size is upsampled one map at a time
     (:func:`fit_to`), and ``inplace`` mixes it into ``maps``' own tensors: at 4K a whole
-    upsampled estimate and a second set of maps would be gigabytes.
-
-    ``carry``: where ``weight`` is below its top (an inpainted region and its ramp), the
-    estimate's pull on the maps around it (top x (estimate - maps)) is carried in smoothly
-    (:func:`carried_pull`; ``periodic`` where the maps tile), so that the region keeps the
-    diffusion's detail but sits at the blended levels around it instead of stepping from
-    them (the diffusion and the estimate differ in level, most in the heights when those are
-    the estimate's alone). Nothing of the estimate inside the region is used."""
+    upsampled estimate and a second set of maps would be gigabytes."""
     import dataclasses
 
     h, w = maps.shape
     scale = map_shares(1.0, shares)
-    top = float(weight.max())
-    below = weight[0] < top - 1e-6 if carry else None
 
     def mix(a: torch.Tensor, b: torch.Tensor, share: float) -> torch.Tensor:
         b, wt = fit_to(b, w, h, wrap).to(a.dtype), (weight * share).to(a.dtype)
-        pull = None
-        if below is not None and below.any():
-            pull = carried_pull(b - a, ~below, periodic).mul_(((top - weight) * share).to(a.dtype))
-        out = a.lerp_(b, wt) if inplace else torch.lerp(a, b, wt)
-        return out if pull is None else out.add_(pull)
+        return a.lerp_(b, wt) if inplace else torch.lerp(a, b, wt)
 
     out = {n: mix(getattr(maps, n), getattr(estimate, n), scale[n])
            for n in MAP_NAMES if n != "normal" and scale[n] > 0}
     if scale["normal"] > 0:
         normal = estimate.normal if estimate.shape == (h, w) else renormalize(fit_to(estimate.normal, w, h, wrap))
         out["normal"] = renormalize(mix(maps.normal, normal, scale["normal"]))
+    top = float(weight.max())
     meta = {**maps.meta, "estimate_blend": round(top, 4)}
     if shares:
         meta["estimate_blend"] = {n: round(top * v, 4) for n, v in scale.items()}
@@ -239,24 +227,20 @@ def blend_maps(maps: MaterialMaps, estimate: MaterialMaps, weight: torch.Tensor,
 
 def blend_estimate(maps: MaterialMaps, estimate: MaterialMaps | None, weight: float, *, hide_band: bool = False,
                    border: float = 1 / 16, region: torch.Tensor | None = None, wrap: bool = False,
-                   inplace: bool = False, shares: dict[str, float] | None = None, periodic: bool = False,
-                   ) -> MaterialMaps:
+                   inplace: bool = False, shares: dict[str, float] | None = None) -> MaterialMaps:
     """A capture's ``maps`` with ``estimate`` (:func:`estimate_at`, at the maps' size or read
     smaller) blended in at ``weight`` (or, per map, at its entry in ``shares``,
     :func:`map_shares`) outside what was inpainted (see the module: the tile border band when
     ``hide_band``, :func:`hides_band`; the ``region``), through :func:`blend_maps` (``wrap``,
-    ``inplace``), the estimate's pull around what was inpainted carried into it (``carry``;
-    ``periodic``: the maps tile); ``maps`` itself where every share is 0. No ``shares`` (None
-    or empty): every map at ``weight``."""
+    ``inplace``); ``maps`` itself where every share is 0. No ``shares`` (None or empty): every
+    map at ``weight``."""
     per_map = map_shares(weight, shares)
     if max(per_map.values()) <= 0:
         return maps
     w, h = maps.shape[::-1]
     ramp = max(2, round(max(w, h) / 128))
     hidden = hidden_pixels(w, h, hide_band, border, region)
-    carry = {"carry": hidden is not None and bool(hidden.any()), "periodic": periodic}
     if not shares:  # one share for every map: the weight itself
-        return blend_maps(maps, estimate, blend_weight(w, h, weight, hidden, ramp), wrap=wrap, inplace=inplace,
-                          **carry)
+        return blend_maps(maps, estimate, blend_weight(w, h, weight, hidden, ramp), wrap=wrap, inplace=inplace)
     return blend_maps(maps, estimate, blend_weight(w, h, 1.0, hidden, ramp), wrap=wrap, inplace=inplace,
-                      shares=per_map, **carry)
+                      shares=per_map)
