@@ -82,11 +82,12 @@ def test_a_masked_capture_is_the_capture_of_the_photo_without_what_the_mask_hide
     texture without the highlight captured plainly. Nothing the mask hides reaches the maps:
     not the diffusion's condition, not the global condition, not the estimate blended in,
     which reads the photo with the region filled from around it (before 2026-12-25 it read
-    the highlight, which made the whole material glossy). Measured with v0.6.2: outside the
-    mask dilated by 24 px 0.005 / 0.003 / 0.006 against the unmasked capture's 0.089 / 0.009 /
-    0.355 (basecolor / normal / roughness; the highlight read as gloss took the roughness from
-    0.61 to 0.26), inside 0.019 / 0.015 / 0.013; the height is stretched to [0, 1] per
-    material, so a highlight's removal moves it everywhere."""
+    the highlight, which made the whole material glossy). Measured with v0.7: outside the mask
+    dilated by 24 px 0.007 / 0.006 / 0.011 against the unmasked capture's 0.089 / 0.010 / 0.365
+    (basecolor / normal / roughness; the highlight read as gloss took the roughness from about
+    0.61 to 0.26), inside 0.045 / 0.021 / 0.028 (v0.6.2: 0.005 / 0.003 / 0.006 outside, 0.032 /
+    0.016 / 0.022 inside); the height is stretched to [0, 1] per material, so a highlight's
+    removal moves it everywhere."""
     img, spot, base = highlight
     opts = SamplingOptions(size=(128, 128), seed=0, steps=10)
     clean = capture(base, shipped, opts)[0].maps
@@ -108,10 +109,10 @@ def test_a_masked_capture_is_the_capture_of_the_photo_without_what_the_mask_hide
 
 def test_a_highlight_under_the_mask_is_gone_from_the_basecolor(shipped, highlight):
     """With the highlight masked, the basecolor there is the surrounding material's, not
-    white. Measured with v0.6.2: luminance inside 0.487 masked (0.484 around it), 0.674
-    without the mask (0.361 around it); in the photo 1.0 and 0.31. Masked, the estimate reads
-    the texture without the highlight, and sets it brighter (the plain capture of the texture
-    alone: 0.48). Before the estimate read the photo with its region filled (2026-12-25):
+    white. Measured with v0.7: luminance inside 0.496 masked (0.486 around it), 0.683 without
+    the mask; v0.6.2 0.502 masked (0.485 around it), 0.674 without the mask (0.361 around
+    it); in the photo 1.0 and 0.31. Masked, the estimate reads the texture without the
+    highlight, and sets it brighter (the plain capture of the texture alone: 0.48). Before the estimate read the photo with its region filled (2026-12-25):
     0.388 masked (0.366 around it); and before the masked region started from the mean of
     the rest of the guess (2026-12-24), from every material's mean: 0.407 masked (0.366
     around), too bright by 0.04. v0.6 and v0.6.1: 0.466 masked (0.442 around
