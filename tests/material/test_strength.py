@@ -147,6 +147,7 @@ def test_a_capture_with_the_photo_height_is_the_capture_lifted_and_a_tileable_on
 
 
 def test_a_masked_capture_takes_no_brightness_from_under_the_mask(bundle):
+    from controlmat.diffusion.blend import fill_from_around
     from controlmat.material.strength import photo_height
 
     photo = torch.rand(3, 64, 64, generator=torch.Generator().manual_seed(6)) * 0.3
@@ -157,9 +158,12 @@ def test_a_masked_capture_takes_no_brightness_from_under_the_mask(bundle):
     plain = capture(photo, bundle, opts, mask=mask)[0]
     lifted = capture(photo, bundle, replace(opts, photo_height=0.5), mask=mask)[0]
     region = mask > 0.5
-    seen = torch.where(region, photo[:, ~region].mean(1)[:, None, None], photo)
+    seen = torch.where(region, fill_from_around(photo, ~region, False), photo)  # what the models read of it
     torch.testing.assert_close(lifted.maps.height, photo_height(plain.maps.height, seen, 0.5))
     # the highlight drew no relief: inside the mask the height is the plain one, shifted (and
-    # scaled, where the whole moved back into [0, 1])
+    # scaled, where the whole moved back into [0, 1]) but for the fill's gentle slope (with
+    # the masked pixels' own brightness instead: 0.94)
     a, b = lifted.maps.height[0, 22:38, 22:38].flatten(), plain.maps.height[0, 22:38, 22:38].flatten()
-    assert float(torch.corrcoef(torch.stack([a, b]))[0, 1]) > 0.9999
+    assert float(torch.corrcoef(torch.stack([a, b]))[0, 1]) > 0.999
+    c = photo_height(plain.maps.height, photo, 0.5)[0, 22:38, 22:38].flatten()
+    assert float(torch.corrcoef(torch.stack([c, b]))[0, 1]) < 0.99
