@@ -12,7 +12,7 @@ from PIL import Image
 
 from controlmat.cli import main
 from controlmat.diffusion.patching import PhotoCondition
-from controlmat.diffusion.regions import check_region, region_at
+from controlmat.diffusion.regions import check_region, fill_from_around, region_at
 from controlmat.errors import InputError
 from controlmat.pipeline import SamplingOptions, capture
 from tests.test_pipeline import FAST, model_dir, photo, tiny, write_photo  # noqa: F401 (fixtures)
@@ -54,6 +54,25 @@ def test_bad_masks_are_refused():
         check_region(torch.ones(64, 64), img)
     region = check_region(disc(32, 48, 16, 24, 5), img)  # half the size: resized to the photo's
     assert region.shape == (64, 96) and region[32, 48] and not region[0, 0]
+
+
+def test_the_fill_from_around_fills_a_hole_smoothly():
+    """A constant comes back as itself, a plane (not periodic) as a plane, a periodic field
+    as a field that wraps; nothing known, zeros."""
+    hole = torch.zeros(128, 96, dtype=torch.bool)
+    hole[30:70, 20:60] = True
+    const = torch.tensor([0.3, -0.2])[:, None, None].expand(2, 128, 96)
+    torch.testing.assert_close(fill_from_around(const, ~hole, False), const, atol=1e-5, rtol=0)
+    yy, xx = torch.meshgrid(torch.linspace(0, 1, 128), torch.linspace(0, 1, 96), indexing="ij")
+    plane = (0.5 * xx + 0.25 * yy)[None]
+    assert float((fill_from_around(plane, ~hole, False) - plane)[:, hole].abs().max()) < 0.02
+    band = torch.ones(128, 96, dtype=torch.bool)  # the whole border, across the wrap
+    band[16:-16, 12:-12] = False
+    wave = torch.sin(2 * torch.pi * torch.arange(96) / 96)[None, None, :].expand(1, 128, 96)
+    wrapped, edged = fill_from_around(wave, ~band, True), fill_from_around(wave, ~band, False)
+    assert float((wrapped[..., 0] - wrapped[..., -1]).abs().max()) < 0.1  # across the wrap, a neighbour's step
+    assert float((edged[..., 0] - edged[..., -1]).abs().min()) > 1  # each side from its own edge
+    assert torch.equal(fill_from_around(const, torch.zeros(128, 96, dtype=torch.bool), False), torch.zeros_like(const))
 
 
 @pytest.fixture(scope="module")

@@ -24,7 +24,6 @@ from controlmat.diffusion.blend import (
     blend_estimate,
     cut_at,
     estimate_at,
-    fill_from_around,
     fills_border,
     fills_photo,
     hidden_latent,
@@ -63,7 +62,7 @@ from controlmat.diffusion.patching import (
     patched,
     rolled,
 )
-from controlmat.diffusion.regions import check_region, region_at
+from controlmat.diffusion.regions import check_region, fill_region, region_at
 from controlmat.diffusion.sampler import sample
 from controlmat.diffusion.schedule import NoiseSchedule
 from controlmat.errors import InputError
@@ -442,8 +441,7 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
                       f"({target[0]}x{target[1]}): it is upscaled, so fine detail is invented", stacklevel=2)
     sizes = plan_sizes(target, options.base, options.multiscale)
     # 3. condition: global tokens from the whole photo; spatial condition per scale
-    # what the models read of a masked photo: the region filled from around it (blend.fill_from_around)
-    seen = photo if region is None else torch.where(region, fill_from_around(photo, ~region, options.tileable), photo)
+    seen = fill_region(photo, region, options.tileable)  # what the models read of a masked photo
     with torch.no_grad():
         emb = bundle.encoder.embed(seen[None])
         tokens, null = bundle.encoder.tokens(emb), bundle.encoder.null_tokens(1)

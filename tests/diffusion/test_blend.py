@@ -15,9 +15,9 @@ from controlmat.diffusion.blend import (
     blend_estimate,
     blend_weight,
     estimate_at,
-    fill_from_around,
     hidden_pixels,
 )
+from controlmat.diffusion.regions import fill_region
 from controlmat.errors import InputError
 from controlmat.material.maps import MaterialMaps
 from controlmat.models.bundle import build_bundle, save_bundle
@@ -101,24 +101,6 @@ def test_the_inpainted_pixels_stay_the_diffusions_with_a_ramp_around_them():
     assert both[20:28, 20:28].all() and both[:4].all() and not both[32:40, 32:40].any()
 
 
-def test_the_fill_from_around_fills_a_hole_smoothly():
-    """A constant comes back as itself, a plane (not periodic) as a plane, a periodic field
-    as a field that wraps; nothing known, zeros."""
-    hole = torch.zeros(128, 96, dtype=torch.bool)
-    hole[30:70, 20:60] = True
-    const = torch.tensor([0.3, -0.2])[:, None, None].expand(2, 128, 96)
-    torch.testing.assert_close(fill_from_around(const, ~hole, False), const, atol=1e-5, rtol=0)
-    yy, xx = torch.meshgrid(torch.linspace(0, 1, 128), torch.linspace(0, 1, 96), indexing="ij")
-    plane = (0.5 * xx + 0.25 * yy)[None]
-    assert float((fill_from_around(plane, ~hole, False) - plane)[:, hole].abs().max()) < 0.02
-    band = hidden_pixels(96, 128, True, 1 / 8, None)  # the whole border, across the wrap
-    wave = torch.sin(2 * torch.pi * torch.arange(96) / 96)[None, None, :].expand(1, 128, 96)
-    wrapped, edged = fill_from_around(wave, ~band, True), fill_from_around(wave, ~band, False)
-    assert float((wrapped[..., 0] - wrapped[..., -1]).abs().max()) < 0.1  # across the wrap, a neighbour's step
-    assert float((edged[..., 0] - edged[..., -1]).abs().min()) > 1  # each side from its own edge
-    assert torch.equal(fill_from_around(const, torch.zeros(128, 96, dtype=torch.bool), False), torch.zeros_like(const))
-
-
 def test_a_tileable_capture_blended_keeps_its_border_and_tiles_as_well(bundle):
     photo = torch.rand(3, 64, 64, generator=torch.Generator().manual_seed(1))
     opts = SamplingOptions(size=(64, 64), steps=2, seed=0, tileable=True, guidance=1.0, colour="off")
@@ -148,7 +130,7 @@ def test_inside_a_mask_the_capture_is_the_diffusions(bundle):
     torch.testing.assert_close(mixed.basecolor[:, inside], plain.basecolor[:, inside])
     # the estimate read the photo with the region filled from around it (a hidden highlight
     # would bleed into the estimate around the region)
-    est = estimate_maps(bundle.estimator, torch.where(inside, fill_from_around(photo, ~inside, False), photo))
+    est = estimate_maps(bundle.estimator, fill_region(photo, inside, False))
     far = torch.zeros(64, 64, dtype=torch.bool)
     far[50:, 50:] = True
     torch.testing.assert_close(mixed.basecolor[:, far], est.basecolor[:, far], atol=1e-5, rtol=1e-5)

@@ -147,7 +147,7 @@ def test_a_capture_with_the_photo_height_is_the_capture_lifted_and_a_tileable_on
 
 
 def test_a_masked_capture_takes_no_brightness_from_under_the_mask(bundle):
-    from controlmat.diffusion.blend import fill_from_around
+    from controlmat.diffusion.regions import fill_region
     from controlmat.material.strength import photo_height
 
     photo = torch.rand(3, 64, 64, generator=torch.Generator().manual_seed(6)) * 0.3
@@ -158,7 +158,7 @@ def test_a_masked_capture_takes_no_brightness_from_under_the_mask(bundle):
     plain = capture(photo, bundle, opts, mask=mask)[0]
     lifted = capture(photo, bundle, replace(opts, photo_height=0.5), mask=mask)[0]
     region = mask > 0.5
-    seen = torch.where(region, fill_from_around(photo, ~region, False), photo)  # what the models read of it
+    seen = fill_region(photo, region, False)  # what the models read of it
     torch.testing.assert_close(lifted.maps.height, photo_height(plain.maps.height, seen, 0.5))
     # the highlight drew no relief: inside the mask the height is the plain one, shifted (and
     # scaled, where the whole moved back into [0, 1]) but for the fill's gentle slope (with

@@ -166,36 +166,6 @@ def map_shares(weight: float, shares: dict[str, float] | None) -> dict[str, floa
     return {n: float((shares or {}).get(n, weight)) for n in MAP_NAMES}
 
 
-#: The long side of the grid on which :func:`fill_from_around` solves (a smooth field).
-FILL_PX = 64
-
-
-def fill_from_around(image: torch.Tensor, known: torch.Tensor, periodic: bool) -> torch.Tensor:
-    """(C, H, W) ``image`` where ``known`` ((H, W) bool) is set, carried smoothly into the
-    rest: the membrane (harmonic) interpolant of its values around the rest, as Poisson image
-    editing (Perez et al. 2003) fills a hole, solved on a grid of FILL_PX on the long side
-    (Jacobi iterations, wrapping around where the image tiles) and upsampled; only the
-    unknown pixels are to be taken from it. The estimator reads a masked photo filled so
-    (pipeline.capture): what the mask hides (a highlight, a stain) would otherwise bleed
-    into its estimate all around the region, and into its levels. Zero if nothing is known."""
-    h, w = image.shape[-2:]
-    if not known.any():
-        return torch.zeros_like(image)
-    scale = min(1.0, FILL_PX / max(h, w))
-    gh, gw = max(1, round(h * scale)), max(1, round(w * scale))
-    k = F.adaptive_avg_pool2d(known[None, None].float(), (gh, gw))[0]
-    v = F.adaptive_avg_pool2d((image.float() * known)[None], (gh, gw))[0] / k.clamp_min(1e-6)
-    fixed = k >= 0.5
-    if not fixed.any():
-        fixed = k > 0
-    x = torch.where(fixed, v, v[fixed.expand_as(v)].view(len(v), -1).mean(1).view(-1, 1, 1))
-    for _ in range(4 * (gh + gw)):  # a hole's fill settles within a few times its width
-        p = F.pad(x[None], (1, 1, 1, 1), mode="circular" if periodic else "replicate")[0]
-        avg = (p[:, :-2, 1:-1] + p[:, 2:, 1:-1] + p[:, 1:-1, :-2] + p[:, 1:-1, 2:]) / 4
-        x = torch.where(fixed, v, avg)
-    return (resize_wrapped(x, h, w) if periodic else resize_image(x, w, h)).to(image.dtype)
-
-
 def blend_maps(maps: MaterialMaps, estimate: MaterialMaps, weight: torch.Tensor, *, wrap: bool = False,
                inplace: bool = False, shares: dict[str, float] | None = None) -> MaterialMaps:
     """Per pixel ``weight`` ((1, H, W) in [0, 1]) x ``estimate`` + (1 - weight) x ``maps``,
