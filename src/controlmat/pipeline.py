@@ -412,10 +412,11 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
     """Estimate the material in a photo: (3, H, W) sRGB in [0, 1] -> ``samples`` Results.
 
     ``mask`` ((H, W) in [0, 1] at any size of the photo's aspect ratio; white = regenerate):
-    the paper's inpainting. What it covers is hidden from the ControlNet (masked in the
-    spatial condition, as the tile border is), from the global condition (filled with the
-    photo's mean colour elsewhere), from the first guess and from the colour anchoring, so
-    that the model makes it from the surrounding material."""
+    the paper's inpainting. What it covers is filled smoothly from around it before anything
+    reads the photo (diffusion.regions.fill_region), so that no part of the capture sees it
+    (the light evening, the tileable cut, the global condition, the estimate, the first
+    guess), and masked in the ControlNet's spatial condition, as the tile border is: the
+    model makes it from the surrounding material."""
     options = model_defaults((options or SamplingOptions()).check(), bundle)
     if bundle.controlnet is None:
         raise InputError("this model has no ControlNet: it can generate but not capture")
@@ -432,8 +433,10 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
     photo = photo.to(device=device, dtype=torch.float32)
     if photo.min() < 0 or photo.max() > 1:  # a copy only when needed: at 4K a photo is 200 MB
         photo = photo.clamp(0, 1)
+    if region is not None:  # from here on nothing reads what the mask hides: it is filled from around it
+        region = region.to(device)
+        photo = fill_region(photo, region, options.tileable)
     photo, light = even_light(photo, options.even_light)  # what follows, colour anchoring too, sees it evened
-    region = region.to(device) if region is not None else None
     # 2. sizes: the target rounded to the patch grid, and the multiscale ladder
     target = target_size((photo.shape[-1], photo.shape[-2]), options)
     if photo.shape[-1] < target[0] or photo.shape[-2] < target[1]:
@@ -441,9 +444,8 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
                       f"({target[0]}x{target[1]}): it is upscaled, so fine detail is invented", stacklevel=2)
     sizes = plan_sizes(target, options.base, options.multiscale)
     # 3. condition: global tokens from the whole photo; spatial condition per scale
-    seen = fill_region(photo, region, options.tileable)  # what the models read of a masked photo
     with torch.no_grad():
-        emb = bundle.encoder.embed(seen[None])
+        emb = bundle.encoder.embed(photo[None])
         tokens, null = bundle.encoder.tokens(emb), bundle.encoder.null_tokens(1)
 
     cut = photo_cut(photo, options) if fills_border(options) else None  # one cut for guess, estimate, photo
@@ -454,7 +456,7 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
 
     guesses: dict[tuple[int, int], torch.Tensor] = {}  # one guess for all samples
     # one estimate to blend in, for all samples; the guess of that size reads it too
-    estimate = (estimate_at(bundle.estimator, seen.cpu(), *sizes[-1], options, upsample=False, cut=cut)
+    estimate = (estimate_at(bundle.estimator, photo.cpu(), *sizes[-1], options, upsample=False, cut=cut)
                 if blends_estimate(options) else None)
 
     def guess_at(w: int, h: int) -> torch.Tensor:
@@ -480,8 +482,8 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
         r.maps = replace(r.maps, basecolor=match_photo_colour(r.maps.basecolor, ref, options.colour,
                                                               tileable=options.tileable))
         r.meta["light"] = light
-        if options.photo_height:  # the photo as the global condition saw it: a masked region shows nothing
-            r.maps = replace(r.maps, height=photo_height(r.maps.height, seen.cpu(), options.photo_height))
+        if options.photo_height:  # a masked region, filled from around it, shows nothing
+            r.maps = replace(r.maps, height=photo_height(r.maps.height, photo.cpu(), options.photo_height))
         r.maps = with_strength(r.maps, relief=options.relief, roughness=options.roughness_strength)
         if options.tileable and options.mend_seams:
             r.maps = mend_seams(r.maps, options.border, inplace=True)

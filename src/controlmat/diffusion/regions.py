@@ -49,11 +49,13 @@ def fill_from_around(image: torch.Tensor, known: torch.Tensor, periodic: bool) -
 
 
 def fill_region(photo: torch.Tensor, region: torch.Tensor | None, periodic: bool) -> torch.Tensor:
-    """``photo`` as the models read it under a user's mask: the ``region`` ((H, W) bool)
-    filled from around it (:func:`fill_from_around`); the photo itself without one. The
-    estimator and the global condition see the whole photo: what the mask hides (a
-    highlight, a stain) would otherwise bleed into the estimate all around the region, and
-    into its levels (a masked highlight read as gloss everywhere)."""
+    """``photo`` as a capture reads it under a user's mask: the ``region`` ((H, W) bool)
+    filled from around it (:func:`fill_from_around`), which does not read the region's own
+    pixels; the photo itself without one. The estimator and the global condition see the
+    whole photo, the first guess's encoder and the condition's resampling see past the
+    region's edge: what the mask hides (a highlight, a stain) would otherwise bleed into the
+    maps all around it, and into their levels (a masked highlight read as gloss
+    everywhere)."""
     if region is None:
         return photo
     return torch.where(region, fill_from_around(photo, ~region, periodic), photo)
