@@ -127,14 +127,15 @@ def test_a_masked_capture_is_the_capture_of_the_photo_without_what_the_mask_hide
 
 
 def test_what_the_mask_hides_does_not_reach_the_capture_at_all(shipped, highlight):
-    """Two photos that differ only under the mask (a white highlight, a blue scribble) give
-    the same capture bit for bit, plain and tileable with the light evened: no part of the
-    capture reads the hidden pixels (before 2026-12-25 the first guess, the spatial
-    condition's resizing, --even-light and the tileable cut read the photo itself, and the
-    two captures differed by up to 0.18 on the basecolor)."""
+    """Two photos that differ only under the mask (a white highlight, a blue disc) give the
+    same capture bit for bit, plain, with the light evened, and tileable with the light
+    evened: no part of the capture reads the hidden pixels. Before 2026-12-25 --even-light,
+    the tileable cut, the first guess and the spatial condition's resampling read the photo
+    itself: tileable with the light evened, the two captures differed by up to 0.165 on the
+    basecolor and 0.209 on the height."""
     white, spot, base = highlight
     blue = torch.where(spot > 0, torch.tensor([0.0, 0.1, 0.9])[:, None, None], base)
-    for kw in ({}, {"tileable": True, "even_light": "on"}):
+    for kw in ({}, {"even_light": "on"}, {"tileable": True, "even_light": "on"}):
         opts = SamplingOptions(size=(128, 128), seed=0, steps=3, **kw)
         a, b = capture(white, shipped, opts, mask=spot)[0].maps, capture(blue, shipped, opts, mask=spot)[0].maps
         for name in ("basecolor", "normal", "height", "roughness", "metallic"):
