@@ -23,9 +23,8 @@ from pathlib import Path
 
 import torch
 
-from controlmat.diffusion.blend import cut_at, photo_cut
+from controlmat.diffusion.blend import cut_at, hidden_pixels, photo_cut
 from controlmat.eval.report import eval_lights, input_photo, load_target
-from controlmat.material.seams import border_band
 from controlmat.material.tiling import offset_fill
 from controlmat.pipeline import SamplingOptions
 
@@ -46,13 +45,6 @@ def decal_mask(h: int, w: int) -> tuple[torch.Tensor, torch.Tensor]:
     inside = (yy >= top) & (yy <= bottom) & ((xx - 0.5).abs() <= half)
     grown = (yy >= top - 0.03) & (yy <= bottom + 0.03) & ((xx - 0.5).abs() <= half + 0.035)
     return inside, grown & ~inside
-
-
-def band_mask(h: int, w: int, options: SamplingOptions) -> torch.Tensor:
-    by, bx = border_band(h, w, options.border)
-    band = torch.ones(h, w, dtype=torch.bool)
-    band[by:h - by, bx:w - bx] = False
-    return band
 
 
 def main(argv: list[str]) -> int:
@@ -82,7 +74,7 @@ def main(argv: list[str]) -> int:
         inside, outline = decal_mask(h, w)
         photo = torch.where(inside, DECAL[:, None, None], torch.where(outline, OUTLINE[:, None, None], photo))
         decal = (inside | outline).float()[None]
-        band = band_mask(h, w, options)
+        band = hidden_pixels(w, h, True, options.border, None)  # the band the capture inpaints
         fill = offset_fill(decal, options.border, lo=None, hi=None, cut=cut_at(photo_cut(photo, options), h, w))
         fills.append(float(fill[0][band].mean()))
         cells = [f"{fills[-1]:.3f}", "", ""]

@@ -455,8 +455,8 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
                                                          cut if fills_photo(options) else None))
 
     guesses: dict[tuple[int, int], torch.Tensor] = {}  # one guess for all samples
-    # one estimate to blend in, for all samples; the guess of that size reads it too
-    estimate = (estimate_at(bundle.estimator, photo.cpu(), *sizes[-1], options, upsample=False, cut=cut)
+    seen = photo.cpu()  # as read (masked: filled); one estimate of it to blend in, for all samples and that size's guess
+    estimate = (estimate_at(bundle.estimator, seen, *sizes[-1], options, upsample=False, cut=cut)
                 if blends_estimate(options) else None)
 
     def guess_at(w: int, h: int) -> torch.Tensor:
@@ -474,7 +474,7 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
                                 border=options.border, region=region,
                                 hide_band=hides_band(options), wrap=fills_border(options),
                                 inplace=True)
-        ref = photo.cpu()
+        ref = seen
         if region is not None:  # inside the mask the capture is its own reference: the photo's pixels are not kept
             ref = resize_image(ref, *r.maps.shape[::-1])
             ref = torch.where(region_at(region.cpu(), *r.maps.shape[::-1]), r.maps.basecolor.to(ref.dtype), ref)
@@ -483,7 +483,7 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
                                                               tileable=options.tileable))
         r.meta["light"] = light
         if options.photo_height:  # a masked region, filled from around it, shows nothing
-            r.maps = replace(r.maps, height=photo_height(r.maps.height, photo.cpu(), options.photo_height))
+            r.maps = replace(r.maps, height=photo_height(r.maps.height, seen, options.photo_height))
         r.maps = with_strength(r.maps, relief=options.relief, roughness=options.roughness_strength)
         if options.tileable and options.mend_seams:
             r.maps = mend_seams(r.maps, options.border, inplace=True)
