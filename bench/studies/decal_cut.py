@@ -10,7 +10,9 @@ border band: a cut through the middle brings a strip of it to the tile border, a
 between the repeats. Goal: no decal in the band; the captures of the plain photos must
 keep their seams and bands (bench/studies/inpaint_start.py).
 Run: .venv/bin/python bench/studies/decal_cut.py [MODEL] [--captures] [--size 512] [--limit N]
-First measured 2026-12-25 on v0.7 (docs/experiments.md): the photo fill's band is a quarter decal.
+First measured 2026-12-25 on v0.7 (docs/experiments.md): the photo fill's band was a quarter decal
+(0.251), the capture's 0.040; with the colour-typical cuts (material.tiling.typical_lines)
+0.079 and 0.008 (worst 0.039).
 Only the validation materials (../shared/data/train_materials/val.txt).
 """
 

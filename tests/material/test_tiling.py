@@ -236,20 +236,51 @@ def test_the_mend_cuts_at_a_line_quiet_in_every_map():
     assert seam_score(mend_seams(m).height) < 1.1
 
 
-def test_the_mend_cuts_where_the_detail_is_the_wholes_and_keeps_the_bands_own():
-    # fine noise over a middle band of columns, almost none elsewhere (an object on a plain
-    # ground): a line in the plain part would bring a plain strip, one in the object a
-    # strip busier than the whole; the mend's line lies on the object's edge, where the
-    # lines about it hold the whole's detail on average
-    g = torch.Generator().manual_seed(11)
-    amp = torch.full((128,), 0.02)
-    amp[40:90] = 0.3
-    m = MaterialMaps.from_tensor((0.4 + amp * torch.rand(9, 128, 128, generator=g)) * 2 - 1)
-    _, cx = quiet_cut_maps(m)
-    assert min(abs(cx - 40), abs(cx - 90)) <= 8  # within a band (8 lines) of the object's edge
-    # the cut keeps the material's own plain edges where they match best: the band is not
-    # blurred below what the material itself has there
-    assert band_sharpness(mend_seams(m).basecolor) > 0.95 * band_sharpness(m.basecolor)
+def _object_on_ground(seed: int, n: int = 128, busy: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """(3, n, n) a ground of fine noise with a saturated square in the middle (a sign on a
+    plate: flat inside, or ``busy`` with coarser noise, outlined by a dark edge), and the
+    (n, n) bool square with its outline."""
+    g = torch.Generator().manual_seed(seed)
+    x = 0.4 + 0.1 * torch.rand(3, n, n, generator=g)
+    obj = torch.zeros(n, n, dtype=torch.bool)
+    obj[44:84, 44:84] = True
+    x[:, obj] = torch.tensor([0.05, 0.05, 0.05])[:, None]  # the outline
+    x[:, 47:81, 47:81] = torch.tensor([0.9, 0.4, 0.05])[:, None, None]
+    if busy:
+        x[:, 47:81, 47:81] += 0.1 * torch.rand(3, 34, 34, generator=g) - 0.05
+    return x, obj
+
+
+def test_the_photo_cut_keeps_an_object_in_the_middle_off_the_border():
+    # the object's flat inside steps less than the ground, so a quiet line nearest the
+    # middle would run through it and the offset fill would bring a strip of it to the
+    # border band, repeated at every tile border; the cut's line is one typical of the
+    # image's colour, on the ground
+    x, obj = _object_on_ground(12)
+    band = 8  # 1/16 of 128
+    for c in quiet_cut(x):
+        assert not 44 - band < c < 84 + band, c  # the lines within a band of it (c - 8 .. c + 7) hold none of the object
+    filled = offset_fill(obj[None].float(), cut=quiet_cut(x), lo=None, hi=None)[0]
+    ring = torch.ones(128, 128, dtype=torch.bool)
+    ring[band:-band, band:-band] = False
+    assert float(filled[ring].max()) < 0.01
+
+
+def test_the_mend_keeps_an_object_in_the_middle_off_the_border():
+    # the object's edges and print set the whole's mean detail, and a line of that detail
+    # runs along them: the mend's cut is a line of a typical band's detail and colour, on
+    # the ground, so the band holds none of the object and is as sharp as the material's own
+    x, obj = _object_on_ground(13, busy=True)
+    m = MaterialMaps.from_tensor(torch.cat([x, x[:2], x[:1], x[1:], x[:1]]) * 2 - 1)
+    cy, cx = quiet_cut_maps(m)
+    for c in (cy, cx):
+        assert not 44 - 8 < c < 84 + 8, c
+    mended = mend_seams(m)
+    ring = torch.ones(128, 128, dtype=torch.bool)
+    ring[8:-8, 8:-8] = False
+    assert float(mended.basecolor[0][ring].max()) < 0.6  # the ground's red; the object's is 0.9 or 0.05
+    assert float(mended.basecolor[0][ring].min()) > 0.3
+    assert band_sharpness(mended.basecolor) > 0.95 * band_sharpness(m.basecolor)
 
 
 def test_the_mend_in_place_gives_the_same_material():

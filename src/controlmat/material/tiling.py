@@ -5,8 +5,10 @@ first guess read from the photo, the band's guess cannot be the photo's own bord
 does not tile. :func:`offset_fill` gives the band texture that does: the image rolled on each
 axis (an artist's "offset" filter), so that what lands on the border is a line from its
 middle, which continues across the wrap, cross-faded into the image over the band. The roll
-puts on the border a line where the image has no edge (:func:`quiet_cut`: at an edge, such
-as a grout line of tiles, the wrap would step as hard as the edge). The fade keeps the
+puts on the border a line where the image has no edge and whose colour is typical of it
+(:func:`quiet_cut`: at an edge, such as a grout line of tiles, the wrap would step as hard
+as the edge; through an object on a plain ground, such as a sign on a plate, a strip of the
+object would repeat at every tile border). The fade keeps the
 detail's contrast: the mix of the two textures' deviations from their local means is scaled
 back to the deviation they had (as histogram-preserving blending does for two unrelated
 textures, whose mix at half weight each loses 1 - 1/sqrt(2) of it), so that the band is as
@@ -16,8 +18,8 @@ sharp as the rest, not a blur of two. The interior is the image itself.
 :func:`mend_seams` makes a finished material tile once more, for a tileable capture whose
 decoded maps step across the tile border (the decoder draws its own edges there) or whose
 band is softer than the rest: the material rolled to bring to the border a line across which
-all of its maps step as ordinary neighbours do, and about which they hold the whole's
-detail (:func:`quiet_cut_maps`), and its band taken from that copy up to the path along
+all of its maps step as ordinary neighbours do, and about which they hold a typical band's
+detail and colour (:func:`quiet_cut_maps`), and its band taken from that copy up to the path along
 which the two differ least (image quilting's minimum-error boundary cut, Efros and Freeman
 2001), closed on itself across the wrap so that the other border sees the same mix on both
 sides, and not cross-faded: two copies of a directional texture out of phase would cancel.
@@ -82,11 +84,57 @@ def _fade_axis(x: torch.Tensor, band: int, dim: int, cut: int) -> torch.Tensor:
     return out
 
 
+#: A cut's line must be typical of the image's colour where such lines exist: the mean
+#: colour of the lines within a band of it among this share of all lines' nearest the
+#: median. A strip through an object on a plain ground (a sign on a plate) is not, and
+#: the cut would repeat it at every tile border.
+TYPICAL_SHARE = 0.5
+#: ... and no line within a band of it among the 1 - SPIKE_SHARE of lines farthest from the
+#: median colour.
+SPIKE_SHARE = 0.9
+
+
+def _around(x: torch.Tensor, band: int) -> torch.Tensor:
+    """(..., n) values of lines -> (..., n): each line c's mean over the lines c - band ..
+    c + band - 1 (wrapping): what a cut at c brings to the border band."""
+    n = x.shape[-1]
+    pad = torch.cat([x[..., n - band:], x, x[..., :band]], -1)
+    acc = torch.cat([torch.zeros_like(pad[..., :1]), pad.cumsum(-1)], -1)
+    return (acc[..., 2 * band : 2 * band + n] - acc[..., :n]) / (2 * band)
+
+
+def _robust_offsets(x: torch.Tensor) -> torch.Tensor:
+    """(C, n) values of lines -> (n,): each line's distance from the median line, each
+    channel's over its median absolute deviation, averaged over the channels."""
+    off = (x - x.median(-1, keepdim=True).values).abs()
+    return (off / off.median(-1, keepdim=True).values.clamp_min(1e-4)).mean(0)
+
+
+def typical_lines(image: torch.Tensor, band: int, dim: int) -> torch.Tensor:
+    """(n,) bool over the lines of (..., H, W) ``image`` along ``dim`` (-2: rows, -1:
+    columns): whether a cut there brings a strip of the image's typical colour. The mean
+    colour of the lines within a band of the line must be among the TYPICAL_SHARE of all
+    lines' nearest the median, and, where some such lines pass, none of the lines within
+    the band may be among the 1 - SPIKE_SHARE farthest from it (a strip's mean dilutes one
+    line: the dark outline of a sign along a row)."""
+    x = image.reshape(-1, *image.shape[-2:])
+    lines = torch.stack([c.to(torch.float32).mean(-1 if dim == -2 else -2) for c in x])  # (C, n)
+    near = _robust_offsets(_around(lines, band))
+    typical = near <= near.quantile(TYPICAL_SHARE)
+    own = _robust_offsets(lines)
+    n = own.shape[-1]
+    worst = torch.cat([own[n - band:], own, own[:band]]).unfold(0, 2 * band, 1)[:n].amax(-1)  # lines c - band .. c + band - 1
+    clean = typical & (worst <= own.quantile(SPIKE_SHARE))
+    return clean if clean.any() else typical
+
+
 def quiet_cut(image: torch.Tensor, fraction: float = 1 / 16) -> tuple[int, int]:
     """(row, column) to roll onto the border: on each axis the line nearest the middle whose
     step from the line before (mean |difference| over the other axis and the channels, each
-    channel's steps over their median) is at most the median step, among those at least
-    2 bands from the edges. The wrap then steps as an ordinary line does."""
+    channel's steps over their median) is at most the median step and whose neighbourhood's
+    colour is typical of the image (:func:`typical_lines`; where no quiet line is, any
+    quiet one), among those at least 2 bands from the edges. The wrap then steps as an
+    ordinary line does, and an object in the middle stays off the border."""
     x = image.to(torch.float32).reshape(-1, *image.shape[-2:])
     h, w = x.shape[-2:]
     by, bx = border_band(h, w, fraction)
@@ -100,8 +148,9 @@ def quiet_cut(image: torch.Tensor, fraction: float = 1 / 16) -> tuple[int, int]:
         if lines.numel() == 0:
             out.append(n // 2)
             continue
-        quiet = lines[steps[lines - 1] <= steps.median()]
-        pick = quiet if quiet.numel() else lines
+        quiet = steps[lines - 1] <= steps.median()
+        typical = quiet & typical_lines(x, band, dim)[lines]
+        pick = lines[typical] if typical.any() else lines[quiet] if quiet.any() else lines
         out.append(int(pick[(pick - n // 2).abs().argmin()]))
     return out[0], out[1]
 
@@ -166,12 +215,15 @@ def quiet_cut_maps(maps, fraction: float = 1 / 16) -> tuple[int, int]:
     """(row, column) that a mend rolls onto the border (:func:`mend_seams`), on each axis
     among the lines at least 2 bands from the edges. The border should look like the rest:
     its step ordinary (at most MAX_CUT_STEP x each map's mean step across a line of that
-    axis) and the band it brings there as detailed as the whole (the mean |Laplacian| of
-    the lines within a band of it over that of all lines, in each map, as near 1 as can
-    be: on a photo whose middle holds an object and whose edges are plain, the quietest
-    line would bring a plain strip to a border that the rest outdoes). Of the lines with an
-    ordinary step, the one whose detail is nearest the whole's; if none, the one with the
-    smallest step; of equals, the nearest the middle."""
+    axis), the colour it brings typical of the basecolor (:func:`typical_lines`), and the
+    band it brings there as detailed as a typical band (the mean |Laplacian| of the lines
+    within a band of it over the median of that over all lines, in each map, as near 1 as
+    can be: on a photo whose middle holds an object and whose edges are plain, the
+    quietest line would bring a plain strip to a border that the rest outdoes, and the
+    lines of the whole's mean detail run through the object's edges, which would then
+    repeat at every tile border). Of the lines with an ordinary step and a typical colour
+    (or, where none, an ordinary step), the one whose detail is nearest a typical band's;
+    if none, the one with the smallest step; of equals, the nearest the middle."""
     h, w = maps.shape
     by, bx = border_band(h, w, fraction)
     details = {name: _line_means(getattr(maps, name), abs_laplacian) for name in CUT_MAPS}  # (rows, columns)
@@ -186,13 +238,13 @@ def quiet_cut_maps(maps, fraction: float = 1 / 16) -> tuple[int, int]:
             steps = _line_steps(getattr(maps, name), dim)
             ratio = steps / steps.mean().clamp_min(1e-12)
             step = ratio if step is None else torch.maximum(step, ratio)
-            d = details[name][0 if dim == -2 else 1]
-            acc = torch.cat([torch.zeros(1), torch.cat([d[-band:], d, d[:band]]).cumsum(0)])
-            near = (acc[2 * band : 2 * band + n] - acc[:n]) / (2 * band)  # lines c - band .. c + band - 1
-            off = (near.clamp_min(1e-12) / d.mean().clamp_min(1e-12)).log().abs()
+            near = _around(details[name][0 if dim == -2 else 1], band)  # lines c - band .. c + band - 1
+            off = (near.clamp_min(1e-12) / near.median().clamp_min(1e-12)).log().abs()
             detail = off if detail is None else torch.maximum(detail, off)
         middle = 1e-6 * (lines - n // 2).abs()  # ties: the nearest the middle
         ordinary = step[lines] <= MAX_CUT_STEP
+        typical = ordinary & typical_lines(maps.basecolor, band, dim)[lines]
+        ordinary = typical if typical.any() else ordinary
         if ordinary.any():
             score = torch.where(ordinary, detail[lines], torch.full_like(detail[lines], float("inf"))) + middle
         else:
