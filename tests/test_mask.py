@@ -104,7 +104,8 @@ def test_a_masked_capture_is_the_capture_of_the_photo_without_what_the_mask_hide
     the highlight, which made the whole material glossy). Measured with v0.7: outside the mask
     dilated by 24 px 0.007 / 0.006 / 0.011 against the unmasked capture's 0.089 / 0.010 / 0.365
     (basecolor / normal / roughness; the highlight read as gloss took the roughness from about
-    0.61 to 0.26), inside 0.045 / 0.021 / 0.028 (v0.6.2: 0.005 / 0.003 / 0.006 outside, 0.032 /
+    0.61 to 0.26), inside 0.044 / 0.021 / 0.029 (0.045 / 0.021 / 0.028 with the guess's masked latents
+    set to the mean of the rest, until 2026-12-25; v0.6.2: 0.005 / 0.003 / 0.006 outside, 0.032 /
     0.016 / 0.022 inside); the height is stretched to [0, 1] per material, so a highlight's
     removal moves it everywhere."""
     img, spot, base = highlight
@@ -144,7 +145,8 @@ def test_what_the_mask_hides_does_not_reach_the_capture_at_all(shipped, highligh
 
 def test_a_highlight_under_the_mask_is_gone_from_the_basecolor(shipped, highlight):
     """With the highlight masked, the basecolor there is the surrounding material's, not
-    white. Measured with v0.7: luminance inside 0.496 masked (0.486 around it), 0.683 without
+    white. Measured with v0.7: luminance inside 0.495 masked (0.485 around it; 0.496 and
+    0.486 with the guess's masked latents set to the mean of the rest), 0.683 without
     the mask; v0.6.2 0.502 masked (0.485 around it), 0.674 without the mask (0.361 around
     it); in the photo 1.0 and 0.31. Masked, the estimate reads the texture without the
     highlight, and sets it brighter (the plain capture of the texture alone: 0.48). Before the estimate read the photo with its region filled (2026-12-25):

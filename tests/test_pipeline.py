@@ -433,7 +433,6 @@ def test_the_start_latent_carries_the_models_latent_mean(tiny):
 
 def test_a_photo_init_starts_from_the_encoded_first_guess(tiny):
     from controlmat.baselines import heuristic, trivial
-    from controlmat.diffusion.regions import region_at
     from controlmat.pipeline import _decode, _encode, guess_latent
 
     p = photo(64, 64)
@@ -450,19 +449,15 @@ def test_a_photo_init_starts_from_the_encoded_first_guess(tiny):
     band = border_mask(8, 8, opts.border).bool()[0]
     assert torch.equal(gt[0][:, band], torch.arange(14.0)[:, None].expand(14, int(band.sum())))
     torch.testing.assert_close(gt[0][:, ~band], g[0][:, ~band])
-    # a user's region holds the mean of what is kept (the material's own), not every material's;
-    # with the band as well, the band keeps the channel means and is not in that mean
+    # a user's region keeps the guess read from the photo (which capture fills there from
+    # around it before anything reads it: tests/test_mask.py); with the band as well, the
+    # band keeps the channel means
     region = torch.zeros(64, 64, dtype=torch.bool)
     region[16:40, 24:48] = True
-    covered = region_at(region, 8, 8)
-    gr = guess_latent(model, p, 64, 64, opts, region=region)
-    own = g[0][:, ~covered].mean(-1)
-    torch.testing.assert_close(gr[0][:, covered], own[:, None].expand(14, int(covered.sum())))
-    torch.testing.assert_close(gr[0][:, ~covered], g[0][:, ~covered])
+    torch.testing.assert_close(guess_latent(model, p, 64, 64, opts, region=region), g)
     grt = guess_latent(model, p, 64, 64, replace(opts, tileable=True), region=region)
-    kept = ~(covered | band)
-    torch.testing.assert_close(grt[0][:, covered & ~band], g[0][:, kept].mean(-1)[:, None].expand(14, int((covered & ~band).sum())))
-    assert torch.equal(grt[0][:, band], gt[0][:, band])
+    torch.testing.assert_close(grt, gt)
+    # a region over everything leaves nothing to fill from: every material's means
     everything = guess_latent(model, p, 64, 64, opts, region=torch.ones(64, 64, dtype=torch.bool))
     assert torch.equal(everything[0], torch.arange(14.0)[:, None, None].expand(14, 8, 8))
     # from a low start the output stays near the decoded guess; from the means it does not

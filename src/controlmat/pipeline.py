@@ -289,8 +289,10 @@ def guess_latent(bundle: Bundle, photo: torch.Tensor, w: int, h: int, options: S
     from the photo at (w, h). What the model inpaints is not planted from the photo: for a
     tileable capture the border band, whose photo borders do not tile, is set to the latents'
     channel means (or 0); the user's ``region`` (an inpainting mask: a highlight, a stain)
-    to the mean of the guess's latent over what the capture keeps, the material's own mean
-    rather than every material's (bench/studies/mask_fill.py). ``estimate``: the
+    keeps the guess read from the photo filled there from around it (capture's first step),
+    which holds none of what the mask hides (bench/studies/mask_fill.py: closer to the truth
+    inside and around than the guess's mean over the rest), or, where the region covers
+    everything, the latents' means as in the band. ``estimate``: the
     estimator's maps for this photo (diffusion.blend.estimate_at), used when they have this size;
     ``cut``: where a border fill cuts (diffusion.blend.photo_cut; unset: found in the photo)."""
     from controlmat.baselines import heuristic, trivial
@@ -311,10 +313,7 @@ def guess_latent(bundle: Bundle, photo: torch.Tensor, w: int, h: int, options: S
     band = None if band is None else band.to(z.device)
     if region is not None:
         covered = region_at(region.cpu(), zw, zh).to(z.device)
-        kept = ~covered if band is None else ~(covered | band)
-        if bool(kept.any()):
-            z = torch.where(covered, (z * kept).sum((-2, -1), keepdim=True) / kept.sum(), z)
-        else:  # nothing kept to take a mean of: every material's, as in the band
+        if not bool((~covered if band is None else ~(covered | band)).any()):  # nothing to fill from
             band = covered if band is None else band | covered
     if band is not None:
         mean = recommended(bundle).get("latent_mean")
