@@ -60,9 +60,14 @@ def test_samples_are_distinct_variations(tiny):
     assert not torch.equal(results[0].maps.basecolor, results[1].maps.basecolor)
 
 
-def test_average_is_the_mean_of_the_draws_that_samples_would_make(tiny):
+def test_average_is_the_mean_of_the_draws_that_samples_would_make(tiny, monkeypatch):
     """--average n: result k is the per-pixel mean of the draws with seeds seed + k + j x samples;
-    with samples 2 and average 2, those are the four results of samples 4."""
+    with samples 2 and average 2, those are the four results of samples 4. (The faint metal
+    floor, material.strength.floor_metallic, acts on the finished maps, the mean: it is
+    left out here, so that the draws' metalness is comparable.)"""
+    import controlmat.pipeline as pipeline
+
+    monkeypatch.setattr(pipeline, "floor_metallic", lambda maps: maps)
     base = dict(size=(64, 64), seed=3, colour="off", **FAST)
     singles = capture(photo(), tiny, SamplingOptions(samples=4, **base))
     means = capture(photo(), tiny, SamplingOptions(samples=2, average=2, **base))

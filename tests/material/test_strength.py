@@ -5,6 +5,7 @@ the factors are the model's recommendation for captures only, and bad values are
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import replace
 
@@ -14,7 +15,13 @@ import torch
 from controlmat.errors import InputError
 from controlmat.material.maps import MaterialMaps
 from controlmat.material.relief import normal_from_height
-from controlmat.material.strength import NEUTRAL_ROUGHNESS, scale_relief, with_strength
+from controlmat.material.strength import (
+    METAL_FLOOR,
+    NEUTRAL_ROUGHNESS,
+    floor_metallic,
+    scale_relief,
+    with_strength,
+)
 from controlmat.models.bundle import build_bundle, load_bundle, save_bundle
 from controlmat.pipeline import SamplingOptions, capture, generate, model_defaults
 
@@ -51,6 +58,35 @@ def test_the_roughness_is_pulled_to_the_constant_and_one_changes_nothing():
     assert flat.meta["strength"] == {"relief": 0.0, "roughness": 0.0}
     assert torch.equal(flat.basecolor, m.basecolor)  # only relief and roughness change
     assert torch.equal(m.roughness, _material(1).roughness)  # the original is not changed
+
+
+def test_faint_metal_is_floored_without_a_step():
+    m = _material(3)
+    ramp = torch.linspace(0, 1, 10001).view(1, 1, -1).expand(1, 4, -1)
+    m = dataclasses.replace(m, metallic=ramp.clone(), basecolor=m.basecolor[:, :4, :1].expand(3, 4, 10001).clone(),
+                            normal=m.normal[:, :4, :1].expand(3, 4, 10001).clone(), height=ramp.clone(),
+                            roughness=ramp.clone(), opacity=torch.ones_like(ramp))
+    got = floor_metallic(m).metallic[0, 0]
+    lo, hi = METAL_FLOOR
+    x = ramp[0, 0]
+    assert torch.equal(got[x <= lo], torch.zeros_like(got[x <= lo]))  # faint metal is none
+    assert torch.equal(got[x >= hi], x[x >= hi])  # metal is kept
+    steps = got[1:] - got[:-1]
+    assert float(steps.min()) >= 0 and float(steps.max()) < 5e-4  # monotone, and no contour where it ramps
+    assert torch.equal(floor_metallic(m).height, m.height) and torch.equal(m.metallic, ramp)  # only the metalness, a copy
+
+
+def test_a_capture_and_a_generation_draw_no_faint_metal(bundle, monkeypatch):
+    import controlmat.pipeline as pipeline
+
+    photo = torch.rand(3, 64, 64, generator=torch.Generator().manual_seed(4))
+    opts = SamplingOptions(size=(64, 64), steps=2, seed=0, guidance=1.0)
+    floored = capture(photo, bundle, opts)[0].maps, pipeline.generate(bundle, opts)[0].maps
+    monkeypatch.setattr(pipeline, "floor_metallic", lambda maps: maps)
+    drawn = capture(photo, bundle, opts)[0].maps, pipeline.generate(bundle, opts)[0].maps
+    for got, raw in zip(floored, drawn, strict=True):
+        torch.testing.assert_close(got.metallic, floor_metallic(raw).metallic, atol=0, rtol=0)
+        torch.testing.assert_close(got.basecolor, raw.basecolor, atol=0, rtol=0)
 
 
 @pytest.mark.parametrize("bad", [-0.1, 1.5, float("nan")])
