@@ -110,4 +110,5 @@ def floor_metallic(maps: MaterialMaps, floor: tuple[float, float] = METAL_FLOOR)
     0, above ``floor[1]`` kept, a smooth monotone ramp between)."""
     lo, hi = floor
     s = ((maps.metallic - lo) / (hi - lo)).clamp_(0, 1)
-    return dataclasses.replace(maps, metallic=maps.metallic * s * s * (3 - 2 * s))
+    ramp = (3 - 2 * s).mul_(s).mul_(s)  # the smoothstep, in place: at 4K each map-sized temporary is 64 MB
+    return dataclasses.replace(maps, metallic=ramp.mul_(maps.metallic))

@@ -94,11 +94,16 @@ TYPICAL_SHARE = 0.5
 SPIKE_SHARE = 0.9
 
 
+def _wrapped(x: torch.Tensor, band: int) -> torch.Tensor:
+    """(..., n) -> (..., n + 2 band): the last ``band`` lines, the lines, the first ``band``."""
+    return torch.cat([x[..., x.shape[-1] - band:], x, x[..., :band]], -1)
+
+
 def _around(x: torch.Tensor, band: int) -> torch.Tensor:
     """(..., n) values of lines -> (..., n): each line c's mean over the lines c - band ..
     c + band - 1 (wrapping): what a cut at c brings to the border band."""
     n = x.shape[-1]
-    pad = torch.cat([x[..., n - band:], x, x[..., :band]], -1)
+    pad = _wrapped(x, band)
     acc = torch.cat([torch.zeros_like(pad[..., :1]), pad.cumsum(-1)], -1)
     return (acc[..., 2 * band : 2 * band + n] - acc[..., :n]) / (2 * band)
 
@@ -122,8 +127,7 @@ def typical_lines(image: torch.Tensor, band: int, dim: int) -> torch.Tensor:
     near = _robust_offsets(_around(lines, band))
     typical = near <= near.quantile(TYPICAL_SHARE)
     own = _robust_offsets(lines)
-    n = own.shape[-1]
-    worst = torch.cat([own[n - band:], own, own[:band]]).unfold(0, 2 * band, 1)[:n].amax(-1)  # lines c - band .. c + band - 1
+    worst = _wrapped(own, band).unfold(0, 2 * band, 1)[: own.shape[-1]].amax(-1)  # lines c - band .. c + band - 1
     clean = typical & (worst <= own.quantile(SPIKE_SHARE))
     return clean if clean.any() else typical
 
