@@ -33,9 +33,12 @@ def test_a_texture_scores_about_one_and_a_blurred_band_low():
 
 def test_band_sharpness_edge_cases():
     assert band_sharpness(torch.zeros(1, 64, 64)) == 1.0
+    busy_band = _noise(size=64)[:1]
+    busy_band[:, 4:-4, 4:-4] = 0.0  # detail in the band only
+    assert band_sharpness(busy_band) > 10  # (the inside's tiles along the band see its edge)
     spike = torch.zeros(1, 64, 64)
-    spike[0, 0, 0] = 1.0  # detail in the band only
-    assert band_sharpness(spike) == float("inf")
+    spike[0, 0, 0] = 1.0  # one pixel is no band's detail: the median tile of each is empty
+    assert band_sharpness(spike) == 1.0
     assert band_sharpness(_noise(size=64)[0]) > 0.9  # (H, W) as well as (C, H, W)
     try:
         band_sharpness(torch.zeros(1, 2, 2))
@@ -43,3 +46,26 @@ def test_band_sharpness_edge_cases():
         assert "no interior" in str(e)
     else:
         raise AssertionError("a 2x2 image has no interior and must be refused")
+
+
+def test_an_object_inside_a_plain_ground_is_not_the_grounds_detail():
+    # a faint ground with a sharp-edged object in the middle (a sign on a plate): the band is
+    # as sharp as the ground, and the object's edges must not make it read as blurred
+    ground = 0.5 + 0.02 * (_noise(1, 256)[:1] - 0.5)
+    sign = ground.clone()
+    sign[:, 96:160, 96:160] = 0.9  # 8% of the inside
+    sign[:, 100:156:6, 100:156] = 0.1  # its lettering
+    assert 0.9 < band_sharpness(sign) < 1.1
+    assert 0.9 < band_sharpness(ground) < 1.1
+    mean_ratio = float(_mean_abs_laplacian(sign, band=True) / _mean_abs_laplacian(sign, band=False))
+    assert mean_ratio < 0.8  # the means' ratio (the statistic before) called the band blurred
+    # and a band blurred all along still reads as blurred beside the object
+    assert band_sharpness(_blur_band(sign, 16)) < 0.5
+
+
+def _mean_abs_laplacian(x, band, width=16):
+    from controlmat.material.seams import abs_laplacian
+    lap = abs_laplacian(x[0].double())
+    mask = torch.ones_like(lap, dtype=torch.bool)
+    mask[width:-width, width:-width] = False
+    return lap[mask if band else ~mask].mean()

@@ -280,7 +280,7 @@ def test_the_mend_keeps_an_object_in_the_middle_off_the_border():
     ring[8:-8, 8:-8] = False
     assert float(mended.basecolor[0][ring].max()) < 0.6  # the ground's red; the object's is 0.9 or 0.05
     assert float(mended.basecolor[0][ring].min()) > 0.3
-    assert band_sharpness(mended.basecolor) > 0.95 * band_sharpness(m.basecolor)
+    assert band_sharpness(mended.basecolor) > 0.9  # the ground's detail (the object's edges are not the ground's)
 
 
 def test_the_mend_in_place_gives_the_same_material():

@@ -10,6 +10,8 @@ import torch
 
 #: The tileable capture regenerates a border band of this fraction of each side (Sec. 5.2).
 BAND_FRACTION = 1 / 16
+#: band_sharpness leaves this share of the busiest tiles out of each side (an object's edges)
+BAND_TRIM = 0.1
 
 
 def border_band(height: int, width: int, fraction: float = BAND_FRACTION) -> tuple[int, int]:
@@ -73,11 +75,22 @@ def abs_laplacian(c: torch.Tensor) -> torch.Tensor:
 def band_sharpness(image: torch.Tensor, fraction: float = BAND_FRACTION) -> float:
     """How much detail the band along the tile border holds against the rest; 1.0 = as much.
 
-    The mean absolute Laplacian (4-neighbour, periodic, so the tile's wrap counts) of the
-    pixels within ``fraction`` of each side, over that of the pixels inside. A seam score
-    only sees the step across the border, so a border band inpainted as a smooth blur
-    scores as better than seamless there; this sees the blur. A real texture scores about 1,
-    a blurred band well below (0.47-0.61 on early tileable captures).
+    The absolute Laplacian (4-neighbour, periodic, so the tile's wrap counts) is averaged
+    over square tiles of the band's width; the mean over the band's tiles (within
+    ``fraction`` of each side) is set over the mean over the tiles inside, each side with
+    its busiest :data:`BAND_TRIM` of tiles left out. A seam score only sees the step across
+    the border, so a border band inpainted as a smooth blur scores as better than seamless
+    there; this sees the blur. A real texture scores about 1, a blurred band well below
+    (0.47-0.61 on early tileable captures).
+
+    Why the busiest tiles are left out: an object in the middle of a plain ground (a sign on
+    a plate) puts its edges inside, where the tileable capture keeps it (material.tiling),
+    and a plain mean counts those edges as the texture's detail, so that a band of ground
+    as sharp as the ground read as blurred (0.78 on a validation photo with a decal painted
+    over its middle, 1.11 without; bench/studies/decal_cut.py). Trimmed, the two read 0.99
+    and 1.12, a texture's own maps and a band blurred all along read as by plain means
+    (docs/experiments.md, 2026-12-25), and a median tile, which reads the object as well, is
+    more at the mercy of where a periodic pattern's quiet phase falls.
     """
     x = image if image.dim() > 2 else image[None]
     h, w = x.shape[-2:]
@@ -87,13 +100,23 @@ def band_sharpness(image: torch.Tensor, fraction: float = BAND_FRACTION) -> floa
     lap = torch.zeros(h, w, dtype=torch.float64)
     channels = x.reshape(-1, h, w)
     for c in channels:  # one channel at a time: at 4K a map in float64 is 400 MB
-        c = c.to(torch.float64)
-        lap += abs_laplacian(c)
-    lap /= channels.shape[0]
-    band = torch.ones(h, w, dtype=torch.bool)
-    band[by : h - by, bx : w - bx] = False
-    inside = float(lap[~band].mean())
-    border = float(lap[band].mean())
+        lap += abs_laplacian(c.to(torch.float64))
+    # rolled so that the band is the first 2 by rows and 2 bx columns, then tiled; a tile
+    # that the band's edge crosses (a side not a multiple of the band) counts as two parts
+    lap = lap.roll((by, bx), (0, 1))
+    iy, ix = torch.arange(h) // by, torch.arange(w) // bx
+    ny, nx = int(iy[-1]) + 1, int(ix[-1]) + 1
+    band = (torch.arange(h) < 2 * by)[:, None] | (torch.arange(w) < 2 * bx)[None, :]
+    tile = ((band.long() * ny + iy[:, None]) * nx + ix[None, :]).flatten()
+    sums = torch.bincount(tile, weights=lap.flatten(), minlength=2 * ny * nx)
+    counts = torch.bincount(tile, minlength=2 * ny * nx)
+    means = sums / counts.clamp_min(1)
+
+    def trimmed(part: slice) -> float:
+        v = means[part][counts[part] > 0].sort().values
+        return float(v[: max(1, round((1 - BAND_TRIM) * v.numel()))].mean())
+
+    inside, border = trimmed(slice(0, ny * nx)), trimmed(slice(ny * nx, None))
     if inside < 1e-12:
         return 1.0 if border < 1e-12 else float("inf")
     return border / inside
