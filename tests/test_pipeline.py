@@ -65,10 +65,7 @@ def test_average_is_the_mean_of_the_draws_that_samples_would_make(tiny, monkeypa
     with samples 2 and average 2, those are the four results of samples 4. (The faint metal
     floor, material.strength.floor_metallic, acts on the finished maps, the mean: it is
     left out here, so that the draws' metalness is comparable.)"""
-    import controlmat.pipeline as pipeline
-
-    monkeypatch.setattr(pipeline, "floor_metallic", lambda maps: maps)
-    base = dict(size=(64, 64), seed=3, colour="off", **FAST)
+    base = dict(size=(64, 64), seed=3, colour="off", metal_floor=False, **FAST)
     singles = capture(photo(), tiny, SamplingOptions(samples=4, **base))
     means = capture(photo(), tiny, SamplingOptions(samples=2, average=2, **base))
     assert len(means) == 2

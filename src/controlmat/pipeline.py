@@ -70,7 +70,7 @@ from controlmat.material.colour import match_photo_colour
 from controlmat.material.lighting import even_light
 from controlmat.material.maps import MaterialMaps, MaterialMean, resize_image, snap_opacity
 from controlmat.material.seams import tiling_scores
-from controlmat.material.strength import floor_metallic, photo_height, with_strength
+from controlmat.material.strength import finish_maps, photo_height
 from controlmat.material.tiling import mend_seams, offset_fill
 from controlmat.models.bundle import Bundle
 from controlmat.models.controlnet import predict_noise
@@ -483,7 +483,7 @@ def capture(photo: torch.Tensor, bundle: Bundle, options: SamplingOptions | None
         r.meta["light"] = light
         if options.photo_height:  # a masked region, filled from around it, shows nothing
             r.maps = replace(r.maps, height=photo_height(r.maps.height, seen, options.photo_height))
-        r.maps = floor_metallic(with_strength(r.maps, relief=options.relief, roughness=options.roughness_strength))
+        r.maps = finish_maps(r.maps, options)
         if options.tileable and options.mend_seams:
             r.maps = mend_seams(r.maps, options.border, inplace=True)
         if options.tileable:
@@ -533,7 +533,7 @@ def generate(bundle: Bundle, options: SamplingOptions | None = None, *, prompt: 
     results = [mean_of_draws(bundle, sizes, cond_at, options, k, False, progress, meta, guess_at)
                for k in range(options.samples)]
     for r in results:  # a generation always tiles
-        r.maps = floor_metallic(with_strength(r.maps, relief=options.relief, roughness=options.roughness_strength))
+        r.maps = finish_maps(r.maps, options)
         r.meta["tiling"] = tiling_scores(r.maps)
     return results
 

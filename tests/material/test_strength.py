@@ -76,17 +76,19 @@ def test_faint_metal_is_floored_without_a_step():
     assert torch.equal(floor_metallic(m).height, m.height) and torch.equal(m.metallic, ramp)  # only the metalness, a copy
 
 
-def test_a_capture_and_a_generation_draw_no_faint_metal(bundle, monkeypatch):
-    import controlmat.pipeline as pipeline
-
+def test_a_capture_and_a_generation_draw_no_faint_metal_unless_told_to(bundle):
+    # the floor is on by default (a model without a metal_floor recommendation);
+    # --no-metal-floor (metal_floor=False) gives the maps as drawn
     photo = torch.rand(3, 64, 64, generator=torch.Generator().manual_seed(4))
     opts = SamplingOptions(size=(64, 64), steps=2, seed=0, guidance=1.0)
-    floored = capture(photo, bundle, opts)[0].maps, pipeline.generate(bundle, opts)[0].maps
-    monkeypatch.setattr(pipeline, "floor_metallic", lambda maps: maps)
-    drawn = capture(photo, bundle, opts)[0].maps, pipeline.generate(bundle, opts)[0].maps
+    floored = capture(photo, bundle, opts)[0], generate(bundle, opts)[0]
+    off = dataclasses.replace(opts, metal_floor=False)
+    drawn = capture(photo, bundle, off)[0], generate(bundle, off)[0]
     for got, raw in zip(floored, drawn, strict=True):
-        torch.testing.assert_close(got.metallic, floor_metallic(raw).metallic, atol=0, rtol=0)
-        torch.testing.assert_close(got.basecolor, raw.basecolor, atol=0, rtol=0)
+        torch.testing.assert_close(got.maps.metallic, floor_metallic(raw.maps).metallic, atol=0, rtol=0)
+        torch.testing.assert_close(got.maps.basecolor, raw.maps.basecolor, atol=0, rtol=0)
+        assert got.meta["options"]["metal_floor"] is True and raw.meta["options"]["metal_floor"] is False
+    assert float(drawn[0].maps.metallic.min()) < 0.1 < float(drawn[0].maps.metallic.max())  # the floor had work
 
 
 @pytest.mark.parametrize("bad", [-0.1, 1.5, float("nan")])
@@ -133,6 +135,15 @@ def test_the_strengths_are_a_recommendation_for_captures(bundle, tmp_path):
     assert main(["generate", "--model", str(tmp_path / "m"), "--size", "64", "--steps", "1", "--relief", "2",
                  "-o", str(tmp_path / "bad")]) == 2
     assert not (tmp_path / "bad").exists()
+    # the metal floor: on unless the model recommends otherwise, and --no-metal-floor wins
+    assert model_defaults(SamplingOptions(), b).metal_floor is True
+    doc["sampling"]["metal_floor"] = False
+    (tmp_path / "m" / "bundle.json").write_text(json.dumps(doc))
+    assert model_defaults(SamplingOptions(), load_bundle(tmp_path / "m")).metal_floor is False
+    assert main(["generate", "--model", str(tmp_path / "m"), "--size", "64", "--steps", "1", "--metal-floor",
+                 "-o", str(tmp_path / "on"), "--quiet"]) == 0
+    meta = json.loads(next((tmp_path / "on").rglob("material.json")).read_text())
+    assert meta["options"]["metal_floor"] is True
 
 
 def test_the_photo_height_adds_the_photos_brightness_at_a_share_of_the_heights_spread():

@@ -229,6 +229,10 @@ def _sampling_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--roughness-strength", type=float, default=None, metavar="B",
                    help="pull the roughness towards 0.5: r -> 0.5 + B (r - 0.5), 1 as the model draws it, 0 the "
                         "constant (not in the paper; default: the model's recommended for a capture, else 1)")
+    p.add_argument("--metal-floor", action=argparse.BooleanOptionalAction, default=None,
+                   help="make faint metalness 0: below 0.1 none, ramped in smoothly up to 0.3, kept above; a "
+                        "non-metal's capture often holds a little (not in the paper; default: the model's "
+                        "recommended, else on)")
     p.add_argument("--seed", type=int, default=None, help="random seed (same seed, same result)")
     p.add_argument("--samples", type=int, default=1, help="number of variations")
     p.add_argument("--average", type=int, default=1, metavar="N",

@@ -95,6 +95,7 @@ def sampling_options(args: argparse.Namespace):
         mend_seams=getattr(args, "mend_seams", None), even_light=getattr(args, "even_light", None),
         precision=getattr(args, "precision", None), relief=getattr(args, "relief", None),
         roughness_strength=getattr(args, "roughness_strength", None), photo_height=getattr(args, "photo_height", None),
+        metal_floor=getattr(args, "metal_floor", None),
     ).check()
 
 

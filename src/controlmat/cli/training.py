@@ -93,7 +93,7 @@ def estimate_maps(text: str) -> dict[str, float]:
 SAMPLING_KEYS = {"start": float, "inpaint_start": float, "estimate_blend": float, "estimate_maps": estimate_maps,
                  "guidance": float, "control_scale": float, "init": str, "sampler": str, "colour": str, "base": int, "steps": int,
                  "refine_steps": int, "border_fill": str, "precision": str, "mend_seams": boolean,
-                 "even_light": str, "relief": float, "roughness_strength": float,
+                 "even_light": str, "relief": float, "roughness_strength": float, "metal_floor": boolean,
                  "photo_height": float}
 
 

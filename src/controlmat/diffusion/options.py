@@ -88,6 +88,7 @@ class SamplingOptions:
     even_light: str | None = None  # capture: off | on | auto (EVEN_LIGHT_MODES), the photo's broad lighting divided out first (material.lighting; controlmat's); None: the model's recommended (off if none)
     relief: float | None = None  # capture: the relief drawn at this share of its depth, 1 as drawn, 0 flat (material.strength; controlmat's); None: the model's recommended (1 if none)
     roughness_strength: float | None = None  # capture: the roughness pulled towards 0.5, 1 as drawn, 0 the constant (material.strength); None: the model's recommended (1 if none)
+    metal_floor: bool | None = None  # capture and generate: faint metalness (below 0.1, ramped in up to 0.3) made 0 (material.strength.floor_metallic; controlmat's); None: the model's recommended (on if none)
     photo_height: float | None = None  # capture, not tileable: the photo's brightness added to the height at this share of its spread (material.strength.photo_height; controlmat's); None: the model's recommended (0 if none)
     colour: str | None = None  # capture: anchor the basecolor to the photo, off | mean | local | detail | photo (material.colour); None: the model's recommended (off if none; local for a tileable capture when it is detail or photo)
 
@@ -311,6 +312,8 @@ def model_defaults(options: SamplingOptions, bundle: Bundle, *, photo: bool = Tr
                           else 0.0)
     if options.relief is None:
         options = replace(options, relief=float(rec.get("relief", 1.0)) if photo else 1.0)
+    if options.metal_floor is None:
+        options = replace(options, metal_floor=bool(rec.get("metal_floor", True)))
     if options.roughness_strength is None:
         options = replace(options, roughness_strength=float(rec.get("roughness_strength", 1.0)) if photo else 1.0)
     for need, flag in ((options.init == "estimator", "--init estimator"), (options.estimate_blend > 0, "--estimate-blend"),

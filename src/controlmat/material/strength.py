@@ -112,3 +112,11 @@ def floor_metallic(maps: MaterialMaps, floor: tuple[float, float] = METAL_FLOOR)
     s = ((maps.metallic - lo) / (hi - lo)).clamp_(0, 1)
     ramp = (3 - 2 * s).mul_(s).mul_(s)  # the smoothstep, in place: at 4K each map-sized temporary is 64 MB
     return dataclasses.replace(maps, metallic=ramp.mul_(maps.metallic))
+
+
+def finish_maps(maps: MaterialMaps, options) -> MaterialMaps:
+    """A capture's or a generation's last step, by its resolved sampling options (their
+    ``relief``, ``roughness_strength`` and ``metal_floor``): :func:`with_strength`, then
+    :func:`floor_metallic` unless ``metal_floor`` is False (``--no-metal-floor``)."""
+    maps = with_strength(maps, relief=options.relief, roughness=options.roughness_strength)
+    return floor_metallic(maps) if options.metal_floor else maps
