@@ -46,7 +46,7 @@ def wait(client, job_id, timeout=120):
 
 
 FORM = {"task": "capture", "size": "64", "steps": "2", "seed": "3", "tileable": "true", "colour": "local",
-        "even_light": "on", "relief": "0.5"}
+        "even_light": "on", "relief": "0.5", "metal_floor": "off"}
 
 
 def test_capture_job_end_to_end(tiny_model, tmp_path):
@@ -61,7 +61,7 @@ def test_capture_job_end_to_end(tiny_model, tmp_path):
     assert job["options"]["relief"] == 0.5
     doc = json.loads((tmp_path / "data" / "jobs" / job["id"] / "material_0" / "material.json").read_text())
     assert doc["generation"]["light"]["evened"] is True
-    assert doc["options"]["relief"] == 0.5
+    assert doc["options"]["relief"] == 0.5 and doc["options"]["metal_floor"] is False
     res = job["results"][0]
     assert set(res["maps"]) >= {"basecolor", "normal", "height", "roughness", "metallic"}
     assert res["displacement_scale"] > 0  # the viewer's displacement starts there
@@ -103,6 +103,7 @@ def test_bad_requests_are_json_errors(tiny_model, tmp_path):
         ({"task": "capture", "colour": "sepia"}, {"photo": ("a.png", png(), "image/png")}, "colour must be one of"),
         ({"task": "capture", "relief": "2"}, {"photo": ("a.png", png(), "image/png")}, "relief must be between"),
         ({"task": "capture", "relief": "deep"}, {"photo": ("a.png", png(), "image/png")}, "relief must be a number"),
+        ({"task": "capture", "metal_floor": "maybe"}, {"photo": ("a.png", png(), "image/png")}, "metal_floor must be on or off"),
         ({"task": "capture", "even_light": "always"}, {"photo": ("a.png", png(), "image/png")}, "even_light must be one of"),
         ({"task": "capture", "colour": "detail", "tileable": "true"}, {"photo": ("a.png", png(), "image/png")},
          "do not tile"),

@@ -9,6 +9,7 @@ Endpoints (JSON unless said; errors are ``{"error": message}`` with a 4xx/5xx st
   ``colour`` (capture colour anchoring: off | mean | local | detail | photo, empty for the model's choice),
   ``even_light`` (capture: the photo's broad lighting evened first, off | on | auto, empty for the model's choice),
   ``relief`` (the relief's strength, 0 flat to 1 as drawn, empty for the model's choice),
+  ``metal_floor`` (on | off: faint metalness made 0 or kept as drawn, empty for the model's choice),
   ``mask`` (capture: an image of the photo's shape, white = regenerate, the paper's inpainting) and
   ``source`` (a job id: take that job's photo instead of an upload; "Regenerate region"). Returns the job
   with its queue position.
@@ -92,6 +93,9 @@ def parse_options(form: dict) -> dict:
     except ValueError:
         raise InputError(f"relief must be a number, got {relief!r}") from None
     check_strength("relief", relief)
+    floor = form.get("metal_floor") or None  # None: the model's recommended
+    if floor is not None and floor not in ("on", "off"):
+        raise InputError(f"metal_floor must be on or off, or empty for the model's choice, got {floor!r}")
     tileable = str(form.get("tileable", "false")).lower() in ("1", "true", "on", "yes")
     check_tileable(colour, tileable)
     return {
@@ -105,6 +109,7 @@ def parse_options(form: dict) -> dict:
         "colour": colour,
         "even_light": even,
         "relief": relief,
+        "metal_floor": None if floor is None else floor == "on",
     }
 
 
@@ -191,7 +196,7 @@ class Runner:
         opts = SamplingOptions(size=(o["size"], o["size"]), steps=o["steps"], guidance=o["guidance"], seed=o["seed"],
                                samples=o["samples"], average=o.get("average", 1), tileable=o["tileable"],
                                colour=o.get("colour"), even_light=o.get("even_light"),
-                               relief=o.get("relief")).check()
+                               relief=o.get("relief"), metal_floor=o.get("metal_floor")).check()
         bundle = self.bundle
         photo = load_photo(folder / job.photo) if job.photo else None
         mask = None
@@ -306,6 +311,7 @@ def create_app(data_dir: str | os.PathLike, *, model_dir: str | os.PathLike | No
                      seed: str | None = Form(None), samples: str | None = Form(None), steps: str | None = Form(None),
                      guidance: str | None = Form(None), colour: str | None = Form(None),
                      even_light: str | None = Form(None), relief: str | None = Form(None),
+                     metal_floor: str | None = Form(None),
                      average: str | None = Form(None), mask: UploadFile | None = File(None),  # noqa: B008
                      source: str | None = Form(None)):
         length = request.headers.get("content-length")
@@ -315,7 +321,7 @@ def create_app(data_dir: str | os.PathLike, *, model_dir: str | os.PathLike | No
             raise InputError("task must be capture or generate")
         options = parse_options({"size": size, "tileable": tileable, "seed": seed, "samples": samples,
                                  "average": average, "steps": steps, "guidance": guidance, "colour": colour,
-                                 "even_light": even_light, "relief": relief})
+                                 "even_light": even_light, "relief": relief, "metal_floor": metal_floor})
         upload = None
         if source:  # "Regenerate region": the photo of a finished job
             src = store.get(valid_id(source))

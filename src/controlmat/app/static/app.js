@@ -85,7 +85,7 @@ function maskBlob() {  // white on black, the photo's shape
   return new Promise((resolve) => c.toBlob(resolve, "image/png"));
 }
 function formOptions(fd) {
-  for (const k of ["size", "steps", "samples", "average", "seed", "colour", "even_light", "relief"]) if ($(k).value !== "") fd.append(k, $(k).value);
+  for (const k of ["size", "steps", "samples", "average", "seed", "colour", "even_light", "relief", "metal_floor"]) if ($(k).value !== "") fd.append(k, $(k).value);
   fd.append("tileable", $("tileable").checked ? "true" : "false");
 }
 async function post(fd) {
