@@ -35,7 +35,7 @@ PREDICTIONS = ("epsilon", "v")
 #: Training stages (train.config).
 STAGES = ("vae", "matgen", "controlnet", "prior", "levels", "estimator")
 #: The estimator's height loss (train.config.TrainConfig.height_loss).
-HEIGHT_LOSSES = ("absolute", "stretched")
+HEIGHT_LOSSES = ("absolute", "stretched", "correlation")
 #: Tone mappings of the renders (render.tonemap).
 TONEMAPS = ("clip", "reinhard", "aces")
 #: Export formats (material.export).

@@ -89,6 +89,36 @@ def test_the_stretched_height_loss_compares_the_output_as_the_metric_does():
         estimator_loss(t, t, "relative")
 
 
+def test_the_correlation_height_loss_scores_the_layout_alone():
+    """Under ``correlation`` any positive affine copy of the truth's relief is its anchor term
+    away, an inverted one the most, and a half-correlated one in between; the gradient
+    reaches a faint output as strongly as a full one."""
+    from controlmat.models.estimator import STRETCHED_ANCHOR
+
+    t = _material(4)
+    for scale, shift in ((1.0, 0.0), (0.2, -0.3), (3.0, 0.5)):
+        copy = t.clone()
+        copy[:, 5:6] = t[:, 5:6] * scale + shift
+        absolute = estimator_loss(copy, t)[1]["height"]
+        assert estimator_loss(copy, t, "correlation")[1]["height"] == pytest.approx(STRETCHED_ANCHOR * absolute,
+                                                                                    rel=1e-3, abs=1e-6)
+    inverted, half = t.clone(), t.clone()
+    inverted[:, 5:6] = -t[:, 5:6]
+    other = _material(5)
+    half[:, 5:6] = t[:, 5:6] + other[:, 5:6] * float(t[:, 5:6].std() / other[:, 5:6].std())
+    got = {k: estimator_loss(m, t, "correlation")[1]["height"] for k, m in (("inv", inverted), ("half", half), ("t", t))}
+    assert got["t"] < got["half"] < got["inv"]
+    grads = []
+    for s in (1.0, 0.05):
+        pred = other.clone()
+        pred[:, 5:6] = other[:, 5:6] * s
+        pred.requires_grad_()
+        estimator_loss(pred, t, "correlation")[0].backward()
+        g = pred.grad[:, 5:6] * s  # the gradient with respect to the layout, whatever its scale
+        grads.append(float(g.norm()))
+    assert grads[1] == pytest.approx(grads[0], rel=0.5)
+
+
 def test_only_the_estimator_takes_a_height_loss():
     from controlmat.train.config import TrainConfig
 

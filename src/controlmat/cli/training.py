@@ -201,7 +201,8 @@ def register(sub) -> None:
     p.add_argument("--height-loss", choices=HEIGHT_LOSSES, default=None,
                    help="estimator: absolute (the height's squared error as output, the default) or stretched "
                         "(its output stretched to [0, 1] first, as the evaluation compares heights; measured to learn "
-                        "spikes that game the stretch, docs/training.md)")
+                        "spikes that game the stretch, docs/training.md) or correlation (the layout alone: "
+                        "the output's correlation with the truth, plus a tenth of the absolute term)")
     p.add_argument("--val-data", default=None, help="held-out shards for validation")
     p.add_argument("--max-steps", type=int, default=None)
     p.add_argument("--max-minutes", type=float, default=None, metavar="MIN",

@@ -86,11 +86,12 @@ def band_sharpness(image: torch.Tensor, fraction: float = BAND_FRACTION) -> floa
     Why the busiest tiles are left out: an object in the middle of a plain ground (a sign on
     a plate) puts its edges inside, where the tileable capture keeps it (material.tiling),
     and a plain mean counts those edges as the texture's detail, so that a band of ground
-    as sharp as the ground read as blurred (0.78 on a validation photo with a decal painted
-    over its middle, 1.11 without; bench/studies/decal_cut.py). Trimmed, the two read 0.99
-    and 1.12, a texture's own maps and a band blurred all along read as by plain means
-    (docs/experiments.md, 2026-12-25), and a median tile, which reads the object as well, is
-    more at the mercy of where a periodic pattern's quiet phase falls.
+    as sharp as the ground read as blurred (bench/studies/decal_cut.py --captures, the
+    validation photos with a decal painted over their middle: a plain paper's bands 0.73 /
+    0.79 / 0.80 by plain means, 0.90 / 0.91 / 1.01 trimmed). Trimmed, a texture's own maps
+    and a band blurred all along read as by plain means (docs/experiments.md, 2026-12-25),
+    and a median tile, which reads the object as well, is more at the mercy of where a
+    periodic pattern's quiet phase falls.
     """
     x = image if image.dim() > 2 else image[None]
     h, w = x.shape[-2:]

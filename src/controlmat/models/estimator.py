@@ -137,6 +137,17 @@ def _stretch(h: torch.Tensor) -> torch.Tensor:
     return torch.where(hi - lo > 1e-6, (h - lo) / (hi - lo).clamp_min(1e-6), torch.full_like(h, 0.5))
 
 
+def _decorrelation(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Mean over the batch of 2 var(target) (1 - r), r the Pearson correlation of each
+    (1, H, W) ``pred`` with its ``target`` (0 where either is flat)."""
+    p = pred - pred.mean(dim=(-3, -2, -1), keepdim=True)
+    t = target - target.mean(dim=(-3, -2, -1), keepdim=True)
+    var_t = t.square().mean(dim=(-3, -2, -1))
+    cov = (p * t).mean(dim=(-3, -2, -1))
+    r = cov / (p.square().mean(dim=(-3, -2, -1)) * var_t).clamp_min(1e-12).sqrt()
+    return (2 * var_t * (1 - r)).mean()
+
+
 #: The absolute term's share in the stretched height loss: enough to keep the output's
 #: offset and scale (which stretching cancels) from drifting.
 STRETCHED_ANCHOR = 0.1
@@ -152,7 +163,13 @@ def estimator_loss(pred: torch.Tensor, target: torch.Tensor, height_loss: str = 
     ``height_loss``: ``absolute`` compares the height as output, which rewards a faint,
     hedging map that the evaluation then stretches to [0, 1] like any other; ``stretched``
     stretches the output too, as the evaluation compares them (map_rmse), plus
-    :data:`STRETCHED_ANCHOR` times the absolute term."""
+    :data:`STRETCHED_ANCHOR` times the absolute term; ``correlation`` scores the layout
+    alone, by the per-sample Pearson correlation r of the output with the truth,
+    2 var(truth) (1 - r) (the squared error of the output's best affine fit to the truth,
+    to first order near r = 1, so it weighs as the absolute term did), plus the same anchor.
+    Under ``absolute`` a height the photo barely tells is drawn faint, and a faint output's
+    gradient towards the truth's layout is as faint; the correlation's is not, and unlike
+    the stretch it gains nothing from a few steep pixels."""
     from controlmat.material.maps import CHANNELS, unit_normal_from_xy
 
     names = list(CHANNELS)
@@ -165,6 +182,8 @@ def estimator_loss(pred: torch.Tensor, target: torch.Tensor, height_loss: str = 
     absolute = F.mse_loss(hp, h01)
     if height_loss == "stretched":
         terms["height"] = F.mse_loss(_stretch(hp), h01) + STRETCHED_ANCHOR * absolute
+    elif height_loss == "correlation":
+        terms["height"] = _decorrelation(hp, h01) + STRETCHED_ANCHOR * absolute
     elif height_loss == "absolute":
         terms["height"] = absolute
     else:

@@ -124,7 +124,9 @@ class TrainConfig:
     height_loss: str = "absolute"  # estimator: absolute (squared error of the height as output, against the
     #                                truth stretched to [0, 1]) | stretched (the output stretched to [0, 1]
     #                                too, as the evaluation compares them, plus a tenth of the absolute term
-    #                                to keep the output's range anchored; models.estimator.estimator_loss)
+    #                                to keep the output's range anchored) | correlation (the output's
+    #                                correlation with the truth, plus the same anchor;
+    #                                models.estimator.estimator_loss)
     # Prior
     text_encoder: str | None = None  # a local sentence-transformers folder (default: MiniLM)
 
