@@ -139,7 +139,8 @@ def _stretch(h: torch.Tensor) -> torch.Tensor:
 
 def _decorrelation(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """Mean over the batch of 2 var(target) (1 - r), r the Pearson correlation of each
-    (1, H, W) ``pred`` with its ``target`` (0 where either is flat)."""
+    (1, H, W) ``pred`` with its ``target`` (r taken as 0 where the output is flat; a flat
+    truth costs nothing)."""
     p = pred - pred.mean(dim=(-3, -2, -1), keepdim=True)
     t = target - target.mean(dim=(-3, -2, -1), keepdim=True)
     var_t = t.square().mean(dim=(-3, -2, -1))
