@@ -60,7 +60,7 @@ def test_samples_are_distinct_variations(tiny):
     assert not torch.equal(results[0].maps.basecolor, results[1].maps.basecolor)
 
 
-def test_average_is_the_mean_of_the_draws_that_samples_would_make(tiny, monkeypatch):
+def test_average_is_the_mean_of_the_draws_that_samples_would_make(tiny):
     """--average n: result k is the per-pixel mean of the draws with seeds seed + k + j x samples;
     with samples 2 and average 2, those are the four results of samples 4. (The faint metal
     floor, material.strength.floor_metallic, acts on the finished maps, the mean: it is
