@@ -129,6 +129,32 @@ def test_only_the_estimator_takes_a_height_loss():
         TrainConfig(stage="estimator", data="d", out="o", height_loss="relative").check()
 
 
+def test_a_deeper_estimator_grown_from_a_shallower_one_gives_its_maps_and_learns():
+    """grown_state: the blocks the shallower one lacks start as identities, so the deeper
+    estimator's maps are the shallower one's, and those blocks still take gradients."""
+    from controlmat.train.config import TrainConfig
+
+    torch.manual_seed(0)
+    shallow = MapEstimator(TINY)
+    with torch.no_grad():
+        for p in shallow.parameters():
+            p.normal_(0, 0.2)  # a trained-looking estimator, its output layer no longer zero
+    deep = MapEstimator(replace(TINY, blocks=3))
+    deep.load_state_dict(deep.grown_state(shallow.state_dict()), strict=True)
+    photo = torch.rand(2, 3, 36, 28)
+    torch.testing.assert_close(deep(photo), shallow(photo), atol=1e-6, rtol=0)
+    assert any(p.abs().sum() > 0 for p in deep.down[0][2].parameters())  # not a zeroed block: an identity one
+    estimator_loss(deep(photo), _material(1, 36, 28).expand(2, -1, -1, -1))[0].backward()
+    assert deep.down[1][2].body[5].weight.grad.abs().sum() > 0
+    with pytest.raises(RuntimeError, match="Unexpected key"):  # deeper into shallower: refused, not cut
+        shallow.load_state_dict(shallow.grown_state(deep.state_dict()), strict=True)
+    assert TrainConfig(stage="estimator", data="d", out="o", estimator_blocks=2).check().estimator_blocks == 2
+    with pytest.raises(InputError, match="estimator setting"):
+        TrainConfig(stage="controlnet", data="d", out="o", init="i", estimator_blocks=2).check()
+    with pytest.raises(InputError, match="between 0"):
+        TrainConfig(stage="estimator", data="d", out="o", estimator_blocks=-1).check()
+
+
 def test_the_normal_term_is_the_cosine_distance_and_has_gradients_off_the_unit_disc():
     t = _material(2)
     flat = t.clone()

@@ -23,7 +23,7 @@ def test_an_exported_model_is_saved_again_with_new_recommendations(tmp_path, cap
     assert main(["export-model", str(tmp_path / "m"), "-o", str(out), "--quiet", "--start", "0.2", "--estimate-blend",
                  "0.5", "--init", "estimator", "--tileable-sampling", "start=0.6,estimate_blend=0",
                  "--relief", "0.8", "--roughness-strength", "0.6", "--estimate-maps", "height=1",
-                 "--card", str(card)]) == 0
+                 "--no-metal-floor", "--card", str(card)]) == 0
     a, c = load_bundle(tmp_path / "m"), load_bundle(out)  # the hashes, the card's included, check out
     for name in ("vae", "unet", "controlnet", "encoder", "prior", "estimator"):
         sa, sc = getattr(a, name).state_dict(), getattr(c, name).state_dict()
@@ -32,6 +32,7 @@ def test_an_exported_model_is_saved_again_with_new_recommendations(tmp_path, cap
     assert rec["start"] == 0.2 and rec["guidance"] == 1.0 and rec["estimate_blend"] == 0.5 and rec["init"] == "estimator"
     assert rec["tileable"] == {"start": 0.6, "estimate_blend": 0.0}
     assert rec["relief"] == 0.8 and rec["roughness_strength"] == 0.6 and rec["estimate_maps"] == {"height": 1.0}
+    assert rec["metal_floor"] is False
     assert c.info["training"] == {"note": "kept"} and (out / "README.md").read_text() == "# a new card\n"
     assert json.loads((out / "bundle.json").read_text())["files"]["README.md"]
     # nothing to change, or the model itself as the destination: refused, nothing written

@@ -981,6 +981,18 @@ def test_an_estimator_run_needs_no_parent_learns_and_exports_with_the_model(chai
     assert float(val["val_normal_flat"]) > 0 and float(val["val_normal"]) >= 0  # the estimate and the bar it must clear
     b = exported_with_init(tmp_path / "model", [chain["controlnet"], est], "estimator", steps=60)
     assert b.estimator is not None
+    # a deeper estimator warm-started from it: trained, resumed and exported at its own depth
+    deep = tmp_path / "estimator-deep"
+    args = ("train", "estimator", "--data", str(shards), "--out", str(deep), "--save-every", "2", "--val-every", "100", *TINY)
+    r = run(*args, "--warm-start", str(est), "--estimator-blocks", "2", "--max-steps", "2")
+    assert r.returncode == 0, r.stderr
+    assert "estimator.down.0.1.body.5.weight" in load_file(str(deep / "state" / "model.safetensors"))
+    r = run(*args, "--resume", "--max-steps", "4", "--estimator-blocks", "3")
+    assert r.returncode == 2 and "has 2 block(s) a level" in r.stderr
+    r = run(*args, "--resume", "--max-steps", "4")  # the flag left out: the run's depth
+    assert r.returncode == 0, r.stderr
+    b = exported_with_init(tmp_path / "model-deep", [chain["controlnet"], deep], "estimator", steps=4)
+    assert b.estimator.config.blocks == 2 and b.estimator.config.widths == b.estimator.config.for_preset(b.preset).widths
 
 
 def test_normalised_heights_are_set_on_the_vae_and_kept_by_every_run_over_it(chain, shards, tmp_path):

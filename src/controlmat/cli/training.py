@@ -36,6 +36,7 @@ AUGMENTATION_FLAGS = {
 TRAIN_FLAGS = ("preset", "init", "val_data", "max_steps", "max_minutes", "batch_size", "grad_accum", "lr", "warmup", "size",
                "mixed_precision", "seed", "save_every", "val_every", "log_every", "ema_decay", "gan_start",
                "lpips", "perceptual", "num_workers", "warm_start", "noise_offset", "level_swap", "map_weight", "estimate_start", "height_loss",
+               "estimator_blocks",
                "schedule", "prediction", *(flag.replace("-", "_") for flag in AUGMENTATION_FLAGS))
 
 
@@ -128,7 +129,7 @@ def cmd_export_model(args: argparse.Namespace) -> int:
                                   ("estimate_maps", estimate_maps_arg(args)),
                                   ("inpaint_start", args.inpaint_start), ("even_light", args.even_light),
                                   ("relief", args.relief), ("roughness_strength", args.roughness_strength),
-                                  ("photo_height", args.photo_height),
+                                  ("photo_height", args.photo_height), ("metal_floor", args.metal_floor),
                                   ("tileable", parse_sampling(args.tileable_sampling) if args.tileable_sampling else None))
                 if v is not None} or None
     if args.start is not None and not 0 < args.start <= 1:
@@ -198,6 +199,9 @@ def register(sub) -> None:
     p.add_argument("--map-weight", type=float, default=None,
                    help="controlnet: weight of a loss on the maps decoded from the x_0 estimate (the metrics' "
                         "terms: basecolor, roughness, metallic L1, normal cosine, height correlation; 0 = off)")
+    p.add_argument("--estimator-blocks", type=int, default=None, metavar="N",
+                   help="estimator: residual blocks per level (default 1); warm-started from a shallower "
+                        "estimator, the new blocks start as identities, so training goes on from its maps")
     p.add_argument("--height-loss", choices=HEIGHT_LOSSES, default=None,
                    help="estimator: absolute (the height's squared error as output, the default) or stretched "
                         "(its output stretched to [0, 1] first, as the evaluation compares heights; measured to learn "
@@ -270,6 +274,9 @@ def register(sub) -> None:
     p.add_argument("--photo-height", type=float, default=None, metavar="W",
                    help="the photo's brightness in the height to recommend for captures that do not tile "
                         "(bench/studies/strength.py measures it)")
+    p.add_argument("--metal-floor", action=argparse.BooleanOptionalAction, default=None,
+                   help="whether captures and generations should make faint metalness 0, to recommend "
+                        "(material.strength.floor_metallic; unrecommended: on)")
     p.add_argument("--vae", default=None, help="a decoder fine-tuning run whose decoder replaces the runs' own")
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--quiet", action="store_true")

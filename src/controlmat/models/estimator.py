@@ -19,6 +19,7 @@ of roughness and metalness, is a property of the whole photo, not of a pixel).
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import asdict, dataclass
 
 import torch
@@ -94,6 +95,24 @@ class MapEstimator(nn.Module):
         nn.init.zeros_(self.out[2].weight)
         with torch.no_grad():
             self.out[2].bias.copy_(torch.tensor(TRIVIAL))
+
+    def grown_state(self, state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """``state``, an estimator's weights with as many or fewer residual blocks per level
+        than this one has (the same widths), completed to this one's: each block it lacks
+        starts as an identity (its last convolution zero, so that x + body(x) = x), so the
+        deeper estimator gives the same maps as the one it grew from and training goes on
+        from there (function-preserving growth, as Net2Net deepens a network)."""
+        prefix = re.compile(r"down\.(\d+)\.(\d+)\.")
+        own = self.state_dict()
+        have = {(m.group(1), m.group(2)) for k in state if (m := prefix.match(k))}
+        out = dict(state)
+        for key, value in own.items():
+            m = prefix.match(key)
+            if key in state or m is None or (m.group(1), m.group(2)) in have:
+                continue
+            last = key.endswith(("body.5.weight", "body.5.bias"))
+            out[key] = torch.zeros_like(value) if last else value.clone()
+        return out
 
     @property
     def stride(self) -> int:

@@ -127,6 +127,9 @@ class TrainConfig:
     #                                to keep the output's range anchored) | correlation (the output's
     #                                correlation with the truth, plus the same anchor;
     #                                models.estimator.estimator_loss)
+    estimator_blocks: int = 0  # estimator: residual blocks per level (0: the default, 1). A deeper one
+    #                            warm-started from a shallower one starts with the new blocks as
+    #                            identities (MapEstimator.grown_state), so it starts from its maps
     # Prior
     text_encoder: str | None = None  # a local sentence-transformers folder (default: MiniLM)
 
@@ -182,6 +185,10 @@ class TrainConfig:
                 raise InputError(f"{name} is a controlnet setting; the {self.stage} stage does not take it")
         if self.height_loss not in HEIGHT_LOSSES:
             raise InputError(f"height_loss must be one of {', '.join(HEIGHT_LOSSES)}, not {self.height_loss!r}")
+        if not 0 <= self.estimator_blocks <= 8:
+            raise InputError(f"estimator_blocks must be between 0 (the default) and 8, not {self.estimator_blocks}")
+        if self.estimator_blocks and self.stage != "estimator":
+            raise InputError(f"estimator_blocks is an estimator setting; the {self.stage} stage does not take it")
         if self.height_loss != "absolute" and self.stage != "estimator":
             raise InputError(f"height_loss is an estimator setting; the {self.stage} stage does not take it")
         if self.map_weight < 0:

@@ -219,6 +219,20 @@ def _prepare_run(run: Path, cfg: TrainConfig, resume: bool) -> Path | None:
     return state
 
 
+def _kept_depth(cfg: TrainConfig, existing: dict | None) -> TrainConfig:
+    """``cfg`` resuming the run recorded in ``existing`` (its run.json): the estimator's
+    depth is the run's, whether --estimator-blocks is left out or repeated; another is refused."""
+    from dataclasses import replace
+
+    if existing is None or cfg.stage != "estimator":
+        return cfg
+    have = (existing.get("config") or {}).get("estimator_blocks") or 0
+    if cfg.estimator_blocks and cfg.estimator_blocks != have:
+        raise InputError(f"{cfg.out}: this run's estimator has {have or 1} block(s) a level; it cannot go on with "
+                         f"{cfg.estimator_blocks}: leave --estimator-blocks out, or start another run (--warm-start it)")
+    return replace(cfg, estimator_blocks=have)
+
+
 def warm_start(stage: nn.Module, src: Path, stage_name: str) -> None:
     """Start ``stage``'s trained networks from ``src``: the EMA weights of a run of the same
     stage and preset, or the networks of an exported model bundle (e.g. a MatGen trained on
@@ -246,7 +260,8 @@ def warm_start(stage: nn.Module, src: Path, stage_name: str) -> None:
         states = {name: component_state(weights, name) for name in stage.components()}
     for name, module in stage.components().items():
         try:
-            module.load_state_dict(states[name], strict=True)
+            grown = getattr(module, "grown_state", None)  # a deeper estimator from a shallower one
+            module.load_state_dict(grown(states[name]) if grown else states[name], strict=True)
         except RuntimeError as e:
             raise InputError(f"{src}: its {name} does not fit this run's ({str(e).splitlines()[0]})") from None
 
@@ -267,8 +282,9 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
     cfg = cfg.check()
     check_height_convention(cfg, run_dir(cfg.init) if cfg.init else None)
     run = run_dir(cfg.out)
-    cfg = resolve_diffusion(cfg, run_dir(cfg.init) if cfg.init else None,
-                            read_run(run) if (run / RUN_JSON).is_file() else None)
+    existing = read_run(run) if (run / RUN_JSON).is_file() else None
+    cfg = resolve_diffusion(cfg, run_dir(cfg.init) if cfg.init else None, existing)
+    cfg = _kept_depth(cfg, existing if resume else None)
     # resuming: the architecture the run was made with
     preset = run_preset(read_run(run)) if resume and (run / RUN_JSON).is_file() else get_preset(cfg.preset)
     size = cfg.size or preset.patch_pixels

@@ -11,6 +11,7 @@ the SHA-256 of its bundle.json): the model's networks are then the chain's first
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -201,7 +202,10 @@ def run_preset(doc: dict) -> Preset:
     return Preset.from_dict(doc["preset_config"]) if doc.get("preset_config") else get_preset(doc["preset"])
 
 
-def build_component(name: str, preset: Preset, have: dict[str, nn.Module]) -> nn.Module:
+def build_component(name: str, preset: Preset, have: dict[str, nn.Module], run_config: dict | None = None) -> nn.Module:
+    """A fresh network ``name`` of ``preset`` (the ControlNet copied from ``have``'s U-Net);
+    ``run_config``: the training config of the run that trains or trained it (the
+    estimator's depth, ``estimator_blocks``)."""
     from controlmat.models.controlnet import build_controlnet
     from controlmat.models.encoders import GlobalCondition, LevelsHead, TextPrior
     from controlmat.models.unet import build_unet
@@ -222,7 +226,9 @@ def build_component(name: str, preset: Preset, have: dict[str, nn.Module]) -> nn
     if name == "estimator":
         from controlmat.models.estimator import EstimatorConfig, MapEstimator
 
-        return MapEstimator(EstimatorConfig.for_preset(preset))
+        config = EstimatorConfig.for_preset(preset)
+        blocks = (run_config or {}).get("estimator_blocks") or 0
+        return MapEstimator(dataclasses.replace(config, blocks=blocks) if blocks else config)
     raise ValueError(name)
 
 
@@ -258,7 +264,7 @@ def load_components(run: str | os.PathLike, *, ema: bool = True) -> tuple[dict[s
         weights = load_file(str(state / ("ema.safetensors" if ema else "model.safetensors")))
         preset = run_preset(doc)
         for name in TRAINS[doc["stage"]]:
-            module = build_component(name, preset, comps)
+            module = build_component(name, preset, comps, doc.get("config"))
             module.load_state_dict(component_state(weights, name), strict=True)
             comps[name] = module.eval()
         if doc.get("vae_scaling_factor") and "vae" in comps:

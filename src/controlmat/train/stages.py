@@ -493,7 +493,7 @@ class EstimatorStage(nn.Module):
         from controlmat.train.runs import build_component
 
         self.cfg = cfg
-        self.estimator = build_component("estimator", preset, parent)
+        self.estimator = build_component("estimator", preset, parent, {"estimator_blocks": cfg.estimator_blocks})
 
     def param_groups(self):
         return {"main": list(self.estimator.parameters())}
