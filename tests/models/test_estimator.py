@@ -153,6 +153,12 @@ def test_a_deeper_estimator_grown_from_a_shallower_one_gives_its_maps_and_learns
         TrainConfig(stage="controlnet", data="d", out="o", init="i", estimator_blocks=2).check()
     with pytest.raises(InputError, match="between 0"):
         TrainConfig(stage="estimator", data="d", out="o", estimator_blocks=-1).check()
+    from controlmat.train.loop import _kept_depth
+
+    one = TrainConfig(stage="estimator", data="d", out="o", estimator_blocks=1)
+    assert _kept_depth(one, {"config": {"estimator_blocks": 0}}).estimator_blocks == 0  # 1 is the default's depth
+    with pytest.raises(InputError, match="has 1 block"):
+        _kept_depth(replace(one, estimator_blocks=2), {"config": {}})
 
 
 def test_the_normal_term_is_the_cosine_distance_and_has_gradients_off_the_unit_disc():

@@ -989,6 +989,8 @@ def test_an_estimator_run_needs_no_parent_learns_and_exports_with_the_model(chai
     assert "estimator.down.0.1.body.5.weight" in load_file(str(deep / "state" / "model.safetensors"))
     r = run(*args, "--resume", "--max-steps", "4", "--estimator-blocks", "3")
     assert r.returncode == 2 and "has 2 block(s) a level" in r.stderr
+    r = run(*args, "--resume", "--max-steps", "3", "--estimator-blocks", "2")  # its own depth, repeated
+    assert r.returncode == 0, r.stderr
     r = run(*args, "--resume", "--max-steps", "4")  # the flag left out: the run's depth
     assert r.returncode == 0, r.stderr
     b = exported_with_init(tmp_path / "model-deep", [chain["controlnet"], deep], "estimator", steps=4)

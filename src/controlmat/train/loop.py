@@ -227,7 +227,7 @@ def _kept_depth(cfg: TrainConfig, existing: dict | None) -> TrainConfig:
     if existing is None or cfg.stage != "estimator":
         return cfg
     have = (existing.get("config") or {}).get("estimator_blocks") or 0
-    if cfg.estimator_blocks and cfg.estimator_blocks != have:
+    if cfg.estimator_blocks and cfg.estimator_blocks != (have or 1):
         raise InputError(f"{cfg.out}: this run's estimator has {have or 1} block(s) a level; it cannot go on with "
                          f"{cfg.estimator_blocks}: leave --estimator-blocks out, or start another run (--warm-start it)")
     return replace(cfg, estimator_blocks=have)
@@ -286,7 +286,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
     cfg = resolve_diffusion(cfg, run_dir(cfg.init) if cfg.init else None, existing)
     cfg = _kept_depth(cfg, existing if resume else None)
     # resuming: the architecture the run was made with
-    preset = run_preset(read_run(run)) if resume and (run / RUN_JSON).is_file() else get_preset(cfg.preset)
+    preset = run_preset(existing) if resume and existing is not None else get_preset(cfg.preset)
     size = cfg.size or preset.patch_pixels
     if size % 8:
         raise InputError(f"--size must be a multiple of 8, got {size}")
