@@ -70,32 +70,36 @@ def _int(value, name: str, lo: int, hi: int, default: int | None) -> int | None:
     return v
 
 
+def _number(value, name: str) -> float | None:
+    """A form's number field: None when it is empty (the model's choice)."""
+    try:
+        return None if value in (None, "") else float(value)
+    except ValueError:
+        raise InputError(f"{name} must be a number, got {value!r}") from None
+
+
+def _choice(value, name: str, choices) -> str | None:
+    """A form's choice field: None when it is empty (the model's choice)."""
+    if not value:
+        return None
+    if value not in choices:
+        allowed = " or ".join(choices) if len(choices) == 2 else "one of " + ", ".join(choices)
+        raise InputError(f"{name} must be {allowed}, or empty for the model's choice, got {value!r}")
+    return value
+
+
 def parse_options(form: dict) -> dict:
     size = _int(form.get("size"), "size", 64, 4096, 512)
     if size % 64:
         raise InputError("size must be a multiple of 64")
-    guidance = form.get("guidance")
-    try:
-        guidance = None if guidance in (None, "") else float(guidance)
-    except ValueError:
-        raise InputError(f"guidance must be a number, got {guidance!r}") from None
+    guidance = _number(form.get("guidance"), "guidance")
     if guidance is not None and not 0 <= guidance <= 20:
         raise InputError("guidance must be between 0 and 20")
-    colour = form.get("colour") or None  # None: the model's recommended
-    if colour is not None and colour not in COLOUR_MODES:
-        raise InputError(f"colour must be one of {', '.join(COLOUR_MODES)}, or empty for the model's choice")
-    even = form.get("even_light") or None  # None: the model's recommended
-    if even is not None and even not in EVEN_LIGHT_MODES:
-        raise InputError(f"even_light must be one of {', '.join(EVEN_LIGHT_MODES)}, or empty for the model's choice")
-    relief = form.get("relief")
-    try:
-        relief = None if relief in (None, "") else float(relief)
-    except ValueError:
-        raise InputError(f"relief must be a number, got {relief!r}") from None
+    colour = _choice(form.get("colour"), "colour", COLOUR_MODES)
+    even = _choice(form.get("even_light"), "even_light", EVEN_LIGHT_MODES)
+    relief = _number(form.get("relief"), "relief")
     check_strength("relief", relief)
-    floor = form.get("metal_floor") or None  # None: the model's recommended
-    if floor is not None and floor not in ("on", "off"):
-        raise InputError(f"metal_floor must be on or off, or empty for the model's choice, got {floor!r}")
+    floor = _choice(form.get("metal_floor"), "metal_floor", ("on", "off"))
     tileable = str(form.get("tileable", "false")).lower() in ("1", "true", "on", "yes")
     check_tileable(colour, tileable)
     return {

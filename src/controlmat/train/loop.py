@@ -324,7 +324,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False, log=pr
     data_mix = parse_data_mix(cfg.data)
     data_root = data_mix[0][0]  # validation defaults to the first set's first samples
     val = val_batch(cfg.val_data or data_root, size, cfg.num_val, cfg.normalize_height)
-    run_doc = read_run(run) if (run / RUN_JSON).is_file() else None
+    run_doc = existing
     if run_doc is None:
         run_doc = {"stage": cfg.stage, "preset": cfg.preset, "preset_config": preset.to_dict(),
                    "parent": None if init is None or from_model else str(init.resolve()),
