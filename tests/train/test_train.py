@@ -1212,6 +1212,25 @@ def test_the_cli_augmentation_flags_are_the_configs_sample_shares():
     assert [flag.replace("-", "_") for flag in AUGMENTATION_FLAGS] == list(SAMPLE_SHARES)
 
 
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+@pytest.mark.parametrize("path", sorted(CONFIGS.glob("*.toml")), ids=lambda p: p.name)
+def test_every_shipped_config_is_a_valid_run_of_its_stage(path, tmp_path):
+    # configs/*.toml are the recipes as run: a renamed or misspelt setting must fail here,
+    # not an hour into someone's training; each is named in configs/README.md or the card
+    from controlmat.train.config import make_config, read_config_file
+
+    stage = next((s for s in ("vae", "matgen", "controlnet", "prior", "levels", "estimator") if s in path.stem),
+                 None)
+    assert stage is not None, f"{path.name}: its name should say its stage"
+    settings = read_config_file(path)
+    assert settings, path.name
+    make_config(stage, str(tmp_path), str(tmp_path / "run"), str(path), init=str(tmp_path)).check()
+    docs = (CONFIGS / "README.md").read_text(encoding="utf-8") + (CONFIGS / "small-card.md").read_text(encoding="utf-8")
+    assert f"configs/{path.name}" in docs, f"{path.name} is in no section of configs/README.md"
+
+
 def test_a_map_weight_adds_the_map_loss_to_a_controlnet_run(chain, shards, tmp_path):
     """--map-weight: the ControlNet's loss is its noise MSE plus the weighted map loss (both
     logged), the run records the weight; other stages and negative weights are refused."""
