@@ -1219,10 +1219,9 @@ CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 def test_every_shipped_config_is_a_valid_run_of_its_stage(path, tmp_path):
     # configs/*.toml are the recipes as run: a renamed or misspelt setting must fail here,
     # not an hour into someone's training; each is named in configs/README.md or the card
-    from controlmat.train.config import make_config, read_config_file
+    from controlmat.train.config import TRAINS, make_config, read_config_file
 
-    stage = next((s for s in ("vae", "matgen", "controlnet", "prior", "levels", "estimator") if s in path.stem),
-                 None)
+    stage = next((s for s in TRAINS if s in path.stem), None)
     assert stage is not None, f"{path.name}: its name should say its stage"
     settings = read_config_file(path)
     assert settings, path.name
