@@ -1223,9 +1223,8 @@ def test_every_shipped_config_is_a_valid_run_of_its_stage(path, tmp_path):
 
     stage = next((s for s in TRAINS if s in path.stem), None)
     assert stage is not None, f"{path.name}: its name should say its stage"
-    settings = read_config_file(path)
-    assert settings, path.name
-    make_config(stage, str(tmp_path), str(tmp_path / "run"), str(path), init=str(tmp_path)).check()
+    assert read_config_file(path), f"{path.name}: no settings"
+    make_config(stage, str(tmp_path), str(tmp_path / "run"), str(path), init=str(tmp_path))  # reads and checks it
     docs = (CONFIGS / "README.md").read_text(encoding="utf-8") + (CONFIGS / "small-card.md").read_text(encoding="utf-8")
     assert f"configs/{path.name}" in docs, f"{path.name} is in no section of configs/README.md"
 
